@@ -1,1 +1,15 @@
-//! placeholder
+//! # worker: the ttpi evaluation engine
+//!
+//! Everything that evaluates a system lives here, in one library used by both the
+//! in-process path and the `ttpi-worker` binary, so a remote run computes bit-identical
+//! values:
+//! - [`system`]: the [`System`] trait (batched dynamics, reward, grids, evaluation protocol)
+//!   and its parameters.
+//! - [`systems`]: the benchmark systems of SYSTEMS.md and the registry by name.
+//! - [`rollout`]: running a policy through a system's evaluation protocol.
+
+pub mod rollout;
+pub mod system;
+pub mod systems;
+
+pub use system::{EpisodeMonitor, EpisodeOutcome, ParamSpec, ParamValue, Params, System, SystemError};

@@ -1,0 +1,257 @@
+//! The system trait: what TTPI needs to know about a robot, in batches.
+//!
+//! A system fixes its variables (state grids, then action grids, in TT order), its batched
+//! dynamics and reward, its discount, and its evaluation protocol (initial states, horizon,
+//! success test, metric). Users add their own system by implementing [`System`] in their
+//! own crate and linking this library; nothing else in ttpi needs to change.
+
+use std::collections::BTreeMap;
+
+use serde::{Deserialize, Serialize};
+use tt::rng::Rng;
+use tt::Grid;
+
+/// A system parameter: a `--set key=value` knob with its default and documentation.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ParamSpec {
+    pub key: String,
+    pub default: ParamValue,
+    pub help: String,
+}
+
+/// The value of a system parameter.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub enum ParamValue {
+    Int(i64),
+    Float(f64),
+    Bool(bool),
+    /// A list of numbers (e.g. obstacles as flat `cx, cy, r` triples).
+    List(Vec<f64>),
+}
+
+/// The result of one evaluation episode.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct EpisodeOutcome {
+    pub success: bool,
+    /// The system's quality metric mu for a successful episode (None if it failed).
+    pub mu: Option<f64>,
+    /// Steps simulated.
+    pub steps: usize,
+    /// Extra per-episode figures (e.g. "collisions", "catch_attempts").
+    pub extras: BTreeMap<String, f64>,
+}
+
+/// Watches one episode step by step and decides when it ends and how it went.
+pub trait EpisodeMonitor: Send {
+    /// Observes the transition `state --action--> next`; returns true when the episode ends
+    /// (success reached where the protocol stops at success, or a failure condition).
+    fn observe(&mut self, state: &[f64], action: &[f64], next: &[f64]) -> bool;
+    /// The outcome once the episode ended (by `observe` or by the horizon).
+    fn outcome(&self) -> EpisodeOutcome;
+}
+
+/// A controlled system in TT-ready form. All batched methods take row-major buffers:
+/// `states` is `N x state_dim`, `actions` is `N x action_dim`.
+pub trait System: Send + Sync {
+    /// Registry name, e.g. `"hard-move"`.
+    fn name(&self) -> &str;
+    /// State variables' grids in TT order (each a [`Grid`]; angles periodic).
+    fn state_grids(&self) -> Vec<Grid>;
+    /// Action variables' grids in TT order (after the state variables).
+    fn action_grids(&self) -> Vec<Grid>;
+    /// Human-readable variable names, states then actions (same order as the grids).
+    fn variable_names(&self) -> Vec<String>;
+    /// Discount per step.
+    fn gamma(&self) -> f64;
+    /// Time step in seconds.
+    fn dt(&self) -> f64;
+    /// One step for a batch: writes the next states and the per-step reward
+    /// `R(s, a) = r(s, a) * dt` (already normalised where the system says so).
+    /// Next states are NOT clipped to the box unless the system's definition says so;
+    /// the value function clamps on lookup.
+    fn step(&self, states: &[f64], actions: &[f64], next: &mut [f64], reward: &mut [f64]);
+    /// Evaluation protocol: number of episodes by default.
+    fn episodes(&self) -> usize {
+        100
+    }
+    /// Evaluation protocol: horizon in steps.
+    fn horizon(&self) -> usize;
+    /// Evaluation protocol: one initial state.
+    fn initial_state(&self, rng: &mut Rng) -> Vec<f64>;
+    /// Evaluation protocol: a fresh monitor for an episode that starts at `s0`.
+    fn monitor(&self, s0: &[f64]) -> Box<dyn EpisodeMonitor>;
+    /// The trivial baseline action for a state (e.g. zero input), used by tests and
+    /// `ttpi eval --baseline` to show that a policy beats doing nothing.
+    fn baseline_action(&self, state: &[f64], action: &mut [f64]);
+
+    /// Number of state variables.
+    fn state_dim(&self) -> usize {
+        self.state_grids().len()
+    }
+    /// Number of action variables.
+    fn action_dim(&self) -> usize {
+        self.action_grids().len()
+    }
+}
+
+/// Error for a bad system name or parameter, one line, naming the problem.
+#[derive(Clone, Debug, PartialEq)]
+pub struct SystemError(pub String);
+
+impl std::fmt::Display for SystemError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.0)
+    }
+}
+impl std::error::Error for SystemError {}
+
+/// Parameters given as `key=value` strings, checked against a system's [`ParamSpec`]s.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct Params {
+    pub values: BTreeMap<String, ParamValue>,
+}
+
+impl Params {
+    /// Resolves `given` (key -> text) against `specs`: unknown keys, wrong types and
+    /// unparsable values are errors; missing keys take their defaults.
+    pub fn resolve(specs: &[ParamSpec], given: &BTreeMap<String, String>) -> Result<Params, SystemError> {
+        for k in given.keys() {
+            if !specs.iter().any(|s| &s.key == k) {
+                let known: Vec<&str> = specs.iter().map(|s| s.key.as_str()).collect();
+                return Err(SystemError(format!(
+                    "unknown parameter '{k}' (known: {})",
+                    known.join(", ")
+                )));
+            }
+        }
+        let mut values = BTreeMap::new();
+        for s in specs {
+            let v = match given.get(&s.key) {
+                None => s.default.clone(),
+                Some(text) => parse_value(&s.key, &s.default, text)?,
+            };
+            values.insert(s.key.clone(), v);
+        }
+        Ok(Params { values })
+    }
+
+    /// An integer parameter (panics only on a programming error: key not in the specs).
+    pub fn int(&self, key: &str) -> i64 {
+        match self.values.get(key) {
+            Some(ParamValue::Int(v)) => *v,
+            other => panic!("parameter {key} is not an integer: {other:?}"),
+        }
+    }
+    /// A float parameter (ints are accepted).
+    pub fn float(&self, key: &str) -> f64 {
+        match self.values.get(key) {
+            Some(ParamValue::Float(v)) => *v,
+            Some(ParamValue::Int(v)) => *v as f64,
+            other => panic!("parameter {key} is not a number: {other:?}"),
+        }
+    }
+    /// A boolean parameter.
+    pub fn bool(&self, key: &str) -> bool {
+        match self.values.get(key) {
+            Some(ParamValue::Bool(v)) => *v,
+            other => panic!("parameter {key} is not a boolean: {other:?}"),
+        }
+    }
+    /// A list parameter.
+    pub fn list(&self, key: &str) -> Vec<f64> {
+        match self.values.get(key) {
+            Some(ParamValue::List(v)) => v.clone(),
+            other => panic!("parameter {key} is not a list: {other:?}"),
+        }
+    }
+}
+
+fn parse_value(key: &str, default: &ParamValue, text: &str) -> Result<ParamValue, SystemError> {
+    let bad = |what: &str| SystemError(format!("parameter '{key}': '{text}' is not {what}"));
+    Ok(match default {
+        ParamValue::Int(_) => ParamValue::Int(text.trim().parse().map_err(|_| bad("an integer"))?),
+        ParamValue::Float(_) => {
+            let v: f64 = text.trim().parse().map_err(|_| bad("a number"))?;
+            if !v.is_finite() {
+                return Err(bad("a finite number"));
+            }
+            ParamValue::Float(v)
+        }
+        ParamValue::Bool(_) => ParamValue::Bool(text.trim().parse().map_err(|_| bad("true or false"))?),
+        ParamValue::List(_) => {
+            let t = text.trim().trim_start_matches('[').trim_end_matches(']');
+            let mut out = Vec::new();
+            for part in t.split(',').map(str::trim).filter(|p| !p.is_empty()) {
+                let v: f64 = part
+                    .parse()
+                    .map_err(|_| bad("a comma-separated list of numbers"))?;
+                if !v.is_finite() {
+                    return Err(bad("a list of finite numbers"));
+                }
+                out.push(v);
+            }
+            ParamValue::List(out)
+        }
+    })
+}
+
+/// Checks `lo <= value <= hi` for an integer parameter, with a one-line error.
+pub fn check_int_range(key: &str, v: i64, lo: i64, hi: i64) -> Result<(), SystemError> {
+    if v < lo || v > hi {
+        return Err(SystemError(format!(
+            "parameter '{key}' = {v} is out of range {lo}..={hi}"
+        )));
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn specs() -> Vec<ParamSpec> {
+        vec![
+            ParamSpec {
+                key: "n".into(),
+                default: ParamValue::Int(4),
+                help: String::new(),
+            },
+            ParamSpec {
+                key: "p".into(),
+                default: ParamValue::Float(0.5),
+                help: String::new(),
+            },
+            ParamSpec {
+                key: "obs".into(),
+                default: ParamValue::List(vec![]),
+                help: String::new(),
+            },
+        ]
+    }
+
+    #[test]
+    fn resolve_defaults_types_and_errors() {
+        let mut g = BTreeMap::new();
+        g.insert("n".to_string(), "8".to_string());
+        g.insert("obs".to_string(), "[0, -0.4, 0.2]".to_string());
+        let p = Params::resolve(&specs(), &g).unwrap();
+        assert_eq!(p.int("n"), 8);
+        assert_eq!(p.float("p"), 0.5);
+        assert_eq!(p.list("obs"), vec![0.0, -0.4, 0.2]);
+        g.insert("n".to_string(), "eight".to_string());
+        assert!(Params::resolve(&specs(), &g)
+            .unwrap_err()
+            .0
+            .contains("not an integer"));
+        let mut g = BTreeMap::new();
+        g.insert("q".to_string(), "1".to_string());
+        assert!(Params::resolve(&specs(), &g)
+            .unwrap_err()
+            .0
+            .contains("unknown parameter 'q'"));
+        let mut g = BTreeMap::new();
+        g.insert("p".to_string(), "NaN".to_string());
+        assert!(Params::resolve(&specs(), &g).is_err());
+        assert!(check_int_range("n", 2, 3, 32).is_err());
+    }
+}
