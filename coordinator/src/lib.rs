@@ -1,1 +1,4 @@
-//! placeholder
+//! # coordinator: the TTPI driver
+//!
+//! Policy iteration (paper Algorithm 2) on top of the `tt` cross approximation and the
+//! `worker` kernels, with in-process dispatch; checkpoints and the `ttpi` CLI.

@@ -6,8 +6,10 @@
 //! - [`system`]: the [`System`] trait (batched dynamics, reward, grids, evaluation protocol)
 //!   and its parameters.
 //! - [`systems`]: the benchmark systems of SYSTEMS.md and the registry by name.
+//! - [`kernels`]: the batched Bellman backup and advantage evaluated by cross.
 //! - [`rollout`]: running a policy through a system's evaluation protocol.
 
+pub mod kernels;
 pub mod rollout;
 pub mod system;
 pub mod systems;

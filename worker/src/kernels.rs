@@ -1,0 +1,68 @@
+//! Batched evaluation kernels: the Bellman backup and the advantage.
+//!
+//! These are the functions the cross approximation asks for, in batches of thousands of
+//! points. The same code runs in process and in a remote worker, so a distributed run is
+//! bit-identical to a local one. Points are split into fixed-size chunks evaluated in
+//! parallel (rayon); each point's value depends on that point alone, so the result does
+//! not depend on the number of threads or on how a batch is split.
+
+use rayon::prelude::*;
+use tt::function::EvalScratch;
+use tt::TtFunction;
+
+use crate::system::System;
+
+/// Points per parallel chunk. Large enough to amortise scheduling, small enough to keep
+/// both cores busy on the smallest cross blocks.
+pub const CHUNK: usize = 256;
+
+/// Bellman backup of a fixed policy: `out[p] = R(s_p, a_p) + gamma * V(f(s_p, a_p))`.
+/// `states` is `N x ds`, `actions` is `N x da`, row-major. O(N (step + d r^2)).
+pub fn backup(sys: &dyn System, value: &TtFunction, states: &[f64], actions: &[f64], out: &mut [f64]) {
+    q_value(sys, value, states, actions, false, out)
+}
+
+/// Advantage `out[p] = R(s_p, a_p) + gamma * (V(f(s_p, a_p)) - V(s_p))` (paper Alg. 2, line 9).
+pub fn advantage(sys: &dyn System, value: &TtFunction, states: &[f64], actions: &[f64], out: &mut [f64]) {
+    q_value(sys, value, states, actions, true, out)
+}
+
+fn q_value(
+    sys: &dyn System,
+    value: &TtFunction,
+    states: &[f64],
+    actions: &[f64],
+    subtract_v: bool,
+    out: &mut [f64],
+) {
+    let (ds, da) = (sys.state_dim(), sys.action_dim());
+    assert_eq!(
+        states.len(),
+        out.len() * ds,
+        "states buffer does not match the output length"
+    );
+    assert_eq!(
+        actions.len(),
+        out.len() * da,
+        "actions buffer does not match the output length"
+    );
+    let gamma = sys.gamma();
+    out.par_chunks_mut(CHUNK).enumerate().for_each(|(c, o)| {
+        let p0 = c * CHUNK;
+        let s = &states[p0 * ds..(p0 + o.len()) * ds];
+        let a = &actions[p0 * da..(p0 + o.len()) * da];
+        let mut next = vec![0.0; s.len()];
+        let mut reward = vec![0.0; o.len()];
+        sys.step(s, a, &mut next, &mut reward);
+        let mut scratch = EvalScratch::default();
+        for p in 0..o.len() {
+            let v_next = value.eval_with(&next[p * ds..(p + 1) * ds], &mut scratch);
+            let v_here = if subtract_v {
+                value.eval_with(&s[p * ds..(p + 1) * ds], &mut scratch)
+            } else {
+                0.0
+            };
+            o[p] = reward[p] + gamma * (v_next - v_here);
+        }
+    });
+}
