@@ -1,0 +1,190 @@
+//! TTPI hyperparameters: every option is a key with a documented default, settable by
+//! `--set key=value` or a TOML file.
+
+use std::collections::BTreeMap;
+
+use serde::{Deserialize, Serialize};
+use tt::Interp;
+
+/// Hyperparameters of a TTPI run (paper Algorithm 2 plus the speed options).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct TtpiConfig {
+    /// Relative accuracy of each value-function cross (paper: 1e-3).
+    pub value_tol: f64,
+    /// Relative accuracy of each advantage-function cross.
+    pub advantage_tol: f64,
+    /// Maximum TT rank of any cross (paper: 100).
+    pub max_rank: usize,
+    /// Value updates per policy iteration, n_v (paper Alg. 2). Each is one cross of the
+    /// Bellman operator of the current policy, warm-started from the last one's pivots.
+    pub value_updates: usize,
+    /// Policy iterations at most.
+    pub max_iterations: usize,
+    /// Stop when ||V_k - V_{k-1}|| / ||V_{k-1}|| falls below this (delta_max).
+    pub convergence_tol: f64,
+    /// Relative accuracy of the TT rounding after policy evaluation.
+    pub round_tol: f64,
+    /// Beam width K of TTGO for the policy.
+    pub beam: usize,
+    /// Interpolation of continuous variables: "linear" or "cubic".
+    pub interp: String,
+    /// Warm-start every cross from the previous one's pivots.
+    pub warm_start: bool,
+    /// Budget of unique evaluations per cross.
+    pub max_evals: usize,
+    /// Sweeps per cross at most.
+    pub max_sweeps: usize,
+    /// Hold-out points per cross (convergence check on points not used as pivots).
+    pub holdout: usize,
+    /// Seed of every randomised step.
+    pub seed: u64,
+    /// Worker threads for in-process evaluation (0 = all cores).
+    pub threads: usize,
+}
+
+impl Default for TtpiConfig {
+    fn default() -> Self {
+        TtpiConfig {
+            value_tol: 1e-3,
+            advantage_tol: 1e-3,
+            max_rank: 100,
+            value_updates: 10,
+            max_iterations: 30,
+            convergence_tol: 1e-3,
+            round_tol: 1e-4,
+            beam: 10,
+            interp: "cubic".into(),
+            warm_start: true,
+            max_evals: 2_000_000,
+            max_sweeps: 8,
+            holdout: 500,
+            seed: 0,
+            threads: 0,
+        }
+    }
+}
+
+/// The keys of [`TtpiConfig`] with their meaning, for `ttpi systems` and error messages.
+pub const CONFIG_KEYS: &[(&str, &str)] = &[
+    ("value_tol", "relative accuracy of each value cross"),
+    ("advantage_tol", "relative accuracy of each advantage cross"),
+    ("max_rank", "maximum TT rank of any cross"),
+    ("value_updates", "value updates (Bellman crosses) per policy iteration"),
+    ("max_iterations", "policy iterations at most"),
+    ("convergence_tol", "stop when the relative value change is below this"),
+    ("round_tol", "relative accuracy of rounding after policy evaluation"),
+    ("beam", "TTGO beam width K for the policy"),
+    ("interp", "interpolation of continuous variables: linear or cubic"),
+    ("warm_start", "warm-start each cross from the previous pivots"),
+    ("max_evals", "unique evaluations per cross at most"),
+    ("max_sweeps", "sweeps per cross at most"),
+    ("holdout", "hold-out check points per cross"),
+    ("seed", "seed of every randomised step"),
+    ("threads", "in-process worker threads (0 = all cores)"),
+];
+
+impl TtpiConfig {
+    /// Reads a TOML file of config keys (unknown keys are errors).
+    pub fn from_toml(text: &str) -> Result<Self, String> {
+        let c: TtpiConfig = toml::from_str(text).map_err(|e| format!("config file: {}", e.message()))?;
+        c.validate()?;
+        Ok(c)
+    }
+
+    /// Applies `key=value` overrides for config keys; returns the pairs that are not
+    /// config keys (system parameters) untouched.
+    pub fn apply(&mut self, pairs: &BTreeMap<String, String>) -> Result<BTreeMap<String, String>, String> {
+        let mut rest = BTreeMap::new();
+        let mut table = toml::Table::try_from(&*self).map_err(|e| e.to_string())?;
+        for (k, v) in pairs {
+            let Some(old) = table.get(k) else {
+                rest.insert(k.clone(), v.clone());
+                continue;
+            };
+            let new = match old {
+                toml::Value::String(_) => toml::Value::String(v.clone()),
+                toml::Value::Integer(_) => toml::Value::Integer(
+                    v.parse().map_err(|_| format!("config key '{k}': '{v}' is not a non-negative integer"))?,
+                ),
+                toml::Value::Float(_) => {
+                    let x: f64 = v.parse().map_err(|_| format!("config key '{k}': '{v}' is not a number"))?;
+                    toml::Value::Float(x)
+                }
+                toml::Value::Boolean(_) => toml::Value::Boolean(
+                    v.parse().map_err(|_| format!("config key '{k}': '{v}' is not true or false"))?,
+                ),
+                _ => return Err(format!("config key '{k}' cannot be set from the command line")),
+            };
+            table.insert(k.clone(), new);
+        }
+        let c: TtpiConfig = table.try_into().map_err(|e: toml::de::Error| format!("config: {}", e.message()))?;
+        c.validate()?;
+        *self = c;
+        Ok(rest)
+    }
+
+    /// Checks ranges; one-line errors.
+    pub fn validate(&self) -> Result<(), String> {
+        let pos = |k: &str, v: f64| {
+            if v.is_finite() && v > 0.0 && v < 1.0 {
+                Ok(())
+            } else {
+                Err(format!("config key '{k}' = {v} must be in (0, 1)"))
+            }
+        };
+        pos("value_tol", self.value_tol)?;
+        pos("advantage_tol", self.advantage_tol)?;
+        pos("convergence_tol", self.convergence_tol)?;
+        pos("round_tol", self.round_tol)?;
+        for (k, v, lo) in [
+            ("max_rank", self.max_rank, 1),
+            ("value_updates", self.value_updates, 1),
+            ("max_iterations", self.max_iterations, 1),
+            ("beam", self.beam, 1),
+            ("max_evals", self.max_evals, 100),
+            ("max_sweeps", self.max_sweeps, 1),
+        ] {
+            if v < lo {
+                return Err(format!("config key '{k}' = {v} must be at least {lo}"));
+            }
+        }
+        self.interp_kind()?;
+        Ok(())
+    }
+
+    /// The interpolation as a [`tt::Interp`].
+    pub fn interp_kind(&self) -> Result<Interp, String> {
+        match self.interp.as_str() {
+            "linear" => Ok(Interp::Linear),
+            "cubic" => Ok(Interp::Cubic),
+            other => Err(format!("config key 'interp' = '{other}' must be 'linear' or 'cubic'")),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn apply_overrides_and_reports_errors() {
+        let mut c = TtpiConfig::default();
+        let mut p = BTreeMap::new();
+        p.insert("beam".to_string(), "7".to_string());
+        p.insert("interp".to_string(), "linear".to_string());
+        p.insert("actuators".to_string(), "8".to_string());
+        let rest = c.apply(&p).unwrap();
+        assert_eq!(c.beam, 7);
+        assert_eq!(c.interp_kind().unwrap(), Interp::Linear);
+        assert_eq!(rest.len(), 1);
+        let mut p = BTreeMap::new();
+        p.insert("beam".to_string(), "-1".to_string());
+        assert!(c.apply(&p).unwrap_err().contains("beam"));
+        let mut p = BTreeMap::new();
+        p.insert("value_tol".to_string(), "2".to_string());
+        assert!(c.apply(&p).unwrap_err().contains("value_tol"));
+        assert!(TtpiConfig::from_toml("nope = 1").is_err());
+        assert_eq!(TtpiConfig::from_toml("beam = 3").unwrap().beam, 3);
+    }
+}

@@ -1,0 +1,61 @@
+//! The versioned policy file: system, parameters, hyperparameters, the value and advantage
+//! TTs with their grids, and the training history. Also used as the checkpoint format
+//! (with the cross pivots, so a resumed run warm-starts exactly where it stopped).
+
+use std::collections::BTreeMap;
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+
+use crate::config::TtpiConfig;
+use crate::ttpi::TrainState;
+
+/// Format name written in every policy file.
+pub const POLICY_FORMAT: &str = "ttpi-policy";
+/// Current policy file version.
+pub const POLICY_VERSION: u32 = 1;
+
+/// A trained (or partly trained) policy.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PolicyFile {
+    pub format: String,
+    pub version: u32,
+    pub system: String,
+    /// System parameters as given (`key=value`), resolved again on load.
+    pub params: BTreeMap<String, String>,
+    pub config: TtpiConfig,
+    pub state: TrainState,
+    /// Wall-clock seconds spent training (all sessions of a resumed run).
+    pub train_seconds: f64,
+}
+
+impl PolicyFile {
+    /// Writes the file atomically (temporary file, then rename), so an interrupted write
+    /// never destroys the previous checkpoint.
+    pub fn save(&self, path: &Path) -> Result<(), String> {
+        let text = serde_json::to_vec(self).map_err(|e| format!("encoding policy: {e}"))?;
+        let tmp = path.with_extension("tmp");
+        std::fs::write(&tmp, &text).map_err(|e| format!("writing {}: {e}", tmp.display()))?;
+        std::fs::rename(&tmp, path).map_err(|e| format!("renaming {} to {}: {e}", tmp.display(), path.display()))
+    }
+
+    /// Reads and validates a policy file.
+    pub fn load(path: &Path) -> Result<Self, String> {
+        let bytes = std::fs::read(path).map_err(|e| format!("reading {}: {e}", path.display()))?;
+        let f: PolicyFile = serde_json::from_slice(&bytes)
+            .map_err(|e| format!("{} is not a ttpi policy file ({e})", path.display()))?;
+        if f.format != POLICY_FORMAT {
+            return Err(format!("{}: format '{}' is not '{POLICY_FORMAT}'", path.display(), f.format));
+        }
+        if f.version != POLICY_VERSION {
+            return Err(format!(
+                "{}: policy file version {} is not supported (this build reads version {POLICY_VERSION})",
+                path.display(),
+                f.version
+            ));
+        }
+        f.state.value.validate().map_err(|e| format!("{}: value function: {e}", path.display()))?;
+        f.state.advantage.validate().map_err(|e| format!("{}: advantage function: {e}", path.display()))?;
+        Ok(f)
+    }
+}

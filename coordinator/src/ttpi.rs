@@ -1,0 +1,234 @@
+//! Policy iteration with tensor trains (paper Algorithm 2), on one machine.
+//!
+//! Per iteration: the policy pi_k = argmax_a A_{k-1}(s, a) (TTGO); `value_updates` crosses
+//! of the Bellman operator B^pi V, each warm-started from the previous pivots; rounding;
+//! the advantage rebuilt by cross from the new V; the relative value change decides
+//! convergence. Within an iteration the policy is fixed, and the value crosses only ask
+//! for grid states, so each state's action is computed once per iteration and cached.
+
+use std::collections::HashMap;
+use std::time::Instant;
+
+use serde::{Deserialize, Serialize};
+use tt::cross::{cross, CrossOptions, CrossResult, Pivots};
+use tt::{Grid, TensorTrain, TtFunction};
+use worker::kernels;
+use worker::System;
+
+use crate::config::TtpiConfig;
+use crate::policy::GreedyPolicy;
+
+/// What one policy iteration did, for the report and the plots.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct IterationRecord {
+    pub iteration: usize,
+    pub value_ranks: Vec<usize>,
+    pub advantage_ranks: Vec<usize>,
+    /// ||V_k - V_{k-1}|| / ||V_{k-1}||.
+    pub residual: f64,
+    pub value_evals: usize,
+    pub advantage_evals: usize,
+    pub policy_queries: usize,
+    pub seconds_value: f64,
+    pub seconds_advantage: f64,
+    pub seconds_policy: f64,
+    pub seconds_dynamics: f64,
+}
+
+/// Why training stopped.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub enum StopReason {
+    Converged,
+    MaxIterations,
+}
+
+/// The state of a training run: enough to resume it (a checkpoint) or to act.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TrainState {
+    pub value: TtFunction,
+    pub advantage: TtFunction,
+    pub value_pivots: Option<Pivots>,
+    pub advantage_pivots: Option<Pivots>,
+    pub history: Vec<IterationRecord>,
+    pub stop: Option<StopReason>,
+}
+
+/// Errors of a training run, one line each.
+pub type TrainError = String;
+
+/// Multi-indices (N x d, u32) to grid values (N x d, f64).
+fn index_to_points(idx: &[u32], grids: &[Grid], out: &mut Vec<f64>) {
+    out.clear();
+    let d = grids.len();
+    out.extend(idx.chunks_exact(d).flat_map(|p| p.iter().zip(grids).map(|(&i, g)| g.node(i as usize))));
+}
+
+fn cross_opts(cfg: &TtpiConfig, tol: f64, warm: Option<&Pivots>, seed: u64) -> CrossOptions {
+    CrossOptions {
+        tol,
+        max_rank: cfg.max_rank,
+        max_evals: cfg.max_evals,
+        max_sweeps: cfg.max_sweeps,
+        holdout: cfg.holdout,
+        seed,
+        initial_pivots: if cfg.warm_start { warm.cloned() } else { None },
+        ..CrossOptions::default()
+    }
+}
+
+/// The trainer: a system, its grids and a configuration.
+pub struct Trainer<'a> {
+    pub sys: &'a dyn System,
+    pub cfg: &'a TtpiConfig,
+    state_grids: Vec<Grid>,
+    all_grids: Vec<Grid>,
+    interp: tt::Interp,
+}
+
+impl<'a> Trainer<'a> {
+    pub fn new(sys: &'a dyn System, cfg: &'a TtpiConfig) -> Result<Self, TrainError> {
+        cfg.validate()?;
+        let state_grids = sys.state_grids();
+        let mut all_grids = state_grids.clone();
+        all_grids.extend(sys.action_grids());
+        Ok(Trainer { sys, cfg, state_grids, all_grids, interp: cfg.interp_kind()? })
+    }
+
+    fn function(&self, tt: TensorTrain, grids: &[Grid]) -> Result<TtFunction, TrainError> {
+        TtFunction::with_interp(tt, grids.to_vec(), self.interp).map_err(|e| e.to_string())
+    }
+
+    /// V = 0 and A_0 = cross(R) (Alg. 2, lines 1-3).
+    pub fn initial_state(&self) -> Result<TrainState, TrainError> {
+        let sizes: Vec<usize> = self.state_grids.iter().map(Grid::len).collect();
+        let value = self.function(TensorTrain::constant(&sizes, 0.0).map_err(|e| e.to_string())?, &self.state_grids)?;
+        let mut rec = IterationRecord::default();
+        let (advantage, pivots) = self.advantage_cross(&value, None, &mut rec)?;
+        Ok(TrainState {
+            value,
+            advantage,
+            value_pivots: None,
+            advantage_pivots: Some(pivots),
+            history: vec![],
+            stop: None,
+        })
+    }
+
+    fn advantage_cross(
+        &self,
+        value: &TtFunction,
+        warm: Option<&Pivots>,
+        rec: &mut IterationRecord,
+    ) -> Result<(TtFunction, Pivots), TrainError> {
+        let t0 = Instant::now();
+        let ds = self.sys.state_dim();
+        let d = self.all_grids.len();
+        let sizes: Vec<usize> = self.all_grids.iter().map(Grid::len).collect();
+        let mut pts = Vec::new();
+        let f = |idx: &[u32], out: &mut [f64]| -> tt::Result<()> {
+            index_to_points(idx, &self.all_grids, &mut pts);
+            let n = out.len();
+            let mut s = Vec::with_capacity(n * ds);
+            let mut a = Vec::with_capacity(n * (d - ds));
+            for p in pts.chunks_exact(d) {
+                s.extend_from_slice(&p[..ds]);
+                a.extend_from_slice(&p[ds..]);
+            }
+            kernels::advantage(self.sys, value, &s, &a, out);
+            Ok(())
+        };
+        let seed = self.cfg.seed.wrapping_add(1_000_003 * (rec.iteration as u64 + 1));
+        let res = cross(&sizes, f, &cross_opts(self.cfg, self.cfg.advantage_tol, warm, seed))
+            .map_err(|e| format!("advantage cross: {e}"))?;
+        rec.advantage_evals += res.evals;
+        rec.advantage_ranks = res.tt.ranks();
+        rec.seconds_advantage += t0.elapsed().as_secs_f64();
+        Ok((self.function(res.tt, &self.all_grids)?, res.pivots))
+    }
+
+    /// One policy iteration (Alg. 2, lines 2-11). Returns the new state.
+    pub fn iterate(&self, st: &TrainState) -> Result<TrainState, TrainError> {
+        let k = st.history.len() + 1;
+        let mut rec = IterationRecord { iteration: k, ..Default::default() };
+        let ds = self.sys.state_dim();
+        let da = self.sys.action_dim();
+        let policy = GreedyPolicy::new(&st.advantage, ds, self.cfg.beam).map_err(|e| format!("policy: {e}"))?;
+        // Actions of grid states, computed once per iteration (the policy is fixed).
+        let mut cache: HashMap<Vec<u32>, usize> = HashMap::new();
+        let mut actions: Vec<f64> = Vec::new();
+        let sizes: Vec<usize> = self.state_grids.iter().map(Grid::len).collect();
+        let mut value = st.value.clone();
+        let mut pivots = st.value_pivots.clone();
+        let t_value = Instant::now();
+        let mut t_policy = 0.0;
+        for j in 0..self.cfg.value_updates {
+            let v_prev = value.clone();
+            let mut pts = Vec::new();
+            let f = |idx: &[u32], out: &mut [f64]| -> tt::Result<()> {
+                index_to_points(idx, &self.state_grids, &mut pts);
+                // New states for the policy, in batch order.
+                let mut todo: Vec<usize> = Vec::new();
+                for (p, key) in idx.chunks_exact(ds).enumerate() {
+                    if !cache.contains_key(key) {
+                        cache.insert(key.to_vec(), usize::MAX);
+                        todo.push(p);
+                    }
+                }
+                if !todo.is_empty() {
+                    let tp = Instant::now();
+                    let s: Vec<f64> = todo.iter().flat_map(|&p| pts[p * ds..(p + 1) * ds].iter().copied()).collect();
+                    let mut a = vec![0.0; todo.len() * da];
+                    policy.act(&s, &mut a)?;
+                    for (q, &p) in todo.iter().enumerate() {
+                        let slot = actions.len() / da;
+                        actions.extend_from_slice(&a[q * da..(q + 1) * da]);
+                        *cache.get_mut(&idx[p * ds..(p + 1) * ds]).expect("inserted above") = slot;
+                    }
+                    rec.policy_queries += todo.len();
+                    t_policy += tp.elapsed().as_secs_f64();
+                }
+                let mut a = Vec::with_capacity(out.len() * da);
+                for key in idx.chunks_exact(ds) {
+                    let slot = cache[key];
+                    a.extend_from_slice(&actions[slot * da..(slot + 1) * da]);
+                }
+                kernels::backup(self.sys, &v_prev, &pts, &a, out);
+                Ok(())
+            };
+            let seed = self.cfg.seed.wrapping_add(7919 * (k as u64 * 64 + j as u64));
+            let res: CrossResult = cross(&sizes, f, &cross_opts(self.cfg, self.cfg.value_tol, pivots.as_ref(), seed))
+                .map_err(|e| format!("value cross (iteration {k}, update {}): {e}", j + 1))?;
+            rec.value_evals += res.evals;
+            pivots = Some(res.pivots);
+            value = self.function(res.tt, &self.state_grids)?;
+        }
+        let rounded = tt::round::round(&value.tt, self.cfg.round_tol, self.cfg.max_rank).map_err(|e| e.to_string())?;
+        value = self.function(rounded, &self.state_grids)?;
+        rec.value_ranks = value.tt.ranks();
+        rec.seconds_value = t_value.elapsed().as_secs_f64() - t_policy;
+        rec.seconds_policy = t_policy;
+        let diff = tt::algebra::sub(&value.tt, &st.value.tt).map_err(|e| e.to_string())?;
+        let prev_norm = tt::contract::norm(&st.value.tt);
+        let diff_norm = tt::contract::norm(&diff);
+        rec.residual = if prev_norm > 0.0 { diff_norm / prev_norm } else { f64::INFINITY };
+        let (advantage, apiv) = self.advantage_cross(&value, st.advantage_pivots.as_ref(), &mut rec)?;
+        let mut history = st.history.clone();
+        let converged = rec.residual < self.cfg.convergence_tol;
+        history.push(rec);
+        let stop = if converged {
+            Some(StopReason::Converged)
+        } else if history.len() >= self.cfg.max_iterations {
+            Some(StopReason::MaxIterations)
+        } else {
+            None
+        };
+        Ok(TrainState {
+            value,
+            advantage,
+            value_pivots: pivots,
+            advantage_pivots: Some(apiv),
+            history,
+            stop,
+        })
+    }
+}
