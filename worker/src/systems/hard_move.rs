@@ -1,0 +1,407 @@
+//! Hard-Move(n): a point agent in the plane reaches the origin with n switched actuators.
+//!
+//! SYSTEMS.md, "Hard-Move(n)". Actuator i points at `theta_i = 2 pi i / n` and has an
+//! acceleration `acc_i` in [-0.25, 0.25] and a switch `sw_i` in {0, 1}; the action
+//! variables are interleaved `acc_0, sw_0, acc_1, sw_1, ...` so each pair stays adjacent
+//! in the TT (a bad order multiplies ranks).
+//!
+//! Conventions fixed here:
+//! - The velocity grid is [-0.25, 0.25] (the fix of SYSTEMS.md; the authors' [0, 0.25]
+//!   read every negative velocity as 0).
+//! - The reward is evaluated at the current state and action:
+//!   `r = -1e3 (|p|/0.01)^2 - 1e4 sum_i |acc_i| sw_i`, then normalised by its largest
+//!   magnitude over the grid and multiplied by dt: `R = (r / r_max) * dt`.
+//! - `r_max` is computed analytically: both terms are non-positive and depend on disjoint
+//!   variables, so |r| is largest where each term is, i.e. at a position corner
+//!   (|p|^2 = 2 pos_max^2, a grid node since both ends are nodes) with every actuator on at
+//!   |acc| = acc_max (also a node): `r_max = 1e3 * 2 pos_max^2 / 0.01^2 + 1e4 * n * acc_max`.
+//!   This is the exact maximum over the grid nodes, independent of the node counts.
+
+use std::collections::BTreeMap;
+use std::f64::consts::PI;
+
+use tt::rng::Rng;
+use tt::Grid;
+
+use super::nodes_param;
+use crate::system::{EpisodeMonitor, EpisodeOutcome, ParamSpec, ParamValue, Params, System, SystemError};
+
+/// Time step (s).
+pub const DT: f64 = 0.01;
+/// Velocity retention per step (`v' = 0.99 v + ...`).
+pub const DAMPING: f64 = 0.99;
+/// Position box half-width: x, y in [-1, 1].
+pub const POS_MAX: f64 = 1.0;
+/// Velocity box half-width: vx, vy in [-0.25, 0.25].
+pub const VEL_MAX: f64 = 0.25;
+/// Acceleration bound: acc_i in [-0.25, 0.25].
+pub const ACC_MAX: f64 = 0.25;
+/// Success radius of the evaluation protocol.
+pub const GOAL_RADIUS: f64 = 0.02;
+/// Discount per step.
+pub const GAMMA: f64 = 0.99;
+/// Evaluation horizon: 10 s.
+pub const HORIZON: usize = 1000;
+const W_POS: f64 = 1e3;
+const POS_SCALE: f64 = 0.01;
+const W_ACC: f64 = 1e4;
+
+/// The `--set` keys of hard-move.
+pub fn specs() -> Vec<ParamSpec> {
+    let int = |key: &str, v: i64, help: &str| ParamSpec {
+        key: key.into(),
+        default: ParamValue::Int(v),
+        help: help.into(),
+    };
+    vec![
+        int(
+            "actuators",
+            8,
+            "number of actuators n, 3..=32 (n = 2 cannot steer y)",
+        ),
+        int(
+            "state_nodes",
+            50,
+            "nodes per state variable (100 for the paper comparison)",
+        ),
+        int("pos_nodes", 0, "nodes for x and y (0: use state_nodes)"),
+        int("vel_nodes", 0, "nodes for vx and vy (0: use state_nodes)"),
+        int("acc_nodes", 100, "nodes per actuator acceleration"),
+    ]
+}
+
+/// Builds hard-move from resolved parameters; rejects n outside 3..=32 (n = 2 with its
+/// own reason) and node counts below 2. Cost: O(n).
+pub fn build(p: &Params) -> Result<Box<dyn System>, SystemError> {
+    Ok(Box::new(HardMove::from_params(p)?))
+}
+
+/// Checks the actuator count: 3..=32, with its own reason for the degenerate n = 2.
+fn check_actuators(n: i64) -> Result<usize, SystemError> {
+    if n == 2 {
+        return Err(SystemError(
+            "parameter 'actuators' = 2 is degenerate (actuators at 0 and pi cannot steer y); use 3..=32"
+                .into(),
+        ));
+    }
+    crate::system::check_int_range("actuators", n, 3, 32)?;
+    Ok(n as usize)
+}
+
+/// The Hard-Move(n) system. Holds the actuator directions so `step` allocates nothing.
+#[derive(Clone, Debug)]
+pub struct HardMove {
+    n: usize,
+    pos_nodes: usize,
+    vel_nodes: usize,
+    acc_nodes: usize,
+    /// (cos theta_i, sin theta_i).
+    dirs: Vec<(f64, f64)>,
+    r_max: f64,
+}
+
+impl HardMove {
+    /// Hard-Move with `n` actuators and the given node counts. Cost: O(n).
+    pub fn new(n: usize, pos_nodes: usize, vel_nodes: usize, acc_nodes: usize) -> Result<Self, SystemError> {
+        check_actuators(n as i64)?;
+        for (key, v) in [
+            ("pos_nodes", pos_nodes),
+            ("vel_nodes", vel_nodes),
+            ("acc_nodes", acc_nodes),
+        ] {
+            crate::system::check_int_range(key, v as i64, 2, 100_000)?;
+        }
+        let dirs = (0..n)
+            .map(|i| {
+                let th = 2.0 * PI * i as f64 / n as f64;
+                (th.cos(), th.sin())
+            })
+            .collect();
+        let r_max = W_POS * 2.0 * POS_MAX * POS_MAX / (POS_SCALE * POS_SCALE) + W_ACC * n as f64 * ACC_MAX;
+        Ok(HardMove {
+            n,
+            pos_nodes,
+            vel_nodes,
+            acc_nodes,
+            dirs,
+            r_max,
+        })
+    }
+
+    /// From resolved [`specs`] parameters. Cost: O(n).
+    pub fn from_params(p: &Params) -> Result<Self, SystemError> {
+        let state = nodes_param(p, "state_nodes")?;
+        let or_state = |key: &str| -> Result<usize, SystemError> {
+            if p.int(key) == 0 {
+                Ok(state)
+            } else {
+                nodes_param(p, key)
+            }
+        };
+        let n = check_actuators(p.int("actuators"))?;
+        HardMove::new(
+            n,
+            or_state("pos_nodes")?,
+            or_state("vel_nodes")?,
+            nodes_param(p, "acc_nodes")?,
+        )
+    }
+
+    /// Number of actuators.
+    pub fn actuators(&self) -> usize {
+        self.n
+    }
+
+    /// The normalisation constant `max |r|` over the grid (see the module doc). O(1).
+    pub fn reward_scale(&self) -> f64 {
+        self.r_max
+    }
+
+    /// The raw (unnormalised, per-second) reward `r(s, a)` of one state. O(n).
+    pub fn raw_reward(&self, s: &[f64], a: &[f64]) -> f64 {
+        let p2 = s[0] * s[0] + s[1] * s[1];
+        let mut effort = 0.0;
+        for i in 0..self.n {
+            effort += a[2 * i].abs() * a[2 * i + 1];
+        }
+        -W_POS * p2 / (POS_SCALE * POS_SCALE) - W_ACC * effort
+    }
+}
+
+impl System for HardMove {
+    fn name(&self) -> &str {
+        "hard-move"
+    }
+
+    fn state_grids(&self) -> Vec<Grid> {
+        // Node counts were checked in `new`, so construction cannot fail.
+        let p = Grid::uniform(-POS_MAX, POS_MAX, self.pos_nodes).expect("checked grid");
+        let v = Grid::uniform(-VEL_MAX, VEL_MAX, self.vel_nodes).expect("checked grid");
+        vec![p.clone(), p, v.clone(), v]
+    }
+
+    fn action_grids(&self) -> Vec<Grid> {
+        let acc = Grid::uniform(-ACC_MAX, ACC_MAX, self.acc_nodes).expect("checked grid");
+        let sw = Grid::discrete(vec![0.0, 1.0]).expect("distinct values");
+        (0..self.n).flat_map(|_| [acc.clone(), sw.clone()]).collect()
+    }
+
+    fn variable_names(&self) -> Vec<String> {
+        let mut names: Vec<String> = ["x", "y", "vx", "vy"].iter().map(|s| s.to_string()).collect();
+        for i in 0..self.n {
+            names.push(format!("acc_{i}"));
+            names.push(format!("sw_{i}"));
+        }
+        names
+    }
+
+    fn gamma(&self) -> f64 {
+        GAMMA
+    }
+
+    fn dt(&self) -> f64 {
+        DT
+    }
+
+    /// Semi-implicit Euler for the batch, O(N n), no allocation.
+    fn step(&self, states: &[f64], actions: &[f64], next: &mut [f64], reward: &mut [f64]) {
+        let na = 2 * self.n;
+        let count = reward.len();
+        assert!(
+            states.len() == 4 * count && next.len() == 4 * count && actions.len() == na * count,
+            "hard-move step: buffer sizes do not match a batch of {count}"
+        );
+        let inv = DT / self.r_max;
+        for k in 0..count {
+            let s = &states[4 * k..4 * k + 4];
+            let a = &actions[na * k..na * k + na];
+            let (mut fx, mut fy, mut effort) = (0.0, 0.0, 0.0);
+            for (i, &(c, sn)) in self.dirs.iter().enumerate() {
+                let (acc, sw) = (a[2 * i], a[2 * i + 1]);
+                fx += acc * sw * c;
+                fy += acc * sw * sn;
+                effort += acc.abs() * sw;
+            }
+            let vx = DAMPING * s[2] + DT * fx;
+            let vy = DAMPING * s[3] + DT * fy;
+            let o = &mut next[4 * k..4 * k + 4];
+            o[0] = s[0] + DT * vx;
+            o[1] = s[1] + DT * vy;
+            o[2] = vx;
+            o[3] = vy;
+            let p2 = s[0] * s[0] + s[1] * s[1];
+            reward[k] = (-W_POS * p2 / (POS_SCALE * POS_SCALE) - W_ACC * effort) * inv;
+        }
+    }
+
+    fn horizon(&self) -> usize {
+        HORIZON
+    }
+
+    /// p0 uniform in [-1, 1]^2, v0 = 0.
+    fn initial_state(&self, rng: &mut Rng) -> Vec<f64> {
+        let x = rng.range(-POS_MAX, POS_MAX);
+        let y = rng.range(-POS_MAX, POS_MAX);
+        vec![x, y, 0.0, 0.0]
+    }
+
+    fn monitor(&self, s0: &[f64]) -> Box<dyn EpisodeMonitor> {
+        Box::new(HardMoveMonitor::new(s0))
+    }
+
+    /// All switches off and zero accelerations: the agent coasts (and stays, from v0 = 0).
+    fn baseline_action(&self, _state: &[f64], action: &mut [f64]) {
+        action.fill(0.0);
+    }
+}
+
+/// The Hard-Move evaluation: success when `|p| <= 0.02` at any step (the episode stops
+/// there); `mu = (|p0| / path length until success)^2`, capped at 1.
+#[derive(Clone, Debug)]
+pub struct HardMoveMonitor {
+    p0: f64,
+    path: f64,
+    steps: usize,
+    success: bool,
+    min_dist: f64,
+    final_dist: f64,
+}
+
+impl HardMoveMonitor {
+    /// A monitor for an episode starting at `s0` (already a success if `|p0| <= 0.02`).
+    pub fn new(s0: &[f64]) -> Self {
+        let d = s0[0].hypot(s0[1]);
+        HardMoveMonitor {
+            p0: d,
+            path: 0.0,
+            steps: 0,
+            success: d <= GOAL_RADIUS,
+            min_dist: d,
+            final_dist: d,
+        }
+    }
+}
+
+impl EpisodeMonitor for HardMoveMonitor {
+    fn observe(&mut self, state: &[f64], _action: &[f64], next: &[f64]) -> bool {
+        self.steps += 1;
+        if self.success {
+            return true;
+        }
+        self.path += (next[0] - state[0]).hypot(next[1] - state[1]);
+        let d = next[0].hypot(next[1]);
+        self.final_dist = d;
+        self.min_dist = self.min_dist.min(d);
+        self.success = d <= GOAL_RADIUS;
+        self.success
+    }
+
+    fn outcome(&self) -> EpisodeOutcome {
+        let mu = self.success.then(|| {
+            if self.path <= 0.0 {
+                1.0
+            } else {
+                ((self.p0 / self.path).powi(2)).min(1.0)
+            }
+        });
+        let mut extras = BTreeMap::new();
+        extras.insert("path_length".to_string(), self.path);
+        extras.insert("min_distance".to_string(), self.min_dist);
+        extras.insert("final_distance".to_string(), self.final_dist);
+        EpisodeOutcome {
+            success: self.success,
+            mu,
+            steps: self.steps,
+            extras,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn grids_names_and_order() {
+        let hm = HardMove::new(3, 11, 7, 5).unwrap();
+        let names = hm.variable_names();
+        assert_eq!(
+            names,
+            ["x", "y", "vx", "vy", "acc_0", "sw_0", "acc_1", "sw_1", "acc_2", "sw_2"]
+        );
+        let sg = hm.state_grids();
+        assert_eq!(
+            sg[0],
+            Grid::Uniform {
+                lo: -1.0,
+                hi: 1.0,
+                n: 11
+            }
+        );
+        assert_eq!(
+            sg[3],
+            Grid::Uniform {
+                lo: -0.25,
+                hi: 0.25,
+                n: 7
+            }
+        );
+        let ag = hm.action_grids();
+        assert_eq!(ag.len(), 6);
+        assert_eq!(
+            ag[0],
+            Grid::Uniform {
+                lo: -0.25,
+                hi: 0.25,
+                n: 5
+            }
+        );
+        assert_eq!(
+            ag[1],
+            Grid::Discrete {
+                values: vec![0.0, 1.0]
+            }
+        );
+        assert_eq!(hm.state_dim(), 4);
+        assert_eq!(hm.action_dim(), 6);
+    }
+
+    /// The analytic r_max equals the brute-force max of |r| over every grid node (n = 3,
+    /// small grids, every combination of state and action nodes).
+    #[test]
+    fn reward_scale_is_the_grid_maximum() {
+        let hm = HardMove::new(3, 5, 3, 4).unwrap();
+        assert_eq!(hm.reward_scale(), 2e7 + 3.0 * 2500.0);
+        let sg = hm.state_grids();
+        let ag = hm.action_grids();
+        let pos = sg[0].nodes();
+        let acc = ag[0].nodes();
+        let mut best: f64 = 0.0;
+        for &x in &pos {
+            for &y in &pos {
+                let s = [x, y, 0.0, 0.0];
+                for code in 0..(acc.len() * 2).pow(3) {
+                    let mut a = [0.0; 6];
+                    let mut c = code;
+                    for i in 0..3 {
+                        a[2 * i] = acc[c % acc.len()];
+                        c /= acc.len();
+                        a[2 * i + 1] = (c % 2) as f64;
+                        c /= 2;
+                    }
+                    best = best.max(hm.raw_reward(&s, &a).abs());
+                }
+            }
+        }
+        assert!((best - hm.reward_scale()).abs() < 1e-6 * best, "{best}");
+    }
+
+    #[test]
+    fn monitor_start_inside_goal_is_success_with_mu_one() {
+        let mut m = HardMoveMonitor::new(&[0.01, 0.0, 0.0, 0.0]);
+        assert!(m.observe(&[0.01, 0.0, 0.0, 0.0], &[], &[0.011, 0.0, 0.1, 0.0]));
+        let o = m.outcome();
+        assert!(o.success);
+        assert_eq!(o.mu, Some(1.0));
+    }
+}
