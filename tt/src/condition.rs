@@ -142,7 +142,7 @@ pub fn condition_on_suffix_values(f: &TtFunction, x: &[f64]) -> Result<TtFunctio
 pub fn prefix_vectors(f: &TtFunction, xs: &[f64], m: usize) -> Result<Vec<f64>> {
     ensure_arg!(m >= 1, "prefix length must be at least 1");
     ensure_shape!(
-        xs.len() % m == 0,
+        xs.chunks_exact(m).remainder().is_empty(),
         "{} values are not a whole number of prefixes of length {m}",
         xs.len()
     );
@@ -166,7 +166,7 @@ pub fn prefix_vectors_into(f: &TtFunction, xs: &[f64], m: usize, out: &mut [f64]
         f.dim()
     );
     ensure_shape!(
-        xs.len() % m == 0,
+        xs.chunks_exact(m).remainder().is_empty(),
         "{} values are not a whole number of prefixes of length {m}",
         xs.len()
     );
