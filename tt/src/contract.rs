@@ -160,7 +160,8 @@ pub fn sum_weighted(a: &TensorTrain, weights: &[&[f64]]) -> Result<f64> {
     Ok(if s == 0.0 { 0.0 } else { s * l.exp() })
 }
 
-/// `(sign, ln |sum of all entries|)`. Cost O(d n r^2).
+/// `(sign, ln |sum of all entries|)`; `(0.0, -inf)` for a zero sum, `(NaN, NaN)` if a core
+/// holds a non-finite value. Cost O(d n r^2).
 pub fn sum_log(a: &TensorTrain) -> (f64, f64) {
     // Unit weights keep every intermediate finite for a finite TT; only NaN/inf cores fail.
     sum_log_with(a, |_, _| 1.0).unwrap_or((f64::NAN, f64::NAN))
