@@ -376,10 +376,10 @@ pub(crate) mod tests {
         assert_eq!(dense.len(), 120);
         let mut idx = [0usize; 4];
         let mut flat = Vec::new();
-        for lin in 0..120 {
+        for (lin, &dl) in dense.iter().enumerate() {
             unravel(lin, &sizes, &mut idx);
             let b = brute(&tt, &idx);
-            assert!((dense[lin] - b).abs() < 1e-12);
+            assert!((dl - b).abs() < 1e-12);
             assert!((tt.eval(&idx).unwrap() - b).abs() < 1e-12);
             flat.extend(idx.iter().map(|&i| i as u32));
         }
