@@ -1,0 +1,187 @@
+//! Box pivoting against a wall - `pivoting`. SYSTEMS.md, "Box pivoting against a wall".
+//!
+//! A box (half length l1 = 0.06, half height l2 = 0.02, m = 0.16, I = (8/3) m l1 l2,
+//! pusher friction mu = 0.3) pivots about its corner; a pusher applies a normal force f1
+//! and a tangential force f2 at height p_y and may slide along the face at speed v_y.
+//!
+//! State: theta in [0, pi/2], theta_dot in [-pi, pi], p_y in [-0.02, 0.02], theta_des in
+//! [0, pi/2] (a task parameter carried as a constant state). Action: f1 in [0, 4 m g],
+//! f2 in [-1.2 m g, 1.2 m g], v_y in [0, 0.05]. 50 nodes each by default.
+//!
+//! One step, dt = 0.001, in this order:
+//! 1. `slide = |f2| >= mu f1` on the *requested* f2 **(fix: the authors clamped first, so
+//!    v_y never acted)**;
+//! 2. `f2 <- clamp(f2, -mu f1, mu f1)` (friction cone);
+//! 3. `tau_g = m g sqrt(l1^2 + l2^2) cos(theta + atan(l2/l1))`,
+//!    `tau = 2 l1 f2 + p_y f1 - tau_g`, `theta_acc = tau / I`;
+//!    `p_y_dot = v_y sign(f2)` when sliding (sign(0) = 0), else 0;
+//! 4. explicit Euler (`theta' = theta + dt theta_dot` with the old theta_dot), then theta,
+//!    theta_dot and p_y clamped to their intervals; theta_des unchanged.
+//!
+//! Reward at the current state: `r = -(100 ((theta - theta_des)/0.1)^2 + 0.1 |(f1, f2)|)`
+//! with the clamped f2 (the force actually applied), `R = r dt`.
+//!
+//! Evaluation: theta0 = 0, theta_dot0 = 0, p_y0 uniform in [-0.01, 0.01], theta_des
+//! uniform in [0.2, pi/2] **(fix: the authors sampled from uninitialised memory)**,
+//! horizon 2 s (2000 steps). Success: `|theta - theta_des| <= 0.05` at the end. No metric.
+
+use std::f64::consts::FRAC_PI_2;
+
+use tt::rng::Rng;
+use tt::Grid;
+
+use super::{nodes_param, HoldMonitor};
+use crate::system::{EpisodeMonitor, ParamSpec, ParamValue, Params, System, SystemError};
+
+/// Box half length (m).
+pub const L1: f64 = 0.06;
+/// Box half height (m).
+pub const L2: f64 = 0.02;
+/// Box mass (kg).
+pub const M: f64 = 0.16;
+/// Gravity (m/s^2).
+pub const G: f64 = 9.81;
+/// Pusher-box friction coefficient.
+pub const MU: f64 = 0.3;
+/// Moment of inertia as SYSTEMS.md gives it: (8/3) m l1 l2.
+pub const INERTIA: f64 = 8.0 / 3.0 * M * L1 * L2;
+/// Time step (s).
+pub const DT: f64 = 0.001;
+/// Discount per step.
+pub const GAMMA: f64 = 0.99;
+/// theta_dot bound: [-pi, pi].
+pub const THETA_DOT_MAX: f64 = std::f64::consts::PI;
+/// p_y bound: [-0.02, 0.02].
+pub const PY_MAX: f64 = 0.02;
+/// Upper bound of f1: 4 m g.
+pub const F1_MAX: f64 = 4.0 * M * G;
+/// Bound of f2: 1.2 m g.
+pub const F2_MAX: f64 = 1.2 * M * G;
+/// Upper bound of v_y.
+pub const VY_MAX: f64 = 0.05;
+/// Evaluation horizon: 2 s.
+pub const HORIZON: usize = 2000;
+/// Success tolerance on |theta - theta_des|.
+pub const THETA_TOL: f64 = 0.05;
+
+/// The `--set` keys of `pivoting`.
+pub fn specs() -> Vec<ParamSpec> {
+    let int = |key: &str, v: i64, help: &str| ParamSpec {
+        key: key.into(),
+        default: ParamValue::Int(v),
+        help: help.into(),
+    };
+    vec![
+        int(
+            "state_nodes",
+            50,
+            "nodes per state variable (theta, theta_dot, p_y, theta_des)",
+        ),
+        int("action_nodes", 50, "nodes per action variable (f1, f2, v_y)"),
+    ]
+}
+
+/// Builds `pivoting` from resolved parameters. Cost: O(1).
+pub fn build(p: &Params) -> Result<Box<dyn System>, SystemError> {
+    Ok(Box::new(Pivoting {
+        n_state: nodes_param(p, "state_nodes")?,
+        n_action: nodes_param(p, "action_nodes")?,
+    }))
+}
+
+/// sign with sign(0) = 0 (`f64::signum` gives 1 for +0).
+fn sign(x: f64) -> f64 {
+    if x > 0.0 {
+        1.0
+    } else if x < 0.0 {
+        -1.0
+    } else {
+        0.0
+    }
+}
+
+/// The box-pivoting system.
+#[derive(Clone, Debug)]
+pub struct Pivoting {
+    n_state: usize,
+    n_action: usize,
+}
+
+fn grid(lo: f64, hi: f64, n: usize) -> Grid {
+    Grid::uniform(lo, hi, n).expect("valid constant grid")
+}
+
+impl System for Pivoting {
+    fn name(&self) -> &str {
+        "pivoting"
+    }
+    fn state_grids(&self) -> Vec<Grid> {
+        let n = self.n_state;
+        vec![
+            grid(0.0, FRAC_PI_2, n),
+            grid(-THETA_DOT_MAX, THETA_DOT_MAX, n),
+            grid(-PY_MAX, PY_MAX, n),
+            grid(0.0, FRAC_PI_2, n),
+        ]
+    }
+    fn action_grids(&self) -> Vec<Grid> {
+        let n = self.n_action;
+        vec![
+            grid(0.0, F1_MAX, n),
+            grid(-F2_MAX, F2_MAX, n),
+            grid(0.0, VY_MAX, n),
+        ]
+    }
+    fn variable_names(&self) -> Vec<String> {
+        ["theta", "theta_dot", "p_y", "theta_des", "f1", "f2", "v_y"]
+            .map(String::from)
+            .to_vec()
+    }
+    fn gamma(&self) -> f64 {
+        GAMMA
+    }
+    fn dt(&self) -> f64 {
+        DT
+    }
+    /// O(N); allocates nothing.
+    fn step(&self, states: &[f64], actions: &[f64], next: &mut [f64], reward: &mut [f64]) {
+        let r_corner = M * G * (L1 * L1 + L2 * L2).sqrt();
+        let corner_angle = (L2 / L1).atan();
+        for (i, r) in reward.iter_mut().enumerate() {
+            let s = &states[4 * i..4 * i + 4];
+            let (theta, theta_dot, p_y, theta_des) = (s[0], s[1], s[2], s[3]);
+            let a = &actions[3 * i..3 * i + 3];
+            let (f1, f2_req, v_y) = (a[0], a[1], a[2]);
+            // The slide decision reads the requested force, before the cone clamp.
+            let slide = f2_req.abs() >= MU * f1;
+            let f2 = f2_req.clamp(-MU * f1, MU * f1);
+            let tau_g = r_corner * (theta + corner_angle).cos();
+            let tau = 2.0 * L1 * f2 + p_y * f1 - tau_g;
+            let theta_acc = tau / INERTIA;
+            let p_y_dot = if slide { v_y * sign(f2) } else { 0.0 };
+            let o = &mut next[4 * i..4 * i + 4];
+            o[0] = (theta + DT * theta_dot).clamp(0.0, FRAC_PI_2);
+            o[1] = (theta_dot + DT * theta_acc).clamp(-THETA_DOT_MAX, THETA_DOT_MAX);
+            o[2] = (p_y + DT * p_y_dot).clamp(-PY_MAX, PY_MAX);
+            o[3] = theta_des;
+            let d = (theta - theta_des) / 0.1;
+            *r = -(100.0 * d * d + 0.1 * f1.hypot(f2)) * DT;
+        }
+    }
+    fn horizon(&self) -> usize {
+        HORIZON
+    }
+    fn initial_state(&self, rng: &mut Rng) -> Vec<f64> {
+        let p_y = rng.range(-0.01, 0.01);
+        let theta_des = rng.range(0.2, FRAC_PI_2);
+        vec![0.0, 0.0, p_y, theta_des]
+    }
+    fn monitor(&self, _s0: &[f64]) -> Box<dyn EpisodeMonitor> {
+        Box::new(HoldMonitor::new(HORIZON, 1, |_s: &[f64], n: &[f64]| {
+            (n[0] - n[3]).abs() <= THETA_TOL
+        }))
+    }
+    fn baseline_action(&self, _state: &[f64], action: &mut [f64]) {
+        action.fill(0.0);
+    }
+}
