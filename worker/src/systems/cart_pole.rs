@@ -118,6 +118,9 @@ impl System for CartPole {
     }
     /// O(N); allocates nothing.
     fn step(&self, states: &[f64], actions: &[f64], next: &mut [f64], reward: &mut [f64]) {
+        debug_assert_eq!(states.len(), reward.len() * self.state_dim());
+        debug_assert_eq!(actions.len(), reward.len() * self.action_dim());
+        debug_assert_eq!(next.len(), states.len());
         for (i, r) in reward.iter_mut().enumerate() {
             let s = &states[4 * i..4 * i + 4];
             let (x, x_dot, th, th_dot) = (s[0], s[1], s[2], s[3]);

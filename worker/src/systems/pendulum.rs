@@ -123,6 +123,9 @@ impl System for Pendulum {
     }
     /// O(N); allocates nothing.
     fn step(&self, states: &[f64], actions: &[f64], next: &mut [f64], reward: &mut [f64]) {
+        debug_assert_eq!(states.len(), reward.len() * self.state_dim());
+        debug_assert_eq!(actions.len(), reward.len() * self.action_dim());
+        debug_assert_eq!(next.len(), states.len());
         for (i, r) in reward.iter_mut().enumerate() {
             let (theta, omega) = (states[2 * i], states[2 * i + 1]);
             let tau = actions[i];

@@ -145,6 +145,9 @@ impl System for Pivoting {
     }
     /// O(N); allocates nothing.
     fn step(&self, states: &[f64], actions: &[f64], next: &mut [f64], reward: &mut [f64]) {
+        debug_assert_eq!(states.len(), reward.len() * self.state_dim());
+        debug_assert_eq!(actions.len(), reward.len() * self.action_dim());
+        debug_assert_eq!(next.len(), states.len());
         let r_corner = M * G * (L1 * L1 + L2 * L2).sqrt();
         let corner_angle = (L2 / L1).atan();
         for (i, r) in reward.iter_mut().enumerate() {

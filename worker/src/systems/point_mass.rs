@@ -224,13 +224,19 @@ impl System for PointMassVel {
     }
     /// O(N k) for N rows and k obstacles; allocates nothing.
     fn step(&self, states: &[f64], actions: &[f64], next: &mut [f64], reward: &mut [f64]) {
+        debug_assert_eq!(states.len(), reward.len() * self.state_dim());
+        debug_assert_eq!(actions.len(), reward.len() * self.action_dim());
+        debug_assert_eq!(next.len(), states.len());
         for (i, r) in reward.iter_mut().enumerate() {
             let (x, y) = (states[2 * i], states[2 * i + 1]);
             let (vx, vy) = (actions[2 * i], actions[2 * i + 1]);
             next[2 * i] = x + DT * vx;
             next[2 * i + 1] = y + DT * vy;
             let pen = self.obstacles.pen(x, y);
-            let rr = -1e2 * x.hypot(y) / 0.1 - 1e2 * pen.abs() / 0.1 - 5e2 * vx.hypot(vy);
+            // sqrt of squares, not hypot: values are O(1), and hypot is several times slower.
+            let rr = -1e2 * (x * x + y * y).sqrt() / 0.1
+                - 1e2 * pen.abs() / 0.1
+                - 5e2 * (vx * vx + vy * vy).sqrt();
             *r = rr * DT;
         }
     }
@@ -282,6 +288,9 @@ impl System for PointMassAcc {
     }
     /// O(N k) for N rows and k obstacles; allocates nothing.
     fn step(&self, states: &[f64], actions: &[f64], next: &mut [f64], reward: &mut [f64]) {
+        debug_assert_eq!(states.len(), reward.len() * self.state_dim());
+        debug_assert_eq!(actions.len(), reward.len() * self.action_dim());
+        debug_assert_eq!(next.len(), states.len());
         for (i, r) in reward.iter_mut().enumerate() {
             let s = &states[4 * i..4 * i + 4];
             let (ax, ay) = (actions[2 * i], actions[2 * i + 1]);
@@ -292,7 +301,7 @@ impl System for PointMassAcc {
             o[3] = s[3] + DT * ay;
             let norm_pv = (s[0] * s[0] + s[1] * s[1] + s[2] * s[2] + s[3] * s[3]).sqrt();
             let pen = self.obstacles.pen(s[0], s[1]);
-            let rr = -1e3 * norm_pv / 0.1 - 1e3 * pen.abs() / 0.1 - ax.hypot(ay);
+            let rr = -1e3 * norm_pv / 0.1 - 1e3 * pen.abs() / 0.1 - (ax * ax + ay * ay).sqrt();
             *r = rr * DT;
         }
     }

@@ -80,7 +80,7 @@ pub fn limit_surface_c(r: f64, m: usize) -> f64 {
         let x = (i as f64 + 0.5) * h;
         for j in 0..m {
             let y = (j as f64 + 0.5) * h;
-            sum += x.hypot(y);
+            sum += (x * x + y * y).sqrt();
         }
     }
     sum * h * h / (r * r)
@@ -253,12 +253,18 @@ impl System for Pushing {
     }
     /// O(N); allocates nothing.
     fn step(&self, states: &[f64], actions: &[f64], next: &mut [f64], reward: &mut [f64]) {
+        debug_assert_eq!(states.len(), reward.len() * self.state_dim());
+        debug_assert_eq!(actions.len(), reward.len() * self.action_dim());
+        debug_assert_eq!(next.len(), states.len());
         for (i, r) in reward.iter_mut().enumerate() {
             let s = &states[6 * i..6 * i + 6];
             let a = &actions[3 * i..3 * i + 3];
             let o = &mut next[6 * i..6 * i + 6];
             self.transition(s, a, o);
-            let pos = (s[0].hypot(s[1]) + o[0].hypot(o[1])) / 2.0 / (0.5 * 0.01);
+            // sqrt of squares, not hypot (several times slower; values are O(1)).
+            let pos = ((s[0] * s[0] + s[1] * s[1]).sqrt() + (o[0] * o[0] + o[1] * o[1]).sqrt())
+                / 2.0
+                / (0.5 * 0.01);
             let ori = (wrap_pi(s[2]).abs() + o[2].abs()) / 2.0 / (0.01 * PI);
             let switch = if face_index(s[5]) != face_index(a[0]) {
                 1.0
