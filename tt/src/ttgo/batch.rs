@@ -1,0 +1,176 @@
+//! Batched, conditioned TTGO: `argmax_a T(s, a)` for many states `s` (policy retrieval,
+//! paper A.12).
+//!
+//! Built once per TT: the extremes of `T` over its grid (A.10), the shift
+//! `S = T - c >= 0` (A.11) and its right-orthogonalisation. Orthogonalisation keeps the
+//! tensor, so folding a state's interpolated slices of the first `m` cores into a row
+//! vector conditions `S` exactly as it would `T`; the cores after `m` are right-orthogonal,
+//! so the beam over them ranks by sums of squares of completions. Because `S > 0`, the
+//! largest `|S|` is the largest `S`, hence the largest `T` for that state.
+
+use super::beam::Beam;
+use super::refine::Refine;
+use super::{extremes, shift_below, TtgoOptions, VarKind};
+use crate::algebra::add_scalar;
+use crate::error::{ensure_arg, ensure_shape, Result};
+use crate::function::{EvalScratch, TtFunction};
+use crate::ortho::right_orthogonalize;
+
+/// A TT prepared for repeated conditioned optimisation over its last `d - m` variables.
+/// Queries take `&self`, so callers may split a batch over threads (one [`TtgoScratch`]
+/// per thread).
+#[derive(Clone, Debug)]
+pub struct Ttgo {
+    /// `T - shift`, right-orthogonalised, on the grids of `T`.
+    shifted: TtFunction,
+    shift: f64,
+    n_prefix: usize,
+    kinds: Vec<VarKind>,
+    opts: TtgoOptions,
+}
+
+/// Per-thread buffers for [`Ttgo`] queries; after the first query nothing is allocated.
+#[derive(Clone, Debug, Default)]
+pub struct TtgoScratch {
+    eval: EvalScratch,
+    row: Vec<f64>,
+    beam: Beam,
+    refine: Refine,
+    idx: Vec<usize>,
+}
+
+impl Ttgo {
+    /// Prepares `f` for conditioning on its first `n_prefix` variables (`n_prefix < d`).
+    /// Variable kinds come from `opts.kinds` or, if empty, from the grids. Cost: three
+    /// beams over the whole TT to find its extremes, one orthogonalisation of rank `r + 1`:
+    /// O(d n r^3 + K d n r^2).
+    pub fn new(f: &TtFunction, n_prefix: usize, opts: &TtgoOptions) -> Result<Self> {
+        let d = f.dim();
+        ensure_arg!(
+            n_prefix < d,
+            "{n_prefix} conditioned variables leave nothing to optimise in a TT of dimension {d}"
+        );
+        let kinds = opts.resolve_kinds(d, |k| VarKind::of_grid(&f.grids[k]))?;
+        let mut beam = Beam::default();
+        let ext = extremes(&f.tt, &kinds, opts, &mut beam);
+        let shift = shift_below(&ext, opts.shift_margin);
+        let mut s = add_scalar(&f.tt, -shift);
+        right_orthogonalize(&mut s);
+        let shifted = TtFunction::new(s, f.grids.clone(), f.interp.clone())?;
+        Ok(Ttgo {
+            shifted,
+            shift,
+            n_prefix,
+            kinds,
+            opts: opts.clone(),
+        })
+    }
+
+    /// Number of conditioned (state) variables `m`.
+    pub fn n_prefix(&self) -> usize {
+        self.n_prefix
+    }
+
+    /// Number of optimised variables `d - m`.
+    pub fn n_free(&self) -> usize {
+        self.shifted.dim() - self.n_prefix
+    }
+
+    /// The constant `c` with `shifted() = T - c`.
+    pub fn shift(&self) -> f64 {
+        self.shift
+    }
+
+    /// The shifted, right-orthogonalised TT. Row vectors for [`Self::argmax_row_with`]
+    /// must come from this TT (e.g. `shifted().prefix_into`), not from the original one,
+    /// whose bond basis differs.
+    pub fn shifted(&self) -> &TtFunction {
+        &self.shifted
+    }
+
+    /// Best completion of one state `x` (length `m`, continuous values, interpolated as the
+    /// grids say): writes the `d - m` indices to `out_idx` and returns `T(x, a*)`.
+    /// O(m r^2 s + K sum_{k>m} n_k r^2) with stencil size `s`; no allocation once `scratch`
+    /// has grown.
+    pub fn argmax_with(&self, x: &[f64], scratch: &mut TtgoScratch, out_idx: &mut [u32]) -> Result<f64> {
+        ensure_shape!(
+            x.len() == self.n_prefix,
+            "state of {} values, expected {}",
+            x.len(),
+            self.n_prefix
+        );
+        let row = self.shifted.prefix_into(x, &mut scratch.eval);
+        scratch.row.clear();
+        scratch.row.extend_from_slice(row);
+        let row = std::mem::take(&mut scratch.row);
+        let out = self.argmax_row_with(&row, scratch, out_idx);
+        scratch.row = row;
+        out
+    }
+
+    /// Best completion from a row vector of `shifted()` conditioned on the first `m`
+    /// variables (length `r_m`). Writes `d - m` indices, returns the value of `T`.
+    pub fn argmax_row_with(
+        &self,
+        row: &[f64],
+        scratch: &mut TtgoScratch,
+        out_idx: &mut [u32],
+    ) -> Result<f64> {
+        let m = self.n_prefix;
+        let cores = &self.shifted.tt.cores()[m..];
+        ensure_shape!(
+            row.len() == cores[0].r0,
+            "row vector of length {}, expected {}",
+            row.len(),
+            cores[0].r0
+        );
+        ensure_shape!(
+            out_idx.len() == cores.len(),
+            "{} index slots for {} free variables",
+            out_idx.len(),
+            cores.len()
+        );
+        let idx = &mut scratch.idx;
+        idx.resize(cores.len(), 0);
+        let out = scratch.beam.run(
+            cores,
+            &self.kinds[m..],
+            row,
+            self.opts.beam,
+            self.opts.peak_eps,
+            idx,
+            None,
+        );
+        let mut value = out.best;
+        if self.opts.refine_passes > 0 {
+            value = scratch.refine.maximize(cores, row, idx, self.opts.refine_passes);
+        }
+        for (o, &i) in out_idx.iter_mut().zip(idx.iter()) {
+            *o = i as u32;
+        }
+        Ok(value + self.shift)
+    }
+
+    /// Best completions of `out_val.len()` states stored row-major in `states` (`m`
+    /// values each): indices row-major in `out_idx` (`d - m` each), values of `T` in
+    /// `out_val`. One scratch per call, nothing allocated per state.
+    pub fn argmax_batch(&self, states: &[f64], out_idx: &mut [u32], out_val: &mut [f64]) -> Result<()> {
+        let (m, f) = (self.n_prefix, self.n_free());
+        let n = out_val.len();
+        ensure_shape!(
+            states.len() == n * m && out_idx.len() == n * f,
+            "{} state values and {} index slots for {n} states ({m} values, {f} indices each)",
+            states.len(),
+            out_idx.len()
+        );
+        let mut scratch = TtgoScratch::default();
+        for (p, v) in out_val.iter_mut().enumerate() {
+            *v = self.argmax_with(
+                &states[p * m..(p + 1) * m],
+                &mut scratch,
+                &mut out_idx[p * f..(p + 1) * f],
+            )?;
+        }
+        Ok(())
+    }
+}
