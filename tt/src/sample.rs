@@ -47,7 +47,7 @@ impl Sampler {
     pub fn sample_from(&self, row: &[f64], n: usize, rng: &mut Rng, out: &mut [u32]) -> Result<()> {
         let d = self.tt.dim();
         ensure_shape!(
-            n > 0 && out.len() % n == 0 && out.len() / n <= d && out.len() / n >= 1,
+            n > 0 && (out.len() / n) * n == out.len() && (1..=d).contains(&(out.len() / n)),
             "{} output slots for {n} samples of a TT of dimension {d}",
             out.len()
         );

@@ -105,7 +105,9 @@ fn same_seed_same_samples_and_bad_input_errors() {
     assert!(sample(&zero, 3, &mut Rng::new(1)).is_err());
     let s = Sampler::new(&tt);
     let mut out = vec![0; 4];
-    assert!(s.sample_from(&[1.0, 2.0, 3.0], 4, &mut Rng::new(1), &mut out).is_err());
+    assert!(s
+        .sample_from(&[1.0, 2.0, 3.0], 4, &mut Rng::new(1), &mut out)
+        .is_err());
     assert!(s.sample_from(&[1.0], 0, &mut Rng::new(1), &mut out).is_err());
     // A one-variable TT: the distribution is the squared vector.
     let one = TensorTrain::new(vec![Core::from_data(1, 3, 1, vec![0.0, 1.0, -2.0]).unwrap()]).unwrap();

@@ -24,6 +24,8 @@ pub(crate) struct Beam {
     prod: Vec<f64>,
     /// Squared norms of every child, `ks x n` column-major.
     score: Vec<f64>,
+    /// Peak-weighted scores, same layout.
+    weight: Vec<f64>,
     /// (weighted score, child id `b + ks * i`) of the candidates.
     cand: Vec<(f64, u32)>,
     /// Per site and beam slot: the parent slot and the chosen index (backtracking).
@@ -57,7 +59,7 @@ impl Beam {
         beam: usize,
         eps: f64,
         best: &mut [usize],
-        mut worst: Option<&mut [usize]>,
+        worst: Option<&mut [usize]>,
     ) -> BeamOutcome {
         let len = cores.len();
         let beam = beam.max(1);
@@ -112,18 +114,15 @@ impl Beam {
                     *sc += p * p;
                 }
             }
+            grow(&mut self.weight, ks * n);
+            peak_weights(score, ks, n, kinds[s], eps, &mut self.weight[..ks * n]);
             self.cand.clear();
-            for i in 0..n {
-                for b in 0..ks {
-                    let child = b + ks * i;
-                    let q = if is_peak(score, ks, n, b, i, kinds[s]) {
-                        1.0
-                    } else {
-                        eps
-                    };
-                    self.cand.push((q * score[child], child as u32));
-                }
-            }
+            self.cand.extend(
+                self.weight[..ks * n]
+                    .iter()
+                    .enumerate()
+                    .map(|(child, &w)| (w, child as u32)),
+            );
             let keep = beam.min(self.cand.len());
             // Descending weight, ties by child id: a total order, so the kept set is
             // deterministic.
@@ -145,7 +144,7 @@ impl Beam {
             ks = keep;
         }
         self.backtrack(len, ks, beam, best_child, best);
-        if let Some(w) = worst.as_deref_mut() {
+        if let Some(w) = worst {
             self.backtrack(len, ks, beam, worst_child, w);
         }
         out
@@ -162,16 +161,52 @@ impl Beam {
     }
 }
 
-/// Whether child `i` of beam item `b` is a (weak) local maximum of the scores along the
-/// variable, or the variable is discrete. Plateaus count as peaks, so a flat profile is
-/// not penalised as a whole; periodic variables wrap, interval ends have one neighbour.
-#[inline]
-fn is_peak(score: &[f64], ks: usize, n: usize, b: usize, i: usize, kind: VarKind) -> bool {
-    let at = |j: usize| score[b + ks * j];
-    let v = at(i);
-    match kind {
-        VarKind::Discrete => true,
-        VarKind::Continuous => (i == 0 || v >= at(i - 1)) && (i + 1 == n || v >= at(i + 1)),
-        VarKind::Periodic => v >= at((i + n - 1) % n) && v >= at((i + 1) % n),
+/// Weights `q * score` of every child (`ks x n` column-major, child `b + ks i`): `q = 1`
+/// for a (weak) local maximum of its parent's scores along the variable, or for a discrete
+/// variable, else `q = eps`. Plateaus count as peaks, so a flat profile is not penalised
+/// as a whole; periodic variables wrap, interval ends have one neighbour. Written as
+/// passes over whole columns (all parents at once) so that it vectorises.
+fn peak_weights(score: &[f64], ks: usize, n: usize, kind: VarKind, eps: f64, out: &mut [f64]) {
+    out.copy_from_slice(score);
+    if kind == VarKind::Discrete || n == 1 {
+        return;
+    }
+    let col = |i: usize| &score[ks * i..ks * (i + 1)];
+    for i in 0..n {
+        let (prev, next) = match kind {
+            VarKind::Periodic => ((i + n - 1) % n, (i + 1) % n),
+            // At an end the missing neighbour is the point itself (never higher).
+            _ => (i.saturating_sub(1), (i + 1).min(n - 1)),
+        };
+        let (c, p, q) = (col(i), col(prev), col(next));
+        for (((o, &v), &a), &b) in out[ks * i..ks * (i + 1)].iter_mut().zip(c).zip(p).zip(q) {
+            if v < a || v < b {
+                *o = eps * v;
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn peak_weights_penalise_non_peaks_only_along_continuous_variables() {
+        // Two parents (ks = 2) interleaved: parent 0 = [1, 3, 2, 5, 4], parent 1 = [5, 1, 2, 1, 4].
+        let p0 = [1.0, 3.0, 2.0, 5.0, 4.0];
+        let p1 = [5.0, 1.0, 2.0, 1.0, 4.0];
+        let score: Vec<f64> = (0..5).flat_map(|i| [p0[i], p1[i]]).collect();
+        let mut w = vec![0.0; 10];
+        let pick = |w: &[f64], b: usize| (0..5).map(|i| w[b + 2 * i]).collect::<Vec<_>>();
+        peak_weights(&score, 2, 5, VarKind::Continuous, 0.5, &mut w);
+        assert_eq!(pick(&w, 0), [0.5, 3.0, 1.0, 5.0, 2.0]);
+        assert_eq!(pick(&w, 1), [5.0, 0.5, 2.0, 0.5, 4.0]);
+        peak_weights(&score, 2, 5, VarKind::Periodic, 0.5, &mut w);
+        // Wrapping: p0[0] = 1 now has neighbour 4, p1[4] = 4 has neighbour 5.
+        assert_eq!(pick(&w, 0), [0.5, 3.0, 1.0, 5.0, 2.0]);
+        assert_eq!(pick(&w, 1), [5.0, 0.5, 2.0, 0.5, 2.0]);
+        peak_weights(&score, 2, 5, VarKind::Discrete, 0.5, &mut w);
+        assert_eq!(w, score);
     }
 }
