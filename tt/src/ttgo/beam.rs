@@ -26,6 +26,8 @@ pub(crate) struct Beam {
     score: Vec<f64>,
     /// Peak-weighted scores, same layout.
     weight: Vec<f64>,
+    /// Heaviest child of each parent (selection threshold).
+    parent_max: Vec<f64>,
     /// (weighted score, child id `b + ks * i`) of the candidates.
     cand: Vec<(f64, u32)>,
     /// Per site and beam slot: the parent slot and the chosen index (backtracking).
@@ -116,14 +118,32 @@ impl Beam {
             }
             grow(&mut self.weight, ks * n);
             peak_weights(score, ks, n, kinds[s], eps, &mut self.weight[..ks * n]);
+            let keep = beam.min(ks * n);
+            // When the beam is full (keep == ks), each of the ks parents has a child at
+            // least as heavy as t = min over parents of its heaviest child, so the kept set
+            // lies in {w >= t}: filtering first shrinks the selection without changing it.
+            let weight = &self.weight[..ks * n];
+            let t = if keep == ks {
+                let pm = &mut self.parent_max;
+                pm.clear();
+                pm.extend_from_slice(&weight[..ks]);
+                for col in weight.chunks_exact(ks).skip(1) {
+                    for (m, &w) in pm.iter_mut().zip(col) {
+                        *m = m.max(w);
+                    }
+                }
+                pm.iter().copied().fold(f64::INFINITY, f64::min)
+            } else {
+                f64::NEG_INFINITY
+            };
             self.cand.clear();
             self.cand.extend(
-                self.weight[..ks * n]
+                weight
                     .iter()
                     .enumerate()
+                    .filter(|(_, &w)| w >= t)
                     .map(|(child, &w)| (w, child as u32)),
             );
-            let keep = beam.min(self.cand.len());
             // Descending weight, ties by child id: a total order, so the kept set is
             // deterministic.
             let order = |x: &(f64, u32), y: &(f64, u32)| y.0.total_cmp(&x.0).then(x.1.cmp(&y.1));
