@@ -76,7 +76,7 @@ fn main() {
         })
         .collect();
     println!(
-        "maximize d=10 n=100 r=5 K=20 refine_passes=3: {:.2} ms (median of 5), value {value:.4}",
+        "maximize d=10 n=100 r=5 K=20 refine_passes=3: {:.2} ms (median of 5), value {value:.4e}",
         median(times) * 1e3
     );
 }
