@@ -1,0 +1,123 @@
+//! Rank-adaptive 2-site cross interpolation (TCI) of a black-box function on a grid.
+//!
+//! The design follows TensorCrossInterpolation.jl / xfac: pivots per bond are chosen by a
+//! rank-revealing LU with full pivoting on candidate blocks of the 2-site matrix
+//! `Pi_b = f((I_b x n_b), (n_{b+1} x J_{b+1}))`, found by rook search (a few alternating
+//! row/column passes) instead of evaluating whole `Pi` matrices. Each bond update redoes
+//! the truncated LU from scratch, so ranks grow and shrink with the tolerance. Old pivots
+//! stay candidates (pivot history, non-strict nesting). The result is the TCI "TT form"
+//! `T_1 P_1^{-1} T_2 ... T_d`, which interpolates `f` at the pivots.
+//!
+//! The function is called with large batches (whole blocks at once, only indices not yet
+//! in the cache), so a caller may evaluate them in parallel or remotely.
+//!
+//! Modules: [`lu`] (rrLU and solves), [`cache`] (evaluation cache), [`pivots`] (index sets
+//! and rook search), [`sweep`] (the sweep driver, stopping rule and TT assembly).
+
+mod cache;
+mod lu;
+mod pivots;
+mod sweep;
+
+pub use pivots::Pivots;
+
+use crate::error::{ensure_arg, Result};
+use crate::tensor_train::TensorTrain;
+
+/// Options of [`cross`].
+#[derive(Clone, Debug)]
+pub struct CrossOptions {
+    /// Relative tolerance: pivots are truncated at `tol * max|f|` (max over all values
+    /// seen), and convergence needs the hold-out relative RMS error below `tol` as well.
+    pub tol: f64,
+    /// Largest bond rank.
+    pub max_rank: usize,
+    /// Budget of unique evaluations (hold-out points included). Checked before each bond
+    /// update, so a run may exceed it by one bond update plus the final core assembly.
+    pub max_evals: usize,
+    /// Largest number of half-sweeps (one pass over the bonds in one direction).
+    pub max_sweeps: usize,
+    /// Random grid points for the hold-out check (evaluated once, counted in `evals`).
+    pub holdout: usize,
+    /// Seed of every random choice (hold-out set, rook extras): same seed, same result.
+    pub seed: u64,
+    /// Rook passes per bond update (3-5 is typical).
+    pub rook_passes: usize,
+    /// Pivots of an earlier run to start from (warm start); `None` starts from the
+    /// largest `|f|` of a random sample.
+    pub initial_pivots: Option<Pivots>,
+}
+
+impl Default for CrossOptions {
+    fn default() -> Self {
+        CrossOptions {
+            tol: 1e-10,
+            max_rank: 100,
+            max_evals: 10_000_000,
+            max_sweeps: 40,
+            holdout: 1000,
+            seed: 0,
+            rook_passes: 4,
+            initial_pivots: None,
+        }
+    }
+}
+
+/// Why [`cross`] stopped.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Termination {
+    /// Pivot error and hold-out error both below the tolerance.
+    Converged,
+    /// The evaluation budget ran out.
+    MaxEvals,
+    /// The rank cap was hit on two consecutive half-sweeps without converging.
+    MaxRank,
+    /// The half-sweep budget ran out.
+    MaxSweeps,
+}
+
+/// The result of [`cross`].
+#[derive(Clone, Debug)]
+pub struct CrossResult {
+    /// The approximation (TCI TT form, interpolating `f` at the pivots).
+    pub tt: TensorTrain,
+    /// Unique evaluations of `f`, hold-out points included.
+    pub evals: usize,
+    pub termination: Termination,
+    /// Half-sweeps performed.
+    pub sweeps: usize,
+    /// Largest residual over the bonds' last rrLU blocks, relative to `max|f|` seen.
+    pub pivot_error: f64,
+    /// Relative RMS error on the hold-out points (`None` when `holdout == 0`).
+    pub holdout_error: Option<f64>,
+    /// Final pivots, for a warm start of a later call.
+    pub pivots: Pivots,
+}
+
+/// Cross approximation of `f` on the grid `sizes` (`n_k >= 1` values of variable `k`).
+///
+/// `f(idx, out)` receives `out.len()` multi-indices, row-major (`sizes.len()` entries each)
+/// and fills `out`; it is never asked for the same index twice. Cost: about
+/// `O(sweeps * d * passes * n r^2)` evaluations and `O(sweeps * d * passes * n r^3)`
+/// arithmetic for ranks `r`.
+///
+/// Errors: `InvalidArgument` for empty sizes, `tol` not in (0, 1), zero `max_rank` or
+/// `max_sweeps` or `rook_passes`, or pivots that do not fit; `ZeroFunction` when every
+/// value seen is zero; `NonFinite` for NaN/inf values; `f`'s own errors unchanged.
+pub fn cross<F>(sizes: &[usize], f: F, opts: &CrossOptions) -> Result<CrossResult>
+where
+    F: FnMut(&[u32], &mut [f64]) -> Result<()>,
+{
+    ensure_arg!(
+        !sizes.is_empty() && sizes.iter().all(|&n| n >= 1 && n <= u32::MAX as usize),
+        "sizes {sizes:?} must be non-empty and positive"
+    );
+    ensure_arg!(opts.tol > 0.0 && opts.tol < 1.0, "tol {} must lie in (0, 1)", opts.tol);
+    ensure_arg!(opts.max_rank >= 1, "max_rank must be at least 1");
+    ensure_arg!(opts.max_sweeps >= 1, "max_sweeps must be at least 1");
+    ensure_arg!(opts.rook_passes >= 1, "rook_passes must be at least 1");
+    if let Some(p) = &opts.initial_pivots {
+        p.validate(sizes)?;
+    }
+    sweep::run(sizes, f, opts)
+}

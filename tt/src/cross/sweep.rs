@@ -1,0 +1,259 @@
+//! The sweep driver: alternating half-sweeps of 2-site bond updates, the stopping rule, and
+//! the assembly of the TCI TT form from the pivots.
+
+use super::cache::Cache;
+use super::lu::solve_right;
+use super::pivots::{update_bond, BondParams, Pivots};
+use super::{CrossOptions, CrossResult, Termination};
+use crate::error::{Result, TtError};
+use crate::rng::Rng;
+use crate::tensor_train::{Core, TensorTrain};
+
+/// Runs the cross approximation (arguments already validated by [`super::cross`]).
+pub(crate) fn run<F>(sizes: &[usize], f: F, opts: &CrossOptions) -> Result<CrossResult>
+where
+    F: FnMut(&[u32], &mut [f64]) -> Result<()>,
+{
+    let d = sizes.len();
+    let mut cache = Cache::new(sizes, f);
+    let mut rng = Rng::new(opts.seed);
+    let (hidx, hval) = sample(&mut cache, &mut rng, sizes, opts.holdout)?;
+    if d == 1 {
+        return single_variable(sizes, &mut cache, &hidx, &hval);
+    }
+    let mut piv = match &opts.initial_pivots {
+        Some(p) => p.clone(),
+        None => start_pivots(&mut cache, &mut rng, sizes, &hidx, &hval)?,
+    };
+
+    let bonds = d - 1;
+    let mut bond_err = vec![f64::INFINITY; bonds];
+    let mut capped = vec![false; bonds];
+    let mut built: Option<(TensorTrain, Option<f64>)> = None;
+    let (mut sweeps, mut capped_streak) = (0usize, 0usize);
+    let mut prev: Option<(f64, Vec<usize>)> = None;
+    let termination = 'outer: loop {
+        let forward = sweeps % 2 == 0;
+        for step in 0..bonds {
+            let b = if forward { step } else { bonds - 1 - step };
+            if cache.evals() >= opts.max_evals {
+                break 'outer Termination::MaxEvals;
+            }
+            built = None;
+            let prm = BondParams {
+                abstol: opts.tol * cache.max_abs(),
+                max_rank: opts.max_rank,
+                rook_passes: opts.rook_passes,
+            };
+            let u = update_bond(&mut piv, &mut cache, b, forward, &prm, &mut rng)?;
+            bond_err[b] = u.error;
+            capped[b] = u.capped;
+        }
+        sweeps += 1;
+        if cache.max_abs() == 0.0 {
+            return Err(TtError::ZeroFunction);
+        }
+        let pe = pivot_error(&bond_err, cache.max_abs());
+        let tt = build_tt(&piv, &mut cache)?;
+        let he = holdout_error(&tt, &hidx, &hval, cache.max_abs())?;
+        let ranks = piv.ranks();
+        // Stopping rule. The pivot error only sees the blocks the rook search looked at and
+        // is optimistic by orders of magnitude on hard functions (TT-NOTES: 1e-10 reported
+        // vs 8e-4 true on ackley10), so it is necessary but not sufficient. The hold-out
+        // error is an unbiased estimate of the relative L2 error the caller cares about,
+        // on points the pivot search never chose; requiring both below `tol` costs only the
+        // hold-out evaluations. Without a hold-out set we fall back to a pivot error below
+        // `tol` on two consecutive half-sweeps with unchanged ranks.
+        let converged = pe <= opts.tol
+            && match he {
+                Some(e) => e <= opts.tol,
+                None => prev.as_ref().is_some_and(|(p, r)| *p <= opts.tol && *r == ranks),
+            };
+        built = Some((tt, he));
+        if converged {
+            break Termination::Converged;
+        }
+        capped_streak = if capped.iter().any(|&c| c) { capped_streak + 1 } else { 0 };
+        if capped_streak >= 2 {
+            break Termination::MaxRank;
+        }
+        if sweeps >= opts.max_sweeps {
+            break Termination::MaxSweeps;
+        }
+        prev = Some((pe, ranks));
+    };
+    let (tt, holdout_error) = match built {
+        Some(b) => b,
+        None => {
+            let tt = build_tt(&piv, &mut cache)?;
+            let he = holdout_error(&tt, &hidx, &hval, cache.max_abs())?;
+            (tt, he)
+        }
+    };
+    if cache.max_abs() == 0.0 {
+        return Err(TtError::ZeroFunction);
+    }
+    Ok(CrossResult {
+        tt,
+        evals: cache.evals(),
+        termination,
+        sweeps,
+        pivot_error: pivot_error(&bond_err, cache.max_abs()),
+        holdout_error,
+        pivots: piv,
+    })
+}
+
+fn pivot_error(bond_err: &[f64], max_abs: f64) -> f64 {
+    bond_err.iter().fold(0.0f64, |m, &e| m.max(e)) / max_abs
+}
+
+/// `count` uniformly random grid points and their values (through the cache).
+fn sample<F>(cache: &mut Cache<F>, rng: &mut Rng, sizes: &[usize], count: usize) -> Result<(Vec<u32>, Vec<f64>)>
+where
+    F: FnMut(&[u32], &mut [f64]) -> Result<()>,
+{
+    let d = sizes.len();
+    let mut idx = Vec::with_capacity(count * d);
+    for _ in 0..count {
+        idx.extend(sizes.iter().map(|&n| rng.below(n) as u32));
+    }
+    let keys: Vec<u128> = idx.chunks_exact(d.max(1)).map(|p| cache.keys.key(0, p)).collect();
+    let mut val = vec![0.0; count];
+    cache.fetch(
+        &keys,
+        |e, buf| buf.copy_from_slice(&idx[e * d..(e + 1) * d]),
+        &mut val,
+    )?;
+    Ok((idx, val))
+}
+
+/// Rank-1 start through the largest `|f|` among the all-zero index and the hold-out
+/// sample (or 64 random points when there is no hold-out set).
+fn start_pivots<F>(
+    cache: &mut Cache<F>,
+    rng: &mut Rng,
+    sizes: &[usize],
+    hidx: &[u32],
+    hval: &[f64],
+) -> Result<Pivots>
+where
+    F: FnMut(&[u32], &mut [f64]) -> Result<()>,
+{
+    let d = sizes.len();
+    let (mut idx, mut val) = if hval.is_empty() {
+        sample(cache, rng, sizes, 64)?
+    } else {
+        (hidx.to_vec(), hval.to_vec())
+    };
+    let zero = vec![0u32; d];
+    let mut z = [0.0];
+    let zkey = cache.keys.key(0, &zero);
+    cache.fetch(&[zkey], |_, buf| buf.fill(0), &mut z)?;
+    idx.extend_from_slice(&zero);
+    val.push(z[0]);
+    let best = (0..val.len()).fold(0, |b, p| if val[p].abs() > val[b].abs() { p } else { b });
+    Ok(Pivots::from_point(sizes, &idx[best * d..(best + 1) * d]))
+}
+
+/// One variable: the TT is the vector of all values.
+fn single_variable<F>(sizes: &[usize], cache: &mut Cache<F>, hidx: &[u32], hval: &[f64]) -> Result<CrossResult>
+where
+    F: FnMut(&[u32], &mut [f64]) -> Result<()>,
+{
+    let n = sizes[0];
+    let keys: Vec<u128> = (0..n).map(|i| cache.keys.single(0, i)).collect();
+    let mut data = vec![0.0; n];
+    cache.fetch(&keys, |e, buf| buf[0] = e as u32, &mut data)?;
+    if cache.max_abs() == 0.0 {
+        return Err(TtError::ZeroFunction);
+    }
+    let tt = TensorTrain::new(vec![Core::from_data(1, n, 1, data)?])?;
+    let he = holdout_error(&tt, hidx, hval, cache.max_abs())?;
+    Ok(CrossResult {
+        tt,
+        evals: cache.evals(),
+        termination: Termination::Converged,
+        sweeps: 0,
+        pivot_error: 0.0,
+        holdout_error: he,
+        pivots: Pivots {
+            sizes: sizes.to_vec(),
+            rows: vec![],
+            cols: vec![],
+        },
+    })
+}
+
+/// Relative RMS error of `tt` on the hold-out points (relative to their RMS, or to
+/// `max_abs` when they are all zero). O(N d r^2).
+fn holdout_error(tt: &TensorTrain, hidx: &[u32], hval: &[f64], max_abs: f64) -> Result<Option<f64>> {
+    if hval.is_empty() {
+        return Ok(None);
+    }
+    let mut out = vec![0.0; hval.len()];
+    tt.eval_batch(hidx, &mut out)?;
+    let err2: f64 = out.iter().zip(hval).map(|(a, b)| (a - b) * (a - b)).sum();
+    let ref2: f64 = hval.iter().map(|v| v * v).sum();
+    let e = if ref2 > 0.0 {
+        (err2 / ref2).sqrt()
+    } else {
+        (err2 / hval.len() as f64).sqrt() / max_abs.max(f64::MIN_POSITIVE)
+    };
+    Ok(Some(e))
+}
+
+/// The TCI TT form `G_k = T_k P_k^{-1}` (`G_d = T_d`) with `T_k = f(I_k, n_k, J_k)` and
+/// `P_k = f(I_{k+1}, J_k)`, values through the cache (mostly hits after a sweep). The
+/// product applies `P_k^{-1}` by LU solves. O(d n r^2) evaluations at most, O(d n r^3).
+pub(crate) fn build_tt<F>(piv: &Pivots, cache: &mut Cache<F>) -> Result<TensorTrain>
+where
+    F: FnMut(&[u32], &mut [f64]) -> Result<()>,
+{
+    let d = piv.dim();
+    let mut cores = Vec::with_capacity(d);
+    let mut keys = Vec::new();
+    for k in 0..d {
+        let (r0, n, r1) = (piv.left_count(k), piv.sizes[k], piv.right_count(k));
+        let lk: Vec<u128> = (0..r0).map(|a| cache.keys.key(0, piv.left(k, a))).collect();
+        let rk: Vec<u128> = (0..r1).map(|b| cache.keys.key(k + 1, piv.right(k, b))).collect();
+        keys.clear();
+        for &kb in &rk {
+            for i in 0..n {
+                let ki = cache.keys.single(k, i).wrapping_add(kb);
+                keys.extend(lk.iter().map(|&ka| ka.wrapping_add(ki)));
+            }
+        }
+        let mut data = vec![0.0; r0 * n * r1];
+        cache.fetch(
+            &keys,
+            |e, buf| {
+                let (a, i, b) = (e % r0, (e / r0) % n, e / (r0 * n));
+                buf[..k].copy_from_slice(piv.left(k, a));
+                buf[k] = i as u32;
+                buf[k + 1..].copy_from_slice(piv.right(k, b));
+            },
+            &mut data,
+        )?;
+        if k + 1 < d {
+            // P_k[p, q] = f(I_{k+1}[p], J_k[q]), square since the pivot sets pair up.
+            let lp: Vec<u128> = (0..r1).map(|p| cache.keys.key(0, piv.left(k + 1, p))).collect();
+            keys.clear();
+            for &kq in &rk {
+                keys.extend(lp.iter().map(|&kp| kp.wrapping_add(kq)));
+            }
+            let mut pm = vec![0.0; r1 * r1];
+            cache.fetch(
+                &keys,
+                |e, buf| {
+                    buf[..k + 1].copy_from_slice(piv.left(k + 1, e % r1));
+                    buf[k + 1..].copy_from_slice(piv.right(k, e / r1));
+                },
+                &mut pm,
+            )?;
+            solve_right(&pm, r1, &mut data, r0 * n)?;
+        }
+        cores.push(Core::from_data(r0, n, r1, data)?);
+    }
+    TensorTrain::new(cores)
+}

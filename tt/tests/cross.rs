@@ -1,0 +1,248 @@
+//! Cross approximation against dense brute force on small tensors.
+
+use std::collections::HashSet;
+
+use tt::cross::{cross, CrossOptions, Termination};
+use tt::rng::Rng;
+use tt::{Core, TensorTrain, TtError};
+
+fn random_tt(sizes: &[usize], ranks: &[usize], seed: u64) -> TensorTrain {
+    let mut rng = Rng::new(seed);
+    let mut r = vec![1];
+    r.extend_from_slice(ranks);
+    r.push(1);
+    let cores = (0..sizes.len())
+        .map(|k| Core::from_fn(r[k], sizes[k], r[k + 1], |_, _, _| rng.normal()))
+        .collect();
+    TensorTrain::new(cores).unwrap()
+}
+
+/// All multi-indices of `sizes`, row-major (last fastest), flat.
+fn all_indices(sizes: &[usize]) -> Vec<u32> {
+    let total: usize = sizes.iter().product();
+    let mut out = Vec::with_capacity(total * sizes.len());
+    let mut idx = vec![0usize; sizes.len()];
+    for mut lin in 0..total {
+        for k in (0..sizes.len()).rev() {
+            idx[k] = lin % sizes[k];
+            lin /= sizes[k];
+        }
+        out.extend(idx.iter().map(|&i| i as u32));
+    }
+    out
+}
+
+fn rel_err(a: &[f64], b: &[f64]) -> f64 {
+    let e: f64 = a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum();
+    let n: f64 = b.iter().map(|y| y * y).sum();
+    (e / n).sqrt()
+}
+
+/// Wraps a TT as a black box that records every index asked for and panics on repeats.
+fn counted<'a>(
+    tt: &'a TensorTrain,
+    seen: &'a mut HashSet<Vec<u32>>,
+) -> impl FnMut(&[u32], &mut [f64]) -> tt::Result<()> + 'a {
+    let d = tt.dim();
+    move |idx, out| {
+        for p in idx.chunks_exact(d) {
+            assert!(seen.insert(p.to_vec()), "index {p:?} asked twice");
+        }
+        tt.eval_batch(idx, out)
+    }
+}
+
+#[test]
+fn recovers_exact_low_rank_tensors() {
+    let cases: [(&[usize], &[usize]); 4] = [
+        (&[5, 6, 7, 8], &[2, 3, 2]),
+        (&[6, 5, 8, 7, 6], &[3, 4, 4, 2]),
+        (&[5, 5, 6, 6, 7, 5], &[2, 4, 3, 4, 2]),
+        (&[8, 7, 6, 5, 8, 6], &[4, 4, 4, 4, 4]),
+    ];
+    for (c, (sizes, ranks)) in cases.iter().enumerate() {
+        let truth = random_tt(sizes, ranks, 100 + c as u64);
+        let dense = truth.to_dense();
+        let mut seen = HashSet::new();
+        let opts = CrossOptions {
+            holdout: 200,
+            ..Default::default()
+        };
+        let res = cross(sizes, counted(&truth, &mut seen), &opts).unwrap();
+        let approx = res.tt.to_dense();
+        let err = rel_err(&approx, &dense);
+        assert!(err <= 1e-10, "case {c}: error {err:e}, result {:?}", res.termination);
+        assert_eq!(res.termination, Termination::Converged);
+        assert_eq!(res.evals, seen.len(), "case {c}: evals must count unique indices");
+        assert!(res.evals < dense.len(), "case {c}: {} evals for {} entries", res.evals, dense.len());
+        assert!(res.holdout_error.unwrap() <= 1e-10);
+        // Ranks are those of the truth (a random TT has full TT ranks up to the cap).
+        let got = res.tt.ranks();
+        for (k, (&g, &t)) in got[1..sizes.len()].iter().zip(ranks.iter()).enumerate() {
+            assert_eq!(g, t, "case {c}: bond {k} rank {g} vs true {t}");
+        }
+    }
+}
+
+#[test]
+fn interpolates_at_pivots_and_is_deterministic() {
+    let sizes = [6, 7, 5, 6];
+    let truth = random_tt(&sizes, &[3, 3, 3], 7);
+    let f = |idx: &[u32], out: &mut [f64]| truth.eval_batch(idx, out);
+    let opts = CrossOptions {
+        seed: 11,
+        ..Default::default()
+    };
+    let a = cross(&sizes, f, &opts).unwrap();
+    let b = cross(&sizes, f, &opts).unwrap();
+    assert_eq!(a.tt, b.tt);
+    assert_eq!(a.pivots, b.pivots);
+    assert_eq!(a.evals, b.evals);
+    let json = serde_json::to_string(&a.pivots).unwrap();
+    let back: tt::cross::Pivots = serde_json::from_str(&json).unwrap();
+    assert_eq!(back, a.pivots);
+}
+
+#[test]
+fn rank_shrinks_with_loose_tolerance() {
+    // A rank-2 dominant part plus a small rank-2 perturbation (1e-4 relative).
+    let sizes = [7, 6, 8, 7, 6];
+    let big = random_tt(&sizes, &[2, 2, 2, 2], 1);
+    let small = random_tt(&sizes, &[2, 2, 2, 2], 2);
+    let f = |idx: &[u32], out: &mut [f64]| {
+        let mut s = vec![0.0; out.len()];
+        big.eval_batch(idx, out)?;
+        small.eval_batch(idx, &mut s)?;
+        out.iter_mut().zip(&s).for_each(|(o, v)| *o += 1e-4 * v);
+        Ok(())
+    };
+    let tight = cross(&sizes, f, &CrossOptions::default()).unwrap();
+    assert_eq!(tight.termination, Termination::Converged);
+    assert!(tight.tt.max_rank() == 4, "tight ranks {:?}", tight.tt.ranks());
+    let loose_opts = CrossOptions {
+        tol: 1e-2,
+        initial_pivots: Some(tight.pivots.clone()),
+        ..Default::default()
+    };
+    let loose = cross(&sizes, f, &loose_opts).unwrap();
+    assert_eq!(loose.tt.max_rank(), 2, "loose ranks {:?}", loose.tt.ranks());
+    let dense: Vec<f64> = {
+        let idx = all_indices(&sizes);
+        let mut v = vec![0.0; idx.len() / sizes.len()];
+        f(&idx, &mut v).unwrap();
+        v
+    };
+    let err = rel_err(&loose.tt.to_dense(), &dense);
+    assert!(err < 1e-2, "loose error {err}");
+}
+
+#[test]
+fn warm_start_needs_fewer_evaluations() {
+    let sizes = [8, 8, 8, 8, 8, 8];
+    let base = random_tt(&sizes, &[3, 4, 4, 4, 3], 21);
+    let pert = random_tt(&sizes, &[1, 1, 1, 1, 1], 22);
+    let opts = CrossOptions {
+        holdout: 300,
+        ..Default::default()
+    };
+    let cold = cross(&sizes, |i: &[u32], o: &mut [f64]| base.eval_batch(i, o), &opts).unwrap();
+    let g = |idx: &[u32], out: &mut [f64]| {
+        let mut s = vec![0.0; out.len()];
+        base.eval_batch(idx, out)?;
+        pert.eval_batch(idx, &mut s)?;
+        out.iter_mut().zip(&s).for_each(|(o, v)| *o += 1e-3 * v);
+        Ok(())
+    };
+    let cold2 = cross(&sizes, g, &opts).unwrap();
+    let warm_opts = CrossOptions {
+        initial_pivots: Some(cold.pivots.clone()),
+        ..opts.clone()
+    };
+    let warm = cross(&sizes, g, &warm_opts).unwrap();
+    assert_eq!(warm.termination, Termination::Converged);
+    let idx = all_indices(&sizes);
+    let mut dense = vec![0.0; idx.len() / 6];
+    g(&idx, &mut dense).unwrap();
+    assert!(rel_err(&warm.tt.to_dense(), &dense) < 1e-9);
+    assert!(
+        (warm.evals as f64) < 0.8 * cold2.evals as f64,
+        "warm {} vs cold {}",
+        warm.evals,
+        cold2.evals
+    );
+}
+
+#[test]
+fn errors_zero_nan_function_error_and_bad_arguments() {
+    let sizes = [5, 5, 5];
+    let zero = cross(&sizes, |_: &[u32], o: &mut [f64]| {
+        o.fill(0.0);
+        Ok(())
+    }, &CrossOptions::default());
+    assert_eq!(zero.unwrap_err(), TtError::ZeroFunction);
+    let nan = cross(&sizes, |i: &[u32], o: &mut [f64]| {
+        for (v, p) in o.iter_mut().zip(i.chunks(3)) {
+            *v = if p == [2, 2, 2] { f64::NAN } else { 1.0 + p[0] as f64 };
+        }
+        Ok(())
+    }, &CrossOptions { holdout: 125 * 4, ..Default::default() });
+    assert!(matches!(nan, Err(TtError::NonFinite(_))), "{nan:?}");
+    let own = cross(&sizes, |_: &[u32], _: &mut [f64]| Err(TtError::Function("boom".into())), &CrossOptions::default());
+    assert_eq!(own.unwrap_err(), TtError::Function("boom".into()));
+    let one = |_: &[u32], o: &mut [f64]| {
+        o.fill(1.0);
+        Ok(())
+    };
+    for bad in [
+        CrossOptions { tol: 0.0, ..Default::default() },
+        CrossOptions { max_rank: 0, ..Default::default() },
+        CrossOptions { max_sweeps: 0, ..Default::default() },
+    ] {
+        assert!(matches!(cross(&sizes, one, &bad), Err(TtError::InvalidArgument(_))));
+    }
+    assert!(matches!(cross(&[], one, &CrossOptions::default()), Err(TtError::InvalidArgument(_))));
+    assert!(matches!(cross(&[3, 0], one, &CrossOptions::default()), Err(TtError::InvalidArgument(_))));
+    let wrong = tt::cross::Pivots::from_point(&[5, 5], &[0, 0]);
+    let o = CrossOptions { initial_pivots: Some(wrong), ..Default::default() };
+    assert!(matches!(cross(&sizes, one, &o), Err(TtError::InvalidArgument(_))));
+}
+
+#[test]
+fn budgets_give_the_right_termination() {
+    let sizes = [8, 8, 8, 8, 8];
+    let truth = random_tt(&sizes, &[4, 4, 4, 4], 31);
+    let f = |i: &[u32], o: &mut [f64]| truth.eval_batch(i, o);
+    let r = cross(&sizes, f, &CrossOptions { max_rank: 2, ..Default::default() }).unwrap();
+    assert_eq!(r.termination, Termination::MaxRank);
+    assert!(r.tt.max_rank() <= 2);
+    let r = cross(&sizes, f, &CrossOptions { max_evals: 400, holdout: 100, ..Default::default() }).unwrap();
+    assert_eq!(r.termination, Termination::MaxEvals);
+    assert!(r.evals < 2000, "{}", r.evals);
+    let r = cross(&sizes, f, &CrossOptions { max_sweeps: 1, holdout: 100, ..Default::default() }).unwrap();
+    assert!(matches!(r.termination, Termination::MaxSweeps | Termination::Converged));
+    assert_eq!(r.sweeps, 1);
+    // An unreachable tolerance on a full-rank-ish function ends on the sweep budget.
+    let noisy = |i: &[u32], o: &mut [f64]| {
+        for (v, p) in o.iter_mut().zip(i.chunks(5)) {
+            let h = p.iter().fold(17u64, |h, &x| h.wrapping_mul(31).wrapping_add(x as u64 + 1));
+            *v = 1.0 + ((h.wrapping_mul(0x9E37_79B9_7F4A_7C15) >> 40) as f64) * 1e-12;
+        }
+        Ok(())
+    };
+    let r = cross(&sizes, noisy, &CrossOptions { tol: 1e-14, max_sweeps: 3, holdout: 100, ..Default::default() }).unwrap();
+    assert_eq!(r.termination, Termination::MaxSweeps);
+    assert_eq!(r.sweeps, 3);
+}
+
+#[test]
+fn single_variable_is_exact() {
+    let f = |i: &[u32], o: &mut [f64]| {
+        o.iter_mut().zip(i).for_each(|(v, &x)| *v = (x as f64).sin() + 2.0);
+        Ok(())
+    };
+    let r = cross(&[9], f, &CrossOptions::default()).unwrap();
+    for i in 0..9 {
+        assert!((r.tt.eval(&[i]).unwrap() - ((i as f64).sin() + 2.0)).abs() < 1e-15);
+    }
+    assert_eq!(r.evals, 9);
+}
