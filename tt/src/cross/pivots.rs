@@ -228,66 +228,59 @@ where
         error: f64::INFINITY,
         capped: false,
     };
+    let mut pass = 0;
     loop {
-        // Random extras on the side the first pass holds fixed.
-        let (fixed, total) = if forward {
+        // Each pass searches one side in full and holds the other at the current pivots
+        // plus max(1, r/4) random extras, so its residual is a real error estimate and the
+        // rank can grow by up to r/4 per pass (TT-NOTES: r/4 extras beat r by 2.7x).
+        let search_rows = (pass % 2 == 0) == forward;
+        let (prev_i, prev_j) = (i0.clone(), j0.clone());
+        let (fixed, total) = if search_rows {
             (&mut j0, cols.len())
         } else {
             (&mut i0, rows.len())
         };
         let extra = (fixed.len() / 4).max(1).min(total - fixed.len());
         add_random(fixed, extra, total, rng);
-        let mut low_rank = false;
-        for pass in 0..prm.rook_passes.max(1) {
-            let search_rows = (pass % 2 == 0) == forward;
-            let (rs, cs): (&[usize], &[usize]) = if search_rows {
-                (&all_rows, &j0)
-            } else {
-                (&i0, &all_cols)
-            };
-            let (m, n) = (rs.len(), cs.len());
-            keys.clear();
-            for &c in cs {
-                keys.extend(rs.iter().map(|&r| rows.keys[r].wrapping_add(cols.keys[c])));
-            }
-            block.resize(m * n, 0.0);
-            let (rw, cw) = (rows.width, cols.width);
-            cache.fetch(
-                &keys,
-                |e, buf| {
-                    buf[..rw].copy_from_slice(rows.get(rs[e % m]));
-                    buf[rw..rw + cw].copy_from_slice(cols.get(cs[e / m]));
-                },
-                &mut block,
-            )?;
-            let lu = rrlu(&mut block, m, n, prm.abstol, cap);
-            low_rank |= lu.rows.len() < m.min(n) && !lu.capped;
-            let ni: Vec<usize> = lu.rows.iter().map(|&p| rs[p]).collect();
-            let nj: Vec<usize> = lu.cols.iter().map(|&p| cs[p]).collect();
-            // Only the first pass of an outer round sees more candidates on its fixed side
-            // than there are pivots; later passes exhaust their r-wide blocks (residual 0),
-            // so the round's error and cap are the worst over its passes.
-            if pass == 0 {
-                last = BondUpdate {
-                    error: lu.error,
-                    capped: lu.capped,
-                };
-            } else {
-                last.error = last.error.max(lu.error);
-                last.capped |= lu.capped;
-            }
-            let same = same_set(&ni, &i0) && same_set(&nj, &j0);
-            (i0, j0) = (ni, nj);
-            if same && pass > 0 {
-                break;
-            }
-        }
-        let exhausted = if forward {
-            j0.len() >= cols.len()
+        let (rs, cs): (&[usize], &[usize]) = if search_rows {
+            (&all_rows, &j0)
         } else {
-            i0.len() >= rows.len()
+            (&i0, &all_cols)
         };
-        if low_rank || i0.len() >= cap || exhausted {
+        let (m, n) = (rs.len(), cs.len());
+        keys.clear();
+        for &c in cs {
+            keys.extend(rs.iter().map(|&r| rows.keys[r].wrapping_add(cols.keys[c])));
+        }
+        block.resize(m * n, 0.0);
+        let (rw, cw) = (rows.width, cols.width);
+        cache.fetch(
+            &keys,
+            |e, buf| {
+                buf[..rw].copy_from_slice(rows.get(rs[e % m]));
+                buf[rw..rw + cw].copy_from_slice(cols.get(cs[e / m]));
+            },
+            &mut block,
+        )?;
+        let lu = rrlu(&mut block, m, n, prm.abstol, cap);
+        if std::env::var_os("CROSS_TRACE2").is_some() {
+            eprintln!("  b {b} fwd {forward} pass {pass} block {m}x{n} rank {} err {:.1e} evals {}", lu.rows.len(), lu.error, cache.evals());
+        }
+        let low_rank = lu.rows.len() < m.min(n) && !lu.capped;
+        let ni: Vec<usize> = lu.rows.iter().map(|&p| rs[p]).collect();
+        let nj: Vec<usize> = lu.cols.iter().map(|&p| cs[p]).collect();
+        last = BondUpdate {
+            error: lu.error,
+            capped: lu.capped,
+        };
+        let same = same_set(&ni, &prev_i) && same_set(&nj, &prev_j);
+        (i0, j0) = (ni, nj);
+        pass += 1;
+        // Stop when a pass confirms the pivots (no extra chosen, nothing swapped), or after
+        // the requested passes once the rank is revealed (stopped by the tolerance or the
+        // cap); a still-growing rank earns more passes, within a safety bound.
+        let revealed = low_rank || i0.len() >= cap;
+        if (same && revealed) || (pass >= prm.rook_passes && revealed) || pass >= 8 * prm.rook_passes {
             break;
         }
     }

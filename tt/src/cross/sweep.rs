@@ -57,6 +57,9 @@ where
         let tt = build_tt(&piv, &mut cache)?;
         let he = holdout_error(&tt, &hidx, &hval, cache.max_abs())?;
         let ranks = piv.ranks();
+        if std::env::var_os("CROSS_TRACE").is_some() {
+            eprintln!("sweep {sweeps} evals {} pe {pe:.2e} he {he:?} ranks {ranks:?}", cache.evals());
+        }
         // Stopping rule. The pivot error only sees the blocks the rook search looked at and
         // is optimistic by orders of magnitude on hard functions (TT-NOTES: 1e-10 reported
         // vs 8e-4 true on ackley10), so it is necessary but not sufficient. The hold-out
