@@ -35,7 +35,9 @@ impl Bench {
         let num = |k: &str| v[k].as_f64().ok_or(format!("missing number `{k}`"));
         let d = v["d"].as_u64().ok_or("missing `d`")? as usize;
         let (lo, hi) = (num("lo")?, num("hi")?);
-        let x: Vec<f64> = (0..n).map(|i| lo + (hi - lo) * i as f64 / (n - 1) as f64).collect();
+        let x: Vec<f64> = (0..n)
+            .map(|i| lo + (hi - lo) * i as f64 / (n - 1) as f64)
+            .collect();
         let vecf = |a: &Value| -> Result<Vec<f64>, String> {
             a.as_array()
                 .ok_or("expected an array")?
@@ -89,7 +91,9 @@ impl Bench {
                 .sum(),
             Bench::Ackley { sq, cs } => {
                 let d = p.len() as f64;
-                let (s, c) = p.iter().fold((0.0, 0.0), |(s, c), &i| (s + sq[i as usize], c + cs[i as usize]));
+                let (s, c) = p
+                    .iter()
+                    .fold((0.0, 0.0), |(s, c), &i| (s + sq[i as usize], c + cs[i as usize]));
                 -20.0 * (-0.2 * (s / d).sqrt()).exp() - (c / d).exp() + 20.0 + std::f64::consts::E
             }
             Bench::Rosen { x } => p
@@ -146,13 +150,18 @@ fn coordinate_search(b: &Bench, d: usize, n: usize, sign: f64, rng: &mut Rng) ->
 }
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
-    let default = concat!(env!("CARGO_MANIFEST_DIR"), "/../../shared/bench/cross-functions.json");
+    let default = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../../shared/bench/cross-functions.json"
+    );
     let path = std::env::args()
         .nth(1)
         .or_else(|| std::env::var("CROSS_FUNCTIONS").ok())
         .unwrap_or_else(|| default.to_string());
     let spec: Value = serde_json::from_str(&std::fs::read_to_string(&path)?)?;
-    let n = spec["grid_points_per_dim"].as_u64().ok_or("missing grid_points_per_dim")? as usize;
+    let n = spec["grid_points_per_dim"]
+        .as_u64()
+        .ok_or("missing grid_points_per_dim")? as usize;
     let funcs = spec["functions"].as_object().ok_or("missing functions")?;
     let order = ["gmm10", "gmm20", "ackley10", "rosen10", "sines30"];
     let mut names: Vec<&String> = funcs.keys().collect();
@@ -164,11 +173,14 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     );
     for name in names {
         let (bench, d) = Bench::from_json(&funcs[name], n)?;
-        let tol = if funcs[name]["kind"] == "ackley" { std::env::var("AT").map(|s| s.parse().unwrap()).unwrap_or(1e-6) } else { 1e-10 };
+        let tol = if funcs[name]["kind"] == "ackley" {
+            1e-6
+        } else {
+            1e-10
+        };
         let opts = CrossOptions {
             tol,
-            seed: std::env::var("SEED").map(|s| s.parse().unwrap()).unwrap_or(1),
-            rook_passes: std::env::var("RP").map(|s| s.parse().unwrap()).unwrap_or(4),
+            seed: 1,
             ..Default::default()
         };
         let sizes = vec![n; d];

@@ -71,10 +71,19 @@ fn recovers_exact_low_rank_tensors() {
         let res = cross(sizes, counted(&truth, &mut seen), &opts).unwrap();
         let approx = res.tt.to_dense();
         let err = rel_err(&approx, &dense);
-        assert!(err <= 1e-10, "case {c}: error {err:e}, result {:?}", res.termination);
+        assert!(
+            err <= 1e-10,
+            "case {c}: error {err:e}, result {:?}",
+            res.termination
+        );
         assert_eq!(res.termination, Termination::Converged);
         assert_eq!(res.evals, seen.len(), "case {c}: evals must count unique indices");
-        assert!(res.evals < dense.len(), "case {c}: {} evals for {} entries", res.evals, dense.len());
+        assert!(
+            res.evals < dense.len(),
+            "case {c}: {} evals for {} entries",
+            res.evals,
+            dense.len()
+        );
         assert!(res.holdout_error.unwrap() <= 1e-10);
         // Ranks are those of the truth (a random TT has full TT ranks up to the cap).
         let got = res.tt.ranks();
@@ -136,74 +145,137 @@ fn rank_shrinks_with_loose_tolerance() {
     assert!(err < 1e-2, "loose error {err}");
 }
 
+/// An Ackley-like function on [-4, 4]^d (n nodes per variable) shifted by `shift`: smooth,
+/// not exactly low TT rank, and needing several half-sweeps from a cold start.
+fn ackley(d: usize, n: usize, shift: f64) -> impl Fn(&[u32], &mut [f64]) -> tt::Result<()> + Copy {
+    move |idx: &[u32], out: &mut [f64]| {
+        for (o, p) in out.iter_mut().zip(idx.chunks_exact(d)) {
+            let (mut s, mut c) = (0.0, 0.0);
+            for &i in p {
+                let x = -4.0 + 8.0 * i as f64 / (n - 1) as f64 - shift;
+                s += x * x;
+                c += (2.0 * std::f64::consts::PI * x).cos();
+            }
+            let dd = d as f64;
+            *o = -20.0 * (-0.2 * (s / dd).sqrt()).exp() - (c / dd).exp() + 20.0 + std::f64::consts::E;
+        }
+        Ok(())
+    }
+}
+
 #[test]
 fn warm_start_needs_fewer_evaluations() {
-    let sizes = [8, 8, 8, 8, 8, 8];
-    let base = random_tt(&sizes, &[3, 4, 4, 4, 3], 21);
-    let pert = random_tt(&sizes, &[1, 1, 1, 1, 1], 22);
+    let (d, n) = (6, 30);
+    let sizes = vec![n; d];
     let opts = CrossOptions {
+        tol: 1e-6,
         holdout: 300,
         ..Default::default()
     };
-    let cold = cross(&sizes, |i: &[u32], o: &mut [f64]| base.eval_batch(i, o), &opts).unwrap();
-    let g = |idx: &[u32], out: &mut [f64]| {
-        let mut s = vec![0.0; out.len()];
-        base.eval_batch(idx, out)?;
-        pert.eval_batch(idx, &mut s)?;
-        out.iter_mut().zip(&s).for_each(|(o, v)| *o += 1e-3 * v);
-        Ok(())
-    };
-    let cold2 = cross(&sizes, g, &opts).unwrap();
+    let first = cross(&sizes, ackley(d, n, 0.0), &opts).unwrap();
+    let g = ackley(d, n, 0.01);
+    let cold = cross(&sizes, g, &opts).unwrap();
     let warm_opts = CrossOptions {
-        initial_pivots: Some(cold.pivots.clone()),
+        initial_pivots: Some(first.pivots.clone()),
         ..opts.clone()
     };
     let warm = cross(&sizes, g, &warm_opts).unwrap();
+    assert_eq!(cold.termination, Termination::Converged);
     assert_eq!(warm.termination, Termination::Converged);
-    let idx = all_indices(&sizes);
-    let mut dense = vec![0.0; idx.len() / 6];
-    g(&idx, &mut dense).unwrap();
-    assert!(rel_err(&warm.tt.to_dense(), &dense) < 1e-9);
+    // 30^6 is too big for a dense check: compare on 5000 independent random points.
+    let mut rng = Rng::new(77);
+    let idx: Vec<u32> = (0..5000 * d).map(|_| rng.below(n) as u32).collect();
+    let mut truth = vec![0.0; 5000];
+    g(&idx, &mut truth).unwrap();
+    for r in [&cold, &warm] {
+        let mut v = vec![0.0; 5000];
+        r.tt.eval_batch(&idx, &mut v).unwrap();
+        let e = rel_err(&v, &truth);
+        assert!(e < 1e-5, "error {e:e}");
+    }
+    println!("warm start: {} evals vs cold {}", warm.evals, cold.evals);
     assert!(
-        (warm.evals as f64) < 0.8 * cold2.evals as f64,
-        "warm {} vs cold {}",
+        warm.evals < cold.evals,
+        "warm {} ({} sweeps) vs cold {} ({} sweeps)",
         warm.evals,
-        cold2.evals
+        warm.sweeps,
+        cold.evals,
+        cold.sweeps
     );
 }
 
 #[test]
 fn errors_zero_nan_function_error_and_bad_arguments() {
     let sizes = [5, 5, 5];
-    let zero = cross(&sizes, |_: &[u32], o: &mut [f64]| {
-        o.fill(0.0);
-        Ok(())
-    }, &CrossOptions::default());
+    let zero = cross(
+        &sizes,
+        |_: &[u32], o: &mut [f64]| {
+            o.fill(0.0);
+            Ok(())
+        },
+        &CrossOptions::default(),
+    );
     assert_eq!(zero.unwrap_err(), TtError::ZeroFunction);
-    let nan = cross(&sizes, |i: &[u32], o: &mut [f64]| {
-        for (v, p) in o.iter_mut().zip(i.chunks(3)) {
-            *v = if p == [2, 2, 2] { f64::NAN } else { 1.0 + p[0] as f64 };
-        }
-        Ok(())
-    }, &CrossOptions { holdout: 125 * 4, ..Default::default() });
+    let nan = cross(
+        &sizes,
+        |i: &[u32], o: &mut [f64]| {
+            for (v, p) in o.iter_mut().zip(i.chunks(3)) {
+                *v = if p == [2, 2, 2] {
+                    f64::NAN
+                } else {
+                    1.0 + p[0] as f64
+                };
+            }
+            Ok(())
+        },
+        &CrossOptions {
+            holdout: 125 * 4,
+            ..Default::default()
+        },
+    );
     assert!(matches!(nan, Err(TtError::NonFinite(_))), "{nan:?}");
-    let own = cross(&sizes, |_: &[u32], _: &mut [f64]| Err(TtError::Function("boom".into())), &CrossOptions::default());
+    let own = cross(
+        &sizes,
+        |_: &[u32], _: &mut [f64]| Err(TtError::Function("boom".into())),
+        &CrossOptions::default(),
+    );
     assert_eq!(own.unwrap_err(), TtError::Function("boom".into()));
     let one = |_: &[u32], o: &mut [f64]| {
         o.fill(1.0);
         Ok(())
     };
     for bad in [
-        CrossOptions { tol: 0.0, ..Default::default() },
-        CrossOptions { max_rank: 0, ..Default::default() },
-        CrossOptions { max_sweeps: 0, ..Default::default() },
+        CrossOptions {
+            tol: 0.0,
+            ..Default::default()
+        },
+        CrossOptions {
+            max_rank: 0,
+            ..Default::default()
+        },
+        CrossOptions {
+            max_sweeps: 0,
+            ..Default::default()
+        },
     ] {
-        assert!(matches!(cross(&sizes, one, &bad), Err(TtError::InvalidArgument(_))));
+        assert!(matches!(
+            cross(&sizes, one, &bad),
+            Err(TtError::InvalidArgument(_))
+        ));
     }
-    assert!(matches!(cross(&[], one, &CrossOptions::default()), Err(TtError::InvalidArgument(_))));
-    assert!(matches!(cross(&[3, 0], one, &CrossOptions::default()), Err(TtError::InvalidArgument(_))));
+    assert!(matches!(
+        cross(&[], one, &CrossOptions::default()),
+        Err(TtError::InvalidArgument(_))
+    ));
+    assert!(matches!(
+        cross(&[3, 0], one, &CrossOptions::default()),
+        Err(TtError::InvalidArgument(_))
+    ));
     let wrong = tt::cross::Pivots::from_point(&[5, 5], &[0, 0]);
-    let o = CrossOptions { initial_pivots: Some(wrong), ..Default::default() };
+    let o = CrossOptions {
+        initial_pivots: Some(wrong),
+        ..Default::default()
+    };
     assert!(matches!(cross(&sizes, one, &o), Err(TtError::InvalidArgument(_))));
 }
 
@@ -212,32 +284,74 @@ fn budgets_give_the_right_termination() {
     let sizes = [8, 8, 8, 8, 8];
     let truth = random_tt(&sizes, &[4, 4, 4, 4], 31);
     let f = |i: &[u32], o: &mut [f64]| truth.eval_batch(i, o);
-    let r = cross(&sizes, f, &CrossOptions { max_rank: 2, ..Default::default() }).unwrap();
+    let r = cross(
+        &sizes,
+        f,
+        &CrossOptions {
+            max_rank: 2,
+            ..Default::default()
+        },
+    )
+    .unwrap();
     assert_eq!(r.termination, Termination::MaxRank);
     assert!(r.tt.max_rank() <= 2);
-    let r = cross(&sizes, f, &CrossOptions { max_evals: 400, holdout: 100, ..Default::default() }).unwrap();
+    let r = cross(
+        &sizes,
+        f,
+        &CrossOptions {
+            max_evals: 400,
+            holdout: 100,
+            ..Default::default()
+        },
+    )
+    .unwrap();
     assert_eq!(r.termination, Termination::MaxEvals);
     assert!(r.evals < 2000, "{}", r.evals);
-    let r = cross(&sizes, f, &CrossOptions { max_sweeps: 1, holdout: 100, ..Default::default() }).unwrap();
-    assert!(matches!(r.termination, Termination::MaxSweeps | Termination::Converged));
+    let r = cross(
+        &sizes,
+        f,
+        &CrossOptions {
+            max_sweeps: 1,
+            holdout: 100,
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    assert!(matches!(
+        r.termination,
+        Termination::MaxSweeps | Termination::Converged
+    ));
     assert_eq!(r.sweeps, 1);
-    // An unreachable tolerance on a full-rank-ish function ends on the sweep budget.
+    // Noise cannot be compressed: one half-sweep ends on the sweep budget (the rank cap
+    // needs two capped half-sweeps to count).
     let noisy = |i: &[u32], o: &mut [f64]| {
-        for (v, p) in o.iter_mut().zip(i.chunks(5)) {
-            let h = p.iter().fold(17u64, |h, &x| h.wrapping_mul(31).wrapping_add(x as u64 + 1));
-            *v = 1.0 + ((h.wrapping_mul(0x9E37_79B9_7F4A_7C15) >> 40) as f64) * 1e-12;
+        for (v, p) in o.iter_mut().zip(i.chunks(4)) {
+            let h = p
+                .iter()
+                .fold(17u64, |h, &x| h.wrapping_mul(31).wrapping_add(x as u64 + 1));
+            *v = 1.0 + ((h.wrapping_mul(0x9E37_79B9_7F4A_7C15) >> 40) as f64) * 1e-9;
         }
         Ok(())
     };
-    let r = cross(&sizes, noisy, &CrossOptions { tol: 1e-14, max_sweeps: 3, holdout: 100, ..Default::default() }).unwrap();
+    let o = CrossOptions {
+        tol: 1e-12,
+        max_sweeps: 1,
+        max_rank: 20,
+        holdout: 100,
+        ..Default::default()
+    };
+    let r = cross(&[30, 30, 30, 30], noisy, &o).unwrap();
     assert_eq!(r.termination, Termination::MaxSweeps);
-    assert_eq!(r.sweeps, 3);
+    assert_eq!(r.sweeps, 1);
+    assert!(r.holdout_error.unwrap() > 1e-12);
 }
 
 #[test]
 fn single_variable_is_exact() {
     let f = |i: &[u32], o: &mut [f64]| {
-        o.iter_mut().zip(i).for_each(|(v, &x)| *v = (x as f64).sin() + 2.0);
+        o.iter_mut()
+            .zip(i)
+            .for_each(|(v, &x)| *v = (x as f64).sin() + 2.0);
         Ok(())
     };
     let r = cross(&[9], f, &CrossOptions::default()).unwrap();

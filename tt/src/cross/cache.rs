@@ -55,7 +55,10 @@ impl Keys {
             total += n;
         }
         offsets.push(total);
-        let fits = sizes.iter().try_fold(1u128, |p, &n| p.checked_mul(n as u128)).is_some();
+        let fits = sizes
+            .iter()
+            .try_fold(1u128, |p, &n| p.checked_mul(n as u128))
+            .is_some();
         let mut table = vec![0u128; total];
         if fits {
             // Row-major strides: the last variable is the fastest.
@@ -196,7 +199,10 @@ mod tests {
         let sizes = [3, 5, 4];
         let k = Keys::new(&sizes);
         assert_eq!(k.key(0, &[2, 4, 3]), (2 * 20 + 4 * 4 + 3) as u128);
-        assert_eq!(k.key(0, &[2, 4]).wrapping_add(k.key(2, &[3])), k.key(0, &[2, 4, 3]));
+        assert_eq!(
+            k.key(0, &[2, 4]).wrapping_add(k.key(2, &[3])),
+            k.key(0, &[2, 4, 3])
+        );
         let big = vec![100usize; 30];
         let h = Keys::new(&big);
         let x: Vec<u32> = (0..30).map(|i| (i * 7 % 100) as u32).collect();
@@ -213,17 +219,23 @@ mod tests {
         let mut c = Cache::new(&sizes, |idx: &[u32], out: &mut [f64]| {
             calls.push(out.len());
             for (o, p) in out.iter_mut().zip(idx.chunks(2)) {
-                *o = if p == [3, 3] { f64::NAN } else { (p[0] * 4 + p[1]) as f64 };
+                *o = if p == [3, 3] {
+                    f64::NAN
+                } else {
+                    (p[0] * 4 + p[1]) as f64
+                };
             }
             Ok(())
         });
         let pts = [[1u32, 2], [1, 2], [0, 3]];
         let keys: Vec<u128> = pts.iter().map(|p| c.keys.key(0, p)).collect();
         let mut out = [0.0; 3];
-        c.fetch(&keys, |e, buf| buf.copy_from_slice(&pts[e]), &mut out).unwrap();
+        c.fetch(&keys, |e, buf| buf.copy_from_slice(&pts[e]), &mut out)
+            .unwrap();
         assert_eq!(out, [6.0, 6.0, 3.0]);
         assert_eq!(c.evals(), 2);
-        c.fetch(&keys, |e, buf| buf.copy_from_slice(&pts[e]), &mut out).unwrap();
+        c.fetch(&keys, |e, buf| buf.copy_from_slice(&pts[e]), &mut out)
+            .unwrap();
         assert_eq!(c.evals(), 2);
         let bad = [c.keys.key(0, &[3, 3])];
         let e = c.fetch(&bad, |_, buf| buf.copy_from_slice(&[3, 3]), &mut out[..1]);

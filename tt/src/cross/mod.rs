@@ -41,7 +41,8 @@ pub struct CrossOptions {
     pub holdout: usize,
     /// Seed of every random choice (hold-out set, rook extras): same seed, same result.
     pub seed: u64,
-    /// Rook passes per bond update (3-5 is typical).
+    /// Rook passes per bond update once the rank is revealed (3-5 is typical; rounded up
+    /// to an odd count so the site's block stays cached). More are run while the rank grows.
     pub rook_passes: usize,
     /// Pivots of an earlier run to start from (warm start); `None` starts from the
     /// largest `|f|` of a random sample.
@@ -57,7 +58,7 @@ impl Default for CrossOptions {
             max_sweeps: 40,
             holdout: 1000,
             seed: 0,
-            rook_passes: 4,
+            rook_passes: 3,
             initial_pivots: None,
         }
     }
@@ -112,7 +113,11 @@ where
         !sizes.is_empty() && sizes.iter().all(|&n| n >= 1 && n <= u32::MAX as usize),
         "sizes {sizes:?} must be non-empty and positive"
     );
-    ensure_arg!(opts.tol > 0.0 && opts.tol < 1.0, "tol {} must lie in (0, 1)", opts.tol);
+    ensure_arg!(
+        opts.tol > 0.0 && opts.tol < 1.0,
+        "tol {} must lie in (0, 1)",
+        opts.tol
+    );
     ensure_arg!(opts.max_rank >= 1, "max_rank must be at least 1");
     ensure_arg!(opts.max_sweeps >= 1, "max_sweeps must be at least 1");
     ensure_arg!(opts.rook_passes >= 1, "rook_passes must be at least 1");

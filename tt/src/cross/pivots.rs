@@ -44,14 +44,20 @@ impl Pivots {
 
     /// Bond ranks `r_1 .. r_{d-1}` (length `d - 1`).
     pub fn ranks(&self) -> Vec<usize> {
-        (0..self.rows.len()).map(|b| self.rows[b].len() / (b + 1)).collect()
+        (0..self.rows.len())
+            .map(|b| self.rows[b].len() / (b + 1))
+            .collect()
     }
 
     /// Checks the pivots against `sizes`: one row and one column set per bond, equally
     /// many prefixes and suffixes, at least one each, every index in range. O(d^2 r).
     pub fn validate(&self, sizes: &[usize]) -> Result<()> {
         let d = sizes.len();
-        ensure_arg!(self.sizes == sizes, "pivots for sizes {:?}, not {sizes:?}", self.sizes);
+        ensure_arg!(
+            self.sizes == sizes,
+            "pivots for sizes {:?}, not {sizes:?}",
+            self.sizes
+        );
         let bonds = d.saturating_sub(1);
         ensure_arg!(
             self.rows.len() == bonds && self.cols.len() == bonds,
@@ -69,7 +75,10 @@ impl Pivots {
                 c.len()
             );
             for (t, &i) in r.iter().enumerate() {
-                ensure_arg!((i as usize) < sizes[t % lw], "bond {b}: prefix index {i} out of range");
+                ensure_arg!(
+                    (i as usize) < sizes[t % lw],
+                    "bond {b}: prefix index {i} out of range"
+                );
             }
             for (t, &i) in c.iter().enumerate() {
                 ensure_arg!(
@@ -83,11 +92,7 @@ impl Pivots {
 
     /// Number of prefixes feeding site `k` (`|I_k|`, 1 for the empty prefix of site 0).
     pub(crate) fn left_count(&self, k: usize) -> usize {
-        if k == 0 {
-            1
-        } else {
-            self.rows[k - 1].len() / k
-        }
+        k.checked_sub(1).map_or(1, |s| self.rows[s].len() / k)
     }
 
     /// Prefix `a` of `I_k` (length `k`).
@@ -101,12 +106,8 @@ impl Pivots {
 
     /// Number of suffixes leaving site `k` (`|J_k|`, 1 for the empty suffix of site d-1).
     pub(crate) fn right_count(&self, k: usize) -> usize {
-        let w = self.dim() - 1 - k;
-        if w == 0 {
-            1
-        } else {
-            self.cols[k].len() / w
-        }
+        // cols[k] exists exactly for k < d - 1, where the suffix width is positive.
+        self.cols.get(k).map_or(1, |c| c.len() / (self.dim() - 1 - k))
     }
 
     /// Suffix `b` of `J_k` (length `d - 1 - k`).
@@ -224,10 +225,7 @@ where
     let all_rows: Vec<usize> = (0..rows.len()).collect();
     let all_cols: Vec<usize> = (0..cols.len()).collect();
     let (mut keys, mut block) = (Vec::new(), Vec::new());
-    let mut last = BondUpdate {
-        error: f64::INFINITY,
-        capped: false,
-    };
+    let mut last;
     let mut pass = 0;
     loop {
         // Each pass searches one side in full and holds the other at the current pivots
@@ -263,9 +261,6 @@ where
             &mut block,
         )?;
         let lu = rrlu(&mut block, m, n, prm.abstol, cap);
-        if std::env::var_os("CROSS_TRACE2").is_some() {
-            eprintln!("  b {b} fwd {forward} pass {pass} block {m}x{n} rank {} err {:.1e} evals {}", lu.rows.len(), lu.error, cache.evals());
-        }
         let low_rank = lu.rows.len() < m.min(n) && !lu.capped;
         let ni: Vec<usize> = lu.rows.iter().map(|&p| rs[p]).collect();
         let nj: Vec<usize> = lu.cols.iter().map(|&p| cs[p]).collect();
@@ -280,7 +275,14 @@ where
         // the requested passes once the rank is revealed (stopped by the tolerance or the
         // cap); a still-growing rank earns more passes, within a safety bound.
         let revealed = low_rank || i0.len() >= cap;
-        if (same && revealed) || (pass >= prm.rook_passes && revealed) || pass >= 8 * prm.rook_passes {
+        // Ending on an odd count leaves the block the TT form needs for this site in the
+        // cache: all rows of the pivot columns (forward), all columns of the pivot rows
+        // (backward).
+        let ends_well = pass % 2 == 1;
+        if (same && revealed)
+            || (pass >= prm.rook_passes && revealed && ends_well)
+            || pass >= 8 * prm.rook_passes
+        {
             break;
         }
     }

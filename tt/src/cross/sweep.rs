@@ -57,9 +57,6 @@ where
         let tt = build_tt(&piv, &mut cache)?;
         let he = holdout_error(&tt, &hidx, &hval, cache.max_abs())?;
         let ranks = piv.ranks();
-        if std::env::var_os("CROSS_TRACE").is_some() {
-            eprintln!("sweep {sweeps} evals {} pe {pe:.2e} he {he:?} ranks {ranks:?}", cache.evals());
-        }
         // Stopping rule. The pivot error only sees the blocks the rook search looked at and
         // is optimistic by orders of magnitude on hard functions (TT-NOTES: 1e-10 reported
         // vs 8e-4 true on ackley10), so it is necessary but not sufficient. The hold-out
@@ -76,7 +73,11 @@ where
         if converged {
             break Termination::Converged;
         }
-        capped_streak = if capped.iter().any(|&c| c) { capped_streak + 1 } else { 0 };
+        capped_streak = if capped.iter().any(|&c| c) {
+            capped_streak + 1
+        } else {
+            0
+        };
         if capped_streak >= 2 {
             break Termination::MaxRank;
         }
@@ -112,7 +113,12 @@ fn pivot_error(bond_err: &[f64], max_abs: f64) -> f64 {
 }
 
 /// `count` uniformly random grid points and their values (through the cache).
-fn sample<F>(cache: &mut Cache<F>, rng: &mut Rng, sizes: &[usize], count: usize) -> Result<(Vec<u32>, Vec<f64>)>
+fn sample<F>(
+    cache: &mut Cache<F>,
+    rng: &mut Rng,
+    sizes: &[usize],
+    count: usize,
+) -> Result<(Vec<u32>, Vec<f64>)>
 where
     F: FnMut(&[u32], &mut [f64]) -> Result<()>,
 {
@@ -160,7 +166,12 @@ where
 }
 
 /// One variable: the TT is the vector of all values.
-fn single_variable<F>(sizes: &[usize], cache: &mut Cache<F>, hidx: &[u32], hval: &[f64]) -> Result<CrossResult>
+fn single_variable<F>(
+    sizes: &[usize],
+    cache: &mut Cache<F>,
+    hidx: &[u32],
+    hval: &[f64],
+) -> Result<CrossResult>
 where
     F: FnMut(&[u32], &mut [f64]) -> Result<()>,
 {
