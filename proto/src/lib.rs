@@ -1,5 +1,134 @@
 //! # proto: the ttpi wire protocol
 //!
-//! Messages between the coordinator and its workers, their key expressions and their
-//! encoding. Not written yet: the distributed job system is a later milestone. Everything
-//! that encodes or decodes bytes will live in this crate, behind one module.
+//! Messages between the coordinator, its workers and policy clients; their key
+//! expressions; their encoding. Pure data and bytes: no network, no zenoh. Everything
+//! that turns messages into bytes lives in [`codec`]; [`message`] holds the plain types,
+//! [`keys`] the key expressions, [`hash`] the model content hash, [`limits`] the bounds
+//! a decoder enforces.
+//!
+//! Decoding never panics and never allocates more than a length it has checked against
+//! the bytes actually present (bincode headers may claim at most [`HEADER_HARD_LIMIT`]).
+//! Every malformed, truncated, oversized or inconsistent input is a [`ProtoError`].
+//!
+//! ## Key expressions
+//!
+//! | key | declared by | carries |
+//! | --- | --- | --- |
+//! | `ttpi/workers/<worker>` | worker: liveliness token, declared after its queryable | nothing; alive means ready |
+//! | `ttpi/work/<worker>` | worker: queryable (one key per worker: zenoh does not load-balance) | request frames; reply frames |
+//! | `ttpi/load/<worker>` | worker: put | `Hello` frames as load reports |
+//! | `ttpi/models/<hash>` | coordinator: queryable | the model blob whose FNV-1a 64 is `<hash>` (16 lower-case hex digits) |
+//! | `ttpi/cancel` | coordinator: put (congestion control `Block`) | `Cancel` frames, to every worker |
+//! | `ttpi/policy/<name>` | policy server: queryable | JSON `{"state":[..]}` -> `{"action":[..]}` or `{"error":".."}`; or a `PolicyQuery` frame -> `PolicyReply` frame |
+//!
+//! `<worker>` and `<name>` are 1 to 128 bytes of UTF-8 without `/ * $ ? #`, whitespace
+//! or control characters ([`keys::validate_id`]).
+//!
+//! A typical exchange on `ttpi/work/<worker>`: `Batch` -> `Missing { job, models }`;
+//! the coordinator sends `JobPut` and `ModelPut`s (each answered by `Ack`) and resends the
+//! `Batch` -> `Values` (or `Error`). Models are cached by hash, so each is sent once per
+//! worker per version.
+//!
+//! ## Frame layout
+//!
+//! Every message is one frame. All integers little-endian.
+//!
+//! | offset | size | field |
+//! | --- | --- | --- |
+//! | 0 | 4 | magic, ASCII `TTPI` (`54 54 50 49`) |
+//! | 4 | 2 | protocol version, u16 (= [`PROTOCOL_VERSION`], 1); any other value is refused |
+//! | 6 | 1 | kind, u8 (table below) |
+//! | 7 | 1 | flags, u8, must be 0 |
+//! | 8 | 4 | `H`, header length in bytes, u32 |
+//! | 12 | `H` | header, fields of the kind's row below, encoded as listed next |
+//! | 12+`H` | `P` | zero bytes, `P = (8 - (12 + H) % 8) % 8`, so bulk starts 8-aligned |
+//! | 12+`H`+`P` | rest | bulk: raw arrays of the kind's row, in order; the frame ends exactly there |
+//!
+//! Header field encoding (bincode 2.0.1, `standard()` with fixed-int little-endian):
+//! `u8`/`bool` 1 byte (`bool` is 0 or 1); `u16`/`u32`/`u64` 2/4/8 bytes; `f64` 8 bytes
+//! IEEE-754; `str` = u64 byte length + UTF-8 bytes; `list<T>` = u64 count + items;
+//! `opt<T>` = u8 0 (absent) or u8 1 + `T`; a tuple `(A, B)` = `A` then `B`. A header must
+//! be consumed exactly by its fields.
+//!
+//! Bulk `f64[r x c]` is `r * c` IEEE-754 doubles, 8 bytes each, row-major.
+//! Model references `ref` are `(u8 role, u64 hash)`; roles: 1 value function, 2
+//! normalised advantage (policy). Kernel codes: 1 Backup, 2 Advantage, 3 Dynamics,
+//! 4 Policy.
+//!
+//! | kind | message | header fields, in order | bulk |
+//! | --- | --- | --- | --- |
+//! | 1 | `Hello` (worker hello / load report) | `str worker_id, u16 protocol, u32 threads, u32 in_flight, u32 capacity` | none |
+//! | 2 | `JobPut` | `u64 job_id, str system, list<(str key, str value)> params` (keys strictly ascending), `list<ref> models` | none |
+//! | 3 | `ModelPut` | `u64 hash, u64 blob_len` | `blob_len` bytes of model blob; FNV-1a 64 must equal `hash` |
+//! | 4 | `Batch` | `u64 job_id, u64 batch_id, u8 kernel, list<ref> models` (one per role), `u64 n, u32 dim, u32 action_dim` | points `f64[n x dim]`, then actions `f64[n x action_dim]` unless `action_dim` = 0 |
+//! | 5 | `Cancel` | `u64 job_id, opt<u64> batch_id` (absent: the whole job) | none |
+//! | 6 | `Values` | `u64 job_id, u64 batch_id, u64 rows, u32 cols` | `f64[rows x cols]` |
+//! | 7 | `Missing` | `u64 job_id, bool job` (job spec unknown), `list<u64> models` (hashes) | none |
+//! | 8 | `Error` | `u64 job_id, u64 batch_id, u16 code, str message` (one line) | none |
+//! | 9 | `Ack` | `u64 id` (job id or model hash acknowledged) | none |
+//! | 10 | `PolicyQuery` | `u64 rows, u32 cols` | states `f64[rows x cols]` |
+//! | 11 | `PolicyReply` | `u64 rows, u32 cols` | actions `f64[rows x cols]` |
+//!
+//! Error codes: 1 malformed request, 2 version, 3 unknown system, 4 bad parameters,
+//! 5 unknown job, 6 kernel failed, 7 overloaded, 8 cancelled, 9 internal; others are kept
+//! as [`ErrorCode::Other`].
+//!
+//! Example, `Ack { id: 7 }` (24 bytes: 12 prefix, 8 header, 4 padding):
+//!
+//! ```
+//! let bytes = proto::encode(&proto::Message::Ack(proto::Ack { id: 7 })).unwrap();
+//! assert_eq!(bytes, [
+//!     0x54, 0x54, 0x50, 0x49, 1, 0, 9, 0, 8, 0, 0, 0, // TTPI, v1, kind 9, flags, H = 8
+//!     7, 0, 0, 0, 0, 0, 0, 0,                         // u64 id
+//!     0, 0, 0, 0,                                     // padding to 24
+//! ]);
+//! ```
+//!
+//! ## Model blob layout
+//!
+//! A `tt::TtFunction` travels as an opaque blob ([`encode_model`], [`decode_model`]); the
+//! encoding is canonical, so [`ModelHash::of`] its bytes (FNV-1a 64, see [`hash`]) names
+//! the version.
+//!
+//! | offset | size | field |
+//! | --- | --- | --- |
+//! | 0 | 4 | magic, ASCII `TTFN` |
+//! | 4 | 2 | blob version, u16 (= [`MODEL_VERSION`], 1) |
+//! | 6 | 1 | kind, u8 = 1 |
+//! | 7 | 1 | flags, u8 = 0 |
+//! | 8 | 4 | `H`, header length, u32 |
+//! | 12 | `H` | header: `list<grid> grids, list<u8> interp, list<(u32 r0, u32 n, u32 r1)> shapes` |
+//! | 12+`H` | `P` | zero padding to an 8-byte offset, as in frames |
+//! | then | rest | core `k = 0..d` in order, each `r0 * n * r1` f64, element `(a, i, b)` at `a + r0 * (i + n * b)` |
+//!
+//! `d = len(shapes) = len(grids) = len(interp)`, `1 <= d <= max_dim`; ranks chain with
+//! `r0` of the first and `r1` of the last core equal to 1. `grid` is a u32 variant then
+//! its fields: 0 Uniform `f64 lo, f64 hi, u64 n`; 1 Periodic `f64 lo, f64 hi, u64 n`;
+//! 2 Discrete `list<f64> values`. `interp`: 0 linear, 1 cubic.
+//!
+//! ## Bounds
+//!
+//! [`Limits::default`]: payload 64 MiB, header 64 KiB, 2^24 rows, 256 columns or model
+//! variables, strings 4 KiB, lists 256 entries, no NaN or infinity in arrays or models.
+//! Encoders check the same bounds, so what this crate sends it also accepts.
+
+pub mod codec;
+pub mod error;
+pub mod hash;
+pub mod keys;
+pub mod limits;
+pub mod message;
+
+pub use codec::{
+    decode, decode_model, decode_model_with, decode_policy_json_query, decode_policy_json_reply,
+    decode_policy_request, decode_with, encode, encode_model, encode_model_with, encode_policy_json_error,
+    encode_policy_json_query, encode_policy_json_reply, encode_with, model_hash, PolicyRequest, MAGIC,
+    MODEL_MAGIC, MODEL_VERSION, PROTOCOL_VERSION,
+};
+pub use error::{ProtoError, Result};
+pub use hash::{fnv1a64, ModelHash};
+pub use limits::{Limits, HEADER_HARD_LIMIT};
+pub use message::{
+    Ack, Array2, Batch, Cancel, ErrorCode, ErrorReply, JobSpec, KernelKind, Message, Missing, ModelPut,
+    ModelRef, ModelRole, PolicyQuery, PolicyReply, Values, WorkerHello,
+};

@@ -1,0 +1,208 @@
+//! The low-level byte work shared by frames and model blobs: the 12-byte prefix, bincode
+//! headers, zero padding to 8, raw little-endian f64 arrays, and a bounds-checked cursor.
+
+use bincode::config::{self, Configuration, Fixint, LittleEndian, Limit, NoLimit};
+use bincode::error::DecodeError;
+use bincode::{Decode, Encode};
+
+use crate::error::{check_limit, ProtoError, Result};
+use crate::limits::{Limits, HEADER_HARD_LIMIT};
+use crate::message::Array2;
+
+/// Bytes before a header: magic (4), version (2), kind (1), flags (1), header length (4).
+pub(crate) const PREFIX_LEN: usize = 12;
+
+type EncodeConfig = Configuration<LittleEndian, Fixint, NoLimit>;
+type DecodeConfig = Configuration<LittleEndian, Fixint, Limit<HEADER_HARD_LIMIT>>;
+
+/// Fixed-width little-endian integers: every field has one size, easy to read elsewhere.
+const ENCODE: EncodeConfig = config::standard().with_little_endian().with_fixed_int_encoding();
+/// Same layout; bincode refuses to claim more than the hard limit for containers, so a
+/// lying length cannot make it allocate.
+const DECODE: DecodeConfig = config::standard()
+    .with_little_endian()
+    .with_fixed_int_encoding()
+    .with_limit::<HEADER_HARD_LIMIT>();
+
+/// The prefix fields of a frame or a blob.
+pub(crate) struct Prefix {
+    pub kind: u8,
+}
+
+/// Starts a frame or blob: prefix, bincode header, zero padding to a multiple of 8, and
+/// room for `bulk_len` more bytes. Errors when the header or the total exceed `limits`.
+pub(crate) fn start<H: Encode>(
+    magic: [u8; 4],
+    version: u16,
+    kind: u8,
+    header: &H,
+    bulk_len: usize,
+    limits: &Limits,
+) -> Result<Vec<u8>> {
+    let h = bincode::encode_to_vec(header, ENCODE)
+        .map_err(|e| ProtoError::Malformed(format!("cannot encode header: {e}")))?;
+    check_limit("header length", h.len() as u64, limits.header_bound() as u64)?;
+    let body = PREFIX_LEN + h.len();
+    let total = (body + pad_len(body))
+        .checked_add(bulk_len)
+        .ok_or(ProtoError::TooLarge {
+            what: "payload",
+            size: u64::MAX,
+            limit: limits.max_payload as u64,
+        })?;
+    check_limit("payload", total as u64, limits.max_payload as u64)?;
+    let mut out = Vec::with_capacity(total);
+    out.extend_from_slice(&magic);
+    out.extend_from_slice(&version.to_le_bytes());
+    out.push(kind);
+    out.push(0);
+    out.extend_from_slice(&(h.len() as u32).to_le_bytes());
+    out.extend_from_slice(&h);
+    out.resize(body + pad_len(body), 0);
+    Ok(out)
+}
+
+/// Zero bytes that bring `len` to a multiple of 8.
+pub(crate) fn pad_len(len: usize) -> usize {
+    (8 - len % 8) % 8
+}
+
+/// Appends `xs` as little-endian f64. O(len).
+pub(crate) fn put_f64s(out: &mut Vec<u8>, xs: &[f64]) {
+    for x in xs {
+        out.extend_from_slice(&x.to_le_bytes());
+    }
+}
+
+/// A cursor over received bytes; every read checks the remaining length first.
+pub(crate) struct Reader<'a> {
+    buf: &'a [u8],
+    pos: usize,
+}
+
+impl<'a> Reader<'a> {
+    pub(crate) fn new(buf: &'a [u8]) -> Self {
+        Reader { buf, pos: 0 }
+    }
+
+    pub(crate) fn remaining(&self) -> usize {
+        self.buf.len() - self.pos
+    }
+
+    /// The next `n` bytes, or `Truncated` if fewer remain.
+    pub(crate) fn take(&mut self, n: usize, what: &'static str) -> Result<&'a [u8]> {
+        if n > self.remaining() {
+            return Err(ProtoError::Truncated {
+                what,
+                needed: n as u64,
+                available: self.remaining() as u64,
+            });
+        }
+        let s = &self.buf[self.pos..self.pos + n];
+        self.pos += n;
+        Ok(s)
+    }
+
+    fn array<const N: usize>(&mut self, what: &'static str) -> Result<[u8; N]> {
+        let mut a = [0u8; N];
+        a.copy_from_slice(self.take(N, what)?);
+        Ok(a)
+    }
+
+    /// Reads and checks magic, version and flags; returns the kind byte.
+    pub(crate) fn prefix(&mut self, magic: [u8; 4], version: u16) -> Result<Prefix> {
+        let found = self.array::<4>("magic")?;
+        if found != magic {
+            return Err(ProtoError::BadMagic { found, expected: magic });
+        }
+        let v = u16::from_le_bytes(self.array::<2>("version")?);
+        if v != version {
+            return Err(ProtoError::Version { found: v, expected: version });
+        }
+        let [kind, flags] = self.array::<2>("kind and flags")?;
+        if flags != 0 {
+            return Err(ProtoError::Malformed(format!("flags byte is {flags}, expected 0")));
+        }
+        Ok(Prefix { kind })
+    }
+
+    /// Reads the header length, the bincode header (which must fill it exactly) and the
+    /// zero padding after it.
+    pub(crate) fn header<H: Decode<()>>(&mut self, limits: &Limits) -> Result<H> {
+        let len = u32::from_le_bytes(self.array::<4>("header length")?) as usize;
+        check_limit("header length", len as u64, limits.header_bound() as u64)?;
+        let bytes = self.take(len, "header")?;
+        let (h, used) = bincode::decode_from_slice(bytes, DECODE).map_err(header_error)?;
+        if used != len {
+            return Err(ProtoError::Malformed(format!(
+                "header of {len} bytes holds {} trailing bytes",
+                len - used
+            )));
+        }
+        let pad = self.take(pad_len(self.pos), "padding")?;
+        if pad.iter().any(|&b| b != 0) {
+            return Err(ProtoError::Malformed("non-zero padding after the header".into()));
+        }
+        Ok(h)
+    }
+
+    /// A `(rows, cols)` array of little-endian f64, after checking the shape against
+    /// `limits` and the byte count against what remains (before allocating).
+    pub(crate) fn f64_array(
+        &mut self,
+        what: &'static str,
+        rows: u64,
+        cols: u64,
+        limits: &Limits,
+    ) -> Result<Array2> {
+        check_limit(what, rows, limits.max_points as u64)?;
+        check_limit(what, cols, limits.max_dim as u64)?;
+        let n = self.f64_count(what, rows.checked_mul(cols))?;
+        let data = self.f64s(what, n)?;
+        Array2::new(rows as usize, cols as usize, data)
+    }
+
+    /// Checks that `count` f64 fit in the remaining bytes; returns it as usize.
+    pub(crate) fn f64_count(&self, what: &'static str, count: Option<u64>) -> Result<usize> {
+        let bytes = count.and_then(|c| c.checked_mul(8));
+        match bytes {
+            Some(b) if b <= self.remaining() as u64 => Ok((b / 8) as usize),
+            _ => Err(ProtoError::Truncated {
+                what,
+                needed: bytes.unwrap_or(u64::MAX),
+                available: self.remaining() as u64,
+            }),
+        }
+    }
+
+    /// `n` little-endian f64; the caller checked `n` with [`Reader::f64_count`].
+    pub(crate) fn f64s(&mut self, what: &'static str, n: usize) -> Result<Vec<f64>> {
+        let bytes = self.take(n * 8, what)?;
+        Ok(bytes
+            .chunks_exact(8)
+            .map(|c| f64::from_le_bytes(c.try_into().expect("chunks of 8")))
+            .collect())
+    }
+
+    /// Errors unless every byte was consumed.
+    pub(crate) fn finish(&self) -> Result<()> {
+        if self.remaining() != 0 {
+            return Err(ProtoError::Malformed(format!("{} trailing bytes", self.remaining())));
+        }
+        Ok(())
+    }
+}
+
+fn header_error(e: DecodeError) -> ProtoError {
+    match e {
+        DecodeError::LimitExceeded => ProtoError::TooLarge {
+            what: "header allocation claim",
+            size: HEADER_HARD_LIMIT as u64 + 1,
+            limit: HEADER_HARD_LIMIT as u64,
+        },
+        DecodeError::UnexpectedEnd { .. } => {
+            ProtoError::Malformed("header ends before its last field (a length says more)".into())
+        }
+        e => ProtoError::Malformed(format!("header: {e}")),
+    }
+}

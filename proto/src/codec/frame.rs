@@ -1,0 +1,376 @@
+//! Frames: one message each, `prefix | bincode header | padding | bulk`.
+
+use std::collections::BTreeMap;
+
+use bincode::{Decode, Encode};
+
+use super::bytes::{put_f64s, start, Reader};
+use crate::error::{check_limit, ProtoError, Result};
+use crate::hash::ModelHash;
+use crate::limits::Limits;
+use crate::message::*;
+
+/// Magic of every frame: ASCII `TTPI`.
+pub const MAGIC: [u8; 4] = *b"TTPI";
+/// Protocol version written in every frame; a frame of another version is refused.
+pub const PROTOCOL_VERSION: u16 = 1;
+
+// Header layouts, one per kind. Field order is the wire order (documented in lib.rs).
+
+#[derive(Encode, Decode)]
+struct HelloH {
+    worker_id: String,
+    protocol: u16,
+    threads: u32,
+    in_flight: u32,
+    capacity: u32,
+}
+
+#[derive(Encode, Decode)]
+struct JobH {
+    job_id: u64,
+    system: String,
+    params: Vec<(String, String)>,
+    models: Vec<(u8, u64)>,
+}
+
+#[derive(Encode, Decode)]
+struct ModelPutH {
+    hash: u64,
+    blob_len: u64,
+}
+
+#[derive(Encode, Decode)]
+struct BatchH {
+    job_id: u64,
+    batch_id: u64,
+    kernel: u8,
+    models: Vec<(u8, u64)>,
+    n_points: u64,
+    dim: u32,
+    /// 0 when the batch has no actions.
+    action_dim: u32,
+}
+
+#[derive(Encode, Decode)]
+struct CancelH {
+    job_id: u64,
+    batch_id: Option<u64>,
+}
+
+#[derive(Encode, Decode)]
+struct ValuesH {
+    job_id: u64,
+    batch_id: u64,
+    rows: u64,
+    cols: u32,
+}
+
+#[derive(Encode, Decode)]
+struct MissingH {
+    job_id: u64,
+    job: bool,
+    models: Vec<u64>,
+}
+
+#[derive(Encode, Decode)]
+struct ErrorH {
+    job_id: u64,
+    batch_id: u64,
+    code: u16,
+    message: String,
+}
+
+#[derive(Encode, Decode)]
+struct AckH {
+    id: u64,
+}
+
+#[derive(Encode, Decode)]
+struct ArrayH {
+    rows: u64,
+    cols: u32,
+}
+
+mod kind {
+    pub const HELLO: u8 = 1;
+    pub const JOB_PUT: u8 = 2;
+    pub const MODEL_PUT: u8 = 3;
+    pub const BATCH: u8 = 4;
+    pub const CANCEL: u8 = 5;
+    pub const VALUES: u8 = 6;
+    pub const MISSING: u8 = 7;
+    pub const ERROR: u8 = 8;
+    pub const ACK: u8 = 9;
+    pub const POLICY_QUERY: u8 = 10;
+    pub const POLICY_REPLY: u8 = 11;
+}
+
+fn refs_to_wire(models: &[ModelRef]) -> Vec<(u8, u64)> {
+    models.iter().map(|m| (m.role.code(), m.hash.0)).collect()
+}
+
+fn refs_from_wire(models: Vec<(u8, u64)>, limits: &Limits) -> Result<Vec<ModelRef>> {
+    check_limit("model reference count", models.len() as u64, limits.max_items as u64)?;
+    models
+        .into_iter()
+        .map(|(r, h)| {
+            Ok(ModelRef {
+                role: ModelRole::from_code(r)?,
+                hash: ModelHash(h),
+            })
+        })
+        .collect()
+}
+
+fn dim_u32(what: &'static str, cols: usize) -> Result<u32> {
+    u32::try_from(cols).map_err(|_| ProtoError::TooLarge {
+        what,
+        size: cols as u64,
+        limit: u32::MAX as u64,
+    })
+}
+
+fn f(magic_kind: u8, header: &impl Encode, bulk: usize, limits: &Limits) -> Result<Vec<u8>> {
+    start(MAGIC, PROTOCOL_VERSION, magic_kind, header, bulk, limits)
+}
+
+/// Encodes a message after [`Message::validate`] with `limits`. O(size).
+pub fn encode_with(msg: &Message, limits: &Limits) -> Result<Vec<u8>> {
+    msg.validate(limits)?;
+    let out = match msg {
+        Message::Hello(h) => f(
+            kind::HELLO,
+            &HelloH {
+                worker_id: h.worker_id.clone(),
+                protocol: h.protocol,
+                threads: h.threads,
+                in_flight: h.in_flight,
+                capacity: h.capacity,
+            },
+            0,
+            limits,
+        )?,
+        Message::JobPut(j) => f(
+            kind::JOB_PUT,
+            &JobH {
+                job_id: j.job_id,
+                system: j.system.clone(),
+                params: j.params.iter().map(|(k, v)| (k.clone(), v.clone())).collect(),
+                models: refs_to_wire(&j.models),
+            },
+            0,
+            limits,
+        )?,
+        Message::ModelPut(m) => {
+            let h = ModelPutH {
+                hash: m.hash.0,
+                blob_len: m.blob.len() as u64,
+            };
+            let mut out = f(kind::MODEL_PUT, &h, m.blob.len(), limits)?;
+            out.extend_from_slice(&m.blob);
+            out
+        }
+        Message::Batch(b) => {
+            let (action_dim, action_len) = b.actions.as_ref().map_or((0, 0), |a| (a.cols(), a.data().len()));
+            let h = BatchH {
+                job_id: b.job_id,
+                batch_id: b.batch_id,
+                kernel: b.kernel.code(),
+                models: refs_to_wire(&b.models),
+                n_points: b.points.rows() as u64,
+                dim: dim_u32("point dimension", b.points.cols())?,
+                action_dim: dim_u32("action dimension", action_dim)?,
+            };
+            let bulk = 8 * (b.points.data().len() + action_len);
+            let mut out = f(kind::BATCH, &h, bulk, limits)?;
+            put_f64s(&mut out, b.points.data());
+            if let Some(a) = &b.actions {
+                put_f64s(&mut out, a.data());
+            }
+            out
+        }
+        Message::Cancel(c) => f(
+            kind::CANCEL,
+            &CancelH {
+                job_id: c.job_id,
+                batch_id: c.batch_id,
+            },
+            0,
+            limits,
+        )?,
+        Message::Values(v) => {
+            let h = ValuesH {
+                job_id: v.job_id,
+                batch_id: v.batch_id,
+                rows: v.values.rows() as u64,
+                cols: dim_u32("value dimension", v.values.cols())?,
+            };
+            array_frame(kind::VALUES, &h, &v.values, limits)?
+        }
+        Message::Missing(m) => f(
+            kind::MISSING,
+            &MissingH {
+                job_id: m.job_id,
+                job: m.job,
+                models: m.models.iter().map(|h| h.0).collect(),
+            },
+            0,
+            limits,
+        )?,
+        Message::Error(e) => f(
+            kind::ERROR,
+            &ErrorH {
+                job_id: e.job_id,
+                batch_id: e.batch_id,
+                code: e.code.code(),
+                message: e.message.clone(),
+            },
+            0,
+            limits,
+        )?,
+        Message::Ack(a) => f(kind::ACK, &AckH { id: a.id }, 0, limits)?,
+        Message::PolicyQuery(q) => array_message(kind::POLICY_QUERY, &q.states, limits)?,
+        Message::PolicyReply(r) => array_message(kind::POLICY_REPLY, &r.actions, limits)?,
+    };
+    Ok(out)
+}
+
+fn array_frame(kind: u8, header: &impl Encode, a: &Array2, limits: &Limits) -> Result<Vec<u8>> {
+    let mut out = f(kind, header, 8 * a.data().len(), limits)?;
+    put_f64s(&mut out, a.data());
+    Ok(out)
+}
+
+fn array_message(kind: u8, a: &Array2, limits: &Limits) -> Result<Vec<u8>> {
+    let h = ArrayH {
+        rows: a.rows() as u64,
+        cols: dim_u32("array dimension", a.cols())?,
+    };
+    array_frame(kind, &h, a, limits)
+}
+
+/// Decodes one frame, checking it against `limits`; never panics and never allocates
+/// more than a length already checked against the bytes present (or, inside a header,
+/// [`crate::HEADER_HARD_LIMIT`]). O(size).
+pub fn decode_with(bytes: &[u8], limits: &Limits) -> Result<Message> {
+    check_limit("payload", bytes.len() as u64, limits.max_payload as u64)?;
+    let mut r = Reader::new(bytes);
+    let prefix = r.prefix(MAGIC, PROTOCOL_VERSION)?;
+    let msg = match prefix.kind {
+        kind::HELLO => {
+            let h: HelloH = r.header(limits)?;
+            Message::Hello(WorkerHello {
+                worker_id: h.worker_id,
+                protocol: h.protocol,
+                threads: h.threads,
+                in_flight: h.in_flight,
+                capacity: h.capacity,
+            })
+        }
+        kind::JOB_PUT => {
+            let h: JobH = r.header(limits)?;
+            check_limit("parameter count", h.params.len() as u64, limits.max_items as u64)?;
+            if let Some(w) = h.params.windows(2).find(|w| w[0].0 >= w[1].0) {
+                return Err(ProtoError::Inconsistent(format!(
+                    "parameter keys not strictly ascending at {:?}",
+                    w[1].0
+                )));
+            }
+            Message::JobPut(JobSpec {
+                job_id: h.job_id,
+                system: h.system,
+                params: h.params.into_iter().collect::<BTreeMap<_, _>>(),
+                models: refs_from_wire(h.models, limits)?,
+            })
+        }
+        kind::MODEL_PUT => {
+            let h: ModelPutH = r.header(limits)?;
+            check_limit("model blob", h.blob_len, limits.max_payload as u64)?;
+            let blob = r.take(h.blob_len as usize, "model blob")?.to_vec();
+            Message::ModelPut(ModelPut {
+                hash: ModelHash(h.hash),
+                blob,
+            })
+        }
+        kind::BATCH => {
+            let h: BatchH = r.header(limits)?;
+            let kernel = KernelKind::from_code(h.kernel)?;
+            let models = refs_from_wire(h.models, limits)?;
+            let points = r.f64_array("points", h.n_points, h.dim.into(), limits)?;
+            let actions = match h.action_dim {
+                0 => None,
+                d => Some(r.f64_array("actions", h.n_points, d.into(), limits)?),
+            };
+            Message::Batch(Batch {
+                job_id: h.job_id,
+                batch_id: h.batch_id,
+                kernel,
+                models,
+                points,
+                actions,
+            })
+        }
+        kind::CANCEL => {
+            let h: CancelH = r.header(limits)?;
+            Message::Cancel(Cancel {
+                job_id: h.job_id,
+                batch_id: h.batch_id,
+            })
+        }
+        kind::VALUES => {
+            let h: ValuesH = r.header(limits)?;
+            let values = r.f64_array("values", h.rows, h.cols.into(), limits)?;
+            Message::Values(Values {
+                job_id: h.job_id,
+                batch_id: h.batch_id,
+                values,
+            })
+        }
+        kind::MISSING => {
+            let h: MissingH = r.header(limits)?;
+            Message::Missing(Missing {
+                job_id: h.job_id,
+                job: h.job,
+                models: h.models.into_iter().map(ModelHash).collect(),
+            })
+        }
+        kind::ERROR => {
+            let h: ErrorH = r.header(limits)?;
+            Message::Error(ErrorReply {
+                job_id: h.job_id,
+                batch_id: h.batch_id,
+                code: ErrorCode::from_code(h.code),
+                message: h.message,
+            })
+        }
+        kind::ACK => {
+            let h: AckH = r.header(limits)?;
+            Message::Ack(Ack { id: h.id })
+        }
+        kind::POLICY_QUERY => {
+            let h: ArrayH = r.header(limits)?;
+            let states = r.f64_array("states", h.rows, h.cols.into(), limits)?;
+            Message::PolicyQuery(PolicyQuery { states })
+        }
+        kind::POLICY_REPLY => {
+            let h: ArrayH = r.header(limits)?;
+            let actions = r.f64_array("actions", h.rows, h.cols.into(), limits)?;
+            Message::PolicyReply(PolicyReply { actions })
+        }
+        k => return Err(ProtoError::Malformed(format!("unknown message kind {k}"))),
+    };
+    r.finish()?;
+    msg.validate(limits)?;
+    Ok(msg)
+}
+
+/// [`encode_with`] under [`Limits::default`].
+pub fn encode(msg: &Message) -> Result<Vec<u8>> {
+    encode_with(msg, &Limits::default())
+}
+
+/// [`decode_with`] under [`Limits::default`].
+pub fn decode(bytes: &[u8]) -> Result<Message> {
+    decode_with(bytes, &Limits::default())
+}

@@ -1,0 +1,332 @@
+//! Round trips of every message and of model blobs; refusal of truncated, foreign,
+//! oversized and inconsistent inputs.
+
+mod common;
+
+use common::*;
+use proto::*;
+
+#[test]
+fn every_message_round_trips() {
+    for m in samples() {
+        let bytes = encode(&m).unwrap();
+        assert_eq!(&bytes[..4], b"TTPI");
+        assert_eq!(u16::from_le_bytes([bytes[4], bytes[5]]), PROTOCOL_VERSION);
+        // Bulk starts 8-aligned: header end rounded up.
+        let h = u32::from_le_bytes(bytes[8..12].try_into().unwrap()) as usize;
+        let bulk_start = (12 + h).div_ceil(8) * 8;
+        assert!(bytes.len() >= bulk_start, "{}", codec::kind_name(&m));
+        assert_eq!(decode(&bytes).unwrap(), m, "{}", codec::kind_name(&m));
+    }
+}
+
+#[test]
+fn error_reply_is_one_line_and_bounded() {
+    let e = ErrorReply::new(1, 2, ErrorCode::Internal, &"é\n".repeat(5000));
+    assert!(!e.message.contains('\n'));
+    assert!(e.message.len() <= Limits::default().max_string);
+    assert_eq!(decode(&encode(&Message::Error(e.clone())).unwrap()).unwrap(), Message::Error(e));
+    // A hand-made error with a newline is refused both ways.
+    let bad = Message::Error(ErrorReply {
+        job_id: 0,
+        batch_id: 0,
+        code: ErrorCode::Internal,
+        message: "two\nlines".into(),
+    });
+    assert!(matches!(encode(&bad), Err(ProtoError::Inconsistent(_))));
+}
+
+#[test]
+fn batch_bulk_is_raw_little_endian() {
+    let m = &samples()[3];
+    let Message::Batch(b) = m else { panic!("sample 3 is a batch") };
+    let bytes = encode(m).unwrap();
+    let n = b.points.data().len() + b.actions.as_ref().unwrap().data().len();
+    let bulk = &bytes[bytes.len() - 8 * n..];
+    assert_eq!(bulk[..8], b.points.data()[0].to_le_bytes());
+    let last = b.actions.as_ref().unwrap().data().last().unwrap();
+    assert_eq!(bulk[8 * n - 8..], last.to_le_bytes());
+}
+
+#[test]
+fn truncated_at_every_offset_is_an_error() {
+    for m in samples() {
+        let bytes = encode(&m).unwrap();
+        for cut in 0..bytes.len() {
+            assert!(decode(&bytes[..cut]).is_err(), "{} cut at {cut}", codec::kind_name(&m));
+        }
+        // And one byte too many.
+        let mut long = bytes.clone();
+        long.push(0);
+        assert!(matches!(decode(&long), Err(ProtoError::Malformed(_))));
+    }
+    let blob = encode_model(&sample_function()).unwrap();
+    for cut in 0..blob.len() {
+        assert!(decode_model(&blob[..cut]).is_err(), "model cut at {cut}");
+    }
+}
+
+#[test]
+fn wrong_magic_and_version_are_named() {
+    let bytes = encode(&samples()[0]).unwrap();
+    let mut v = bytes.clone();
+    v[4] = 2;
+    assert_eq!(decode(&v), Err(ProtoError::Version { found: 2, expected: 1 }));
+    assert!(decode(&v).unwrap_err().to_string().contains("version"));
+    let mut m = bytes.clone();
+    m[0] = b'X';
+    assert!(matches!(decode(&m), Err(ProtoError::BadMagic { .. })));
+    let mut f = bytes.clone();
+    f[7] = 1;
+    assert!(matches!(decode(&f), Err(ProtoError::Malformed(_))));
+    let mut k = bytes;
+    k[6] = 200;
+    assert!(matches!(decode(&k), Err(ProtoError::Malformed(_))));
+
+    let blob = encode_model(&sample_function()).unwrap();
+    let mut bv = blob.clone();
+    bv[4] = 9;
+    assert_eq!(decode_model(&bv), Err(ProtoError::Version { found: 9, expected: 1 }));
+    // A frame is not a model blob and vice versa.
+    assert!(matches!(decode_model(&encode(&samples()[0]).unwrap()), Err(ProtoError::BadMagic { .. })));
+    assert!(matches!(decode(&blob), Err(ProtoError::BadMagic { .. })));
+}
+
+#[test]
+fn model_blob_round_trips_and_evaluates_the_same() {
+    let f = sample_function();
+    let blob = encode_model(&f).unwrap();
+    let g = decode_model(&blob).unwrap();
+    assert_eq!(g, f);
+    for x in [[0.3, 1.0, 1.0], [-1.0, 6.0, 3.5], [2.0, 0.1, 0.0]] {
+        assert_eq!(g.eval(&x).unwrap().to_bits(), f.eval(&x).unwrap().to_bits());
+    }
+    // Canonical: same function, same bytes, same hash; a changed value changes the hash.
+    assert_eq!(encode_model(&g).unwrap(), blob);
+    assert_eq!(model_hash(&f).unwrap(), ModelHash::of(&blob));
+    let mut h = f.clone();
+    let mut cores = h.tt.cores().to_vec();
+    cores[1].data[0] += 1e-12;
+    h.tt = tt::TensorTrain::new(cores).unwrap();
+    assert_ne!(model_hash(&h).unwrap(), model_hash(&f).unwrap());
+    // Size: prefix + header + padding + 8 bytes per parameter (4*2 + 2*5*3 + 3*3 = 47).
+    assert!(blob.len() >= 12 + 47 * 8 && blob.len() < 12 + 47 * 8 + 200, "{}", blob.len());
+}
+
+#[test]
+fn model_put_hash_is_checked() {
+    let Message::ModelPut(mut m) = samples()[2].clone() else { panic!("sample 2 is a model put") };
+    m.hash = ModelHash(m.hash.0 ^ 1);
+    assert!(matches!(encode(&Message::ModelPut(m.clone())), Err(ProtoError::Inconsistent(_))));
+    // Hand-made frame with a wrong hash: refused on decoding too.
+    let mut header = u64s(&[m.hash.0, m.blob.len() as u64]);
+    let bytes = raw_frame(3, &header, &m.blob);
+    assert!(matches!(decode(&bytes), Err(ProtoError::Inconsistent(_))));
+    header = u64s(&[ModelHash::of(&m.blob).0, m.blob.len() as u64]);
+    assert!(decode(&raw_frame(3, &header, &m.blob)).is_ok());
+}
+
+#[test]
+fn corrupted_model_blobs_are_refused() {
+    let blob = encode_model(&sample_function()).unwrap();
+    let h = u32::from_le_bytes(blob[8..12].try_into().unwrap()) as usize;
+    let data_start = (12 + h).div_ceil(8) * 8;
+    // A NaN in a core.
+    let mut nan = blob.clone();
+    nan[data_start..data_start + 8].copy_from_slice(&f64::NAN.to_le_bytes());
+    assert!(matches!(decode_model(&nan), Err(ProtoError::Inconsistent(_))));
+    let lenient = Limits {
+        allow_non_finite: true,
+        ..Limits::default()
+    };
+    assert!(decode_model_with(&nan, &lenient).unwrap().tt.cores()[0].data[0].is_nan());
+    // Non-zero padding.
+    if data_start > 12 + h {
+        let mut p = blob.clone();
+        p[12 + h] = 1;
+        assert!(matches!(decode_model(&p), Err(ProtoError::Malformed(_))));
+    }
+    // The last shape's r1 (last 4 header bytes) changed from 1 to 2: more values claimed
+    // than follow, and ranks would not end in 1.
+    let mut s = blob.clone();
+    s[12 + h - 4] = 2;
+    assert!(matches!(decode_model(&s), Err(ProtoError::Truncated { .. })));
+    // Dimension above the limit.
+    let tight = Limits {
+        max_dim: 2,
+        ..Limits::default()
+    };
+    assert!(matches!(decode_model_with(&blob, &tight), Err(ProtoError::TooLarge { .. })));
+    assert!(matches!(encode_model_with(&sample_function(), &tight), Err(ProtoError::TooLarge { .. })));
+}
+
+#[test]
+fn inconsistent_batches_are_refused() {
+    let Message::Batch(b) = samples()[3].clone() else { panic!("sample 3 is a batch") };
+    // Actions for a different number of points.
+    let mut c = b.clone();
+    c.actions = Some(arr(4, 2, 0.0));
+    assert!(matches!(encode(&Message::Batch(c)), Err(ProtoError::Inconsistent(_))));
+    // Two models with one role.
+    let mut c = b.clone();
+    c.models.push(c.models[0]);
+    assert!(matches!(encode(&Message::Batch(c)), Err(ProtoError::Inconsistent(_))));
+    // NaN in points: refused by default, allowed when asked.
+    let mut c = b.clone();
+    let mut d = c.points.data().to_vec();
+    d[4] = f64::INFINITY;
+    c.points = Array2::new(5, 3, d).unwrap();
+    let m = Message::Batch(c);
+    assert!(matches!(encode(&m), Err(ProtoError::Inconsistent(_))));
+    let lenient = Limits {
+        allow_non_finite: true,
+        ..Limits::default()
+    };
+    let bytes = encode_with(&m, &lenient).unwrap();
+    assert!(matches!(decode(&bytes), Err(ProtoError::Inconsistent(_))));
+    assert_eq!(decode_with(&bytes, &lenient).unwrap(), m);
+    // Shape vs buffer.
+    assert!(Array2::new(2, 3, vec![0.0; 5]).is_err());
+    assert!(Array2::new(2, 0, vec![]).is_err());
+    assert!(Array2::new(usize::MAX, 2, vec![]).is_err());
+    // Hand-made: 5 points of dim 3 declared, 4 points of data, no actions.
+    let header = [u64s(&[1, 2]), vec![1], u64s(&[0, 5]), 3u32.to_le_bytes().to_vec(), vec![0; 4]].concat();
+    let bulk = vec![0u8; 8 * 12];
+    assert!(matches!(decode(&raw_frame(4, &header, &bulk)), Err(ProtoError::Truncated { .. })));
+    let bulk = vec![0u8; 8 * 15];
+    assert!(decode(&raw_frame(4, &header, &bulk)).is_ok());
+    // Dimension 0 declared.
+    let header = [u64s(&[1, 2]), vec![1], u64s(&[0, 5]), vec![0; 8]].concat();
+    assert!(matches!(decode(&raw_frame(4, &header, &[])), Err(ProtoError::Inconsistent(_))));
+    // Unknown kernel and role codes.
+    let header = [u64s(&[1, 2]), vec![9], u64s(&[0, 1]), 1u32.to_le_bytes().to_vec(), vec![0; 4]].concat();
+    assert!(matches!(decode(&raw_frame(4, &header, &[0; 8])), Err(ProtoError::Malformed(_))));
+    let header = [u64s(&[1, 2]), vec![1], u64s(&[1]), vec![7], u64s(&[5, 1]), 1u32.to_le_bytes().to_vec(), vec![0; 4]]
+        .concat();
+    assert!(matches!(decode(&raw_frame(4, &header, &[0; 8])), Err(ProtoError::Malformed(_))));
+}
+
+fn job_header(system: &str, params: &[(&str, &str)]) -> Vec<u8> {
+    let mut h = u64s(&[9, system.len() as u64]);
+    h.extend_from_slice(system.as_bytes());
+    h.extend(u64s(&[params.len() as u64]));
+    for (k, v) in params {
+        h.extend(u64s(&[k.len() as u64]));
+        h.extend_from_slice(k.as_bytes());
+        h.extend(u64s(&[v.len() as u64]));
+        h.extend_from_slice(v.as_bytes());
+    }
+    h.extend(u64s(&[0]));
+    h
+}
+
+#[test]
+fn job_fields_are_validated() {
+    assert!(decode(&raw_frame(2, &job_header("sys", &[("a", "1"), ("b", "2")]), &[])).is_ok());
+    // Unsorted and duplicate keys: the encoding is canonical, so both are refused.
+    for params in [[("b", "1"), ("a", "2")], [("a", "1"), ("a", "2")]] {
+        let f = raw_frame(2, &job_header("sys", &params), &[]);
+        assert!(matches!(decode(&f), Err(ProtoError::Inconsistent(_))), "{params:?}");
+    }
+    assert!(matches!(decode(&raw_frame(2, &job_header("a/b", &[]), &[])), Err(ProtoError::InvalidId(_))));
+    let f = raw_frame(2, &job_header("s", &[("k=1", "v")]), &[]);
+    assert!(matches!(decode(&f), Err(ProtoError::Inconsistent(_))));
+    let long = "v".repeat(5000);
+    let f = raw_frame(2, &job_header("s", &[("k", &long)]), &[]);
+    assert!(matches!(decode(&f), Err(ProtoError::TooLarge { .. })));
+    // Invalid UTF-8 in the system name.
+    let mut h = job_header("sys", &[]);
+    h[16] = 0xff;
+    assert!(matches!(decode(&raw_frame(2, &h, &[])), Err(ProtoError::Malformed(_))));
+    // Hello with a bad worker id.
+    let hello = Message::Hello(WorkerHello {
+        worker_id: "w*".into(),
+        protocol: 1,
+        threads: 1,
+        in_flight: 0,
+        capacity: 1,
+    });
+    assert!(matches!(encode(&hello), Err(ProtoError::InvalidId(_))));
+}
+
+#[test]
+fn oversized_declared_lengths_are_refused() {
+    // Header length over the limit, with no header bytes present.
+    let mut f = raw_frame(9, &[], &[]);
+    f[8..12].copy_from_slice(&u32::MAX.to_le_bytes());
+    assert!(matches!(decode(&f), Err(ProtoError::TooLarge { .. })));
+    // Header length within the limit but more than present.
+    f[8..12].copy_from_slice(&1000u32.to_le_bytes());
+    assert!(matches!(decode(&f), Err(ProtoError::Truncated { .. })));
+    // A string claiming 2^62 bytes.
+    let h = u64s(&[9, 1 << 62]);
+    assert!(decode(&raw_frame(2, &h, &[])).is_err());
+    // A list of params claiming 2^60 entries.
+    let h = [u64s(&[9, 1]), b"s".to_vec(), u64s(&[1 << 60])].concat();
+    assert!(matches!(decode(&raw_frame(2, &h, &[])), Err(ProtoError::TooLarge { .. })));
+    // A batch of 2^40 points: over max_points; with max_points lifted, over the bytes.
+    let h = [u64s(&[1, 2]), vec![1], u64s(&[0, 1 << 40]), 1u32.to_le_bytes().to_vec(), vec![0; 4]].concat();
+    let f = raw_frame(4, &h, &[0; 64]);
+    assert!(matches!(decode(&f), Err(ProtoError::TooLarge { .. })));
+    let loose = Limits {
+        max_points: usize::MAX,
+        ..Limits::default()
+    };
+    assert!(matches!(decode_with(&f, &loose), Err(ProtoError::Truncated { .. })));
+    // Points x dim overflowing u64.
+    let h = [u64s(&[1, 2]), vec![1], u64s(&[0, u64::MAX]), u32::MAX.to_le_bytes().to_vec(), vec![0; 4]].concat();
+    let looser = Limits {
+        max_points: usize::MAX,
+        max_dim: usize::MAX,
+        ..Limits::default()
+    };
+    assert!(matches!(decode_with(&raw_frame(4, &h, &[]), &looser), Err(ProtoError::Truncated { .. })));
+    // A model blob of 2^50 bytes declared.
+    let h = u64s(&[0, 1 << 50]);
+    assert!(matches!(decode(&raw_frame(3, &h, &[0; 16])), Err(ProtoError::TooLarge { .. })));
+    // The whole payload over the limit.
+    let small = Limits {
+        max_payload: 100,
+        ..Limits::default()
+    };
+    let big = encode(&samples()[3]).unwrap();
+    assert!(big.len() > 100);
+    assert!(matches!(decode_with(&big, &small), Err(ProtoError::TooLarge { .. })));
+    assert!(matches!(encode_with(&samples()[3], &small), Err(ProtoError::TooLarge { .. })));
+    // Too many missing models.
+    let many = Message::Missing(Missing {
+        job_id: 1,
+        job: false,
+        models: (0..300).map(ModelHash).collect(),
+    });
+    assert!(matches!(encode(&many), Err(ProtoError::TooLarge { .. })));
+}
+
+#[test]
+fn policy_json_and_binary_forms() {
+    let q = encode_policy_json_query(&[0.5, -1.0, 2.0]).unwrap();
+    assert_eq!(std::str::from_utf8(&q).unwrap(), r#"{"state":[0.5,-1.0,2.0]}"#);
+    let lim = Limits::default();
+    assert_eq!(decode_policy_request(&q, &lim).unwrap(), PolicyRequest::Json(vec![0.5, -1.0, 2.0]));
+    assert_eq!(
+        decode_policy_request(br#"  {"state": [1, 2], "id": "x"}"#, &lim).unwrap(),
+        PolicyRequest::Json(vec![1.0, 2.0])
+    );
+    let r = encode_policy_json_reply(&[3.0]).unwrap();
+    assert_eq!(decode_policy_json_reply(&r, &lim).unwrap(), vec![3.0]);
+    let e = encode_policy_json_error("no such policy");
+    let err = decode_policy_json_reply(&e, &lim).unwrap_err();
+    assert!(err.to_string().contains("no such policy"), "{err}");
+    for bad in [&b"{"[..], br#"{"state": []}"#, br#"{"state": "x"}"#, br#"{"st": [1]}"#, b"[1,2]"] {
+        assert!(decode_policy_request(bad, &lim).is_err(), "{:?}", std::str::from_utf8(bad));
+    }
+    assert!(encode_policy_json_reply(&[f64::NAN]).is_err());
+    let too_long = format!("{{\"state\": [{}1]}}", "0,".repeat(300));
+    assert!(matches!(decode_policy_request(too_long.as_bytes(), &lim), Err(ProtoError::TooLarge { .. })));
+    // Binary form.
+    let states = arr(4, 3, 0.0);
+    let bq = encode(&Message::PolicyQuery(PolicyQuery { states: states.clone() })).unwrap();
+    assert_eq!(decode_policy_request(&bq, &lim).unwrap(), PolicyRequest::Binary(states));
+    let other = encode(&Message::Ack(Ack { id: 1 })).unwrap();
+    assert!(matches!(decode_policy_request(&other, &lim), Err(ProtoError::Malformed(_))));
+}
