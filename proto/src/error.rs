@@ -11,9 +11,17 @@ pub enum ProtoError {
     /// The peer speaks another protocol (or model blob) version.
     Version { found: u16, expected: u16 },
     /// The input ends before a part that its own header announced.
-    Truncated { what: &'static str, needed: u64, available: u64 },
+    Truncated {
+        what: &'static str,
+        needed: u64,
+        available: u64,
+    },
     /// A length, count or size exceeds its configured [`crate::Limits`] bound.
-    TooLarge { what: &'static str, size: u64, limit: u64 },
+    TooLarge {
+        what: &'static str,
+        size: u64,
+        limit: u64,
+    },
     /// Bytes that cannot be parsed: unknown tag, bad UTF-8, non-zero padding, trailing bytes...
     Malformed(String),
     /// Parsed, but the parts disagree: shape vs length, hash vs content, unsorted keys, NaN...
@@ -35,10 +43,16 @@ impl fmt::Display for ProtoError {
                 f,
                 "version mismatch: received version {found}, this build speaks version {expected}"
             ),
-            ProtoError::Truncated { what, needed, available } => {
+            ProtoError::Truncated {
+                what,
+                needed,
+                available,
+            } => {
                 write!(f, "truncated {what}: needs {needed} bytes, {available} available")
             }
-            ProtoError::TooLarge { what, size, limit } => write!(f, "{what} is {size}, over the limit {limit}"),
+            ProtoError::TooLarge { what, size, limit } => {
+                write!(f, "{what} is {size}, over the limit {limit}")
+            }
             ProtoError::Malformed(m) => write!(f, "malformed message: {m}"),
             ProtoError::Inconsistent(m) => write!(f, "inconsistent message: {m}"),
             ProtoError::InvalidId(m) => write!(f, "invalid id: {m}"),

@@ -35,7 +35,9 @@ impl ModelHash {
     /// Parses exactly 16 hex digits (either case). O(1).
     pub fn parse(s: &str) -> Result<Self> {
         if s.len() != 16 || !s.bytes().all(|b| b.is_ascii_hexdigit()) {
-            return Err(ProtoError::InvalidId(format!("model hash {s:?} is not 16 hex digits")));
+            return Err(ProtoError::InvalidId(format!(
+                "model hash {s:?} is not 16 hex digits"
+            )));
         }
         u64::from_str_radix(s, 16)
             .map(ModelHash)

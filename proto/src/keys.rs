@@ -42,7 +42,10 @@ pub fn validate_id(id: &str) -> Result<()> {
         .chars()
         .find(|&c| matches!(c, '/' | '*' | '$' | '?' | '#') || c.is_whitespace() || c.is_control())
     {
-        return Err(ProtoError::InvalidId(format!("id {:?} contains {c:?}", truncate(id))));
+        return Err(ProtoError::InvalidId(format!(
+            "id {:?} contains {c:?}",
+            truncate(id)
+        )));
     }
     Ok(())
 }
@@ -115,7 +118,10 @@ mod tests {
         assert_eq!(policy("hard_move").unwrap(), "ttpi/policy/hard_move");
         assert_eq!(model(ModelHash(0xab)), "ttpi/models/00000000000000ab");
         assert_eq!(parse_worker_token("ttpi/workers/node-1.a").unwrap(), "node-1.a");
-        assert_eq!(parse_model("ttpi/models/00000000000000ab").unwrap(), ModelHash(0xab));
+        assert_eq!(
+            parse_model("ttpi/models/00000000000000ab").unwrap(),
+            ModelHash(0xab)
+        );
         assert!(parse_worker_token("ttpi/work/w7").is_err());
         assert!(parse_worker_token("ttpi/workers/a/b").is_err());
         assert!(parse_worker_token("ttpi/workers/").is_err());
@@ -124,7 +130,18 @@ mod tests {
 
     #[test]
     fn ids_with_key_syntax_are_refused() {
-        for bad in ["", "a/b", "a*", "$x", "q?", "#1", "a b", "tab\t", "nl\n", &"x".repeat(129)] {
+        for bad in [
+            "",
+            "a/b",
+            "a*",
+            "$x",
+            "q?",
+            "#1",
+            "a b",
+            "tab\t",
+            "nl\n",
+            &"x".repeat(129),
+        ] {
             assert!(
                 matches!(validate_id(bad), Err(ProtoError::InvalidId(_))),
                 "{bad:?} accepted"

@@ -7,7 +7,9 @@
 //! a decoder enforces.
 //!
 //! Decoding never panics and never allocates more than a length it has checked against
-//! the bytes actually present (bincode headers may claim at most [`HEADER_HARD_LIMIT`]).
+//! the bytes actually present (inside a bincode header of `H` bytes, at most about `16 H`
+//! bytes, at least 1 KiB: bincode checks each declared container size against a claim
+//! limit scaled to the header before reserving it).
 //! Every malformed, truncated, oversized or inconsistent input is a [`ProtoError`].
 //!
 //! ## Key expressions

@@ -1,7 +1,8 @@
 //! Size bounds that a decoder enforces before it allocates anything.
 
-/// Hard ceiling on a bincode header, whatever [`Limits::max_header`] says: it is also the
-/// allocation budget bincode may claim while decoding one header.
+/// Hard ceiling on a bincode header, whatever [`Limits::max_header`] says. While decoding
+/// a header of `H` bytes bincode may reserve at most about `16 * H` bytes (at least
+/// 1 KiB), whatever lengths it declares.
 pub const HEADER_HARD_LIMIT: usize = 1 << 20;
 
 /// Bounds checked by every decoder (and by the encoders, so that what this crate sends

@@ -24,7 +24,9 @@ impl Array2 {
     /// `data.len() == rows * cols`. O(1).
     pub fn new(rows: usize, cols: usize, data: Vec<f64>) -> Result<Self> {
         if cols == 0 {
-            return Err(ProtoError::Inconsistent("an array needs at least one column".into()));
+            return Err(ProtoError::Inconsistent(
+                "an array needs at least one column".into(),
+            ));
         }
         if rows.checked_mul(cols) != Some(data.len()) {
             return Err(ProtoError::Inconsistent(format!(
@@ -353,16 +355,25 @@ pub enum Message {
 fn check_string(what: &'static str, s: &str, limits: &Limits) -> Result<()> {
     check_limit(what, s.len() as u64, limits.max_string as u64)?;
     if s.chars().any(char::is_control) {
-        return Err(ProtoError::Inconsistent(format!("{what} contains a control character")));
+        return Err(ProtoError::Inconsistent(format!(
+            "{what} contains a control character"
+        )));
     }
     Ok(())
 }
 
 fn check_models(models: &[ModelRef], limits: &Limits) -> Result<()> {
-    check_limit("model reference count", models.len() as u64, limits.max_items as u64)?;
+    check_limit(
+        "model reference count",
+        models.len() as u64,
+        limits.max_items as u64,
+    )?;
     for (k, m) in models.iter().enumerate() {
         if models[..k].iter().any(|o| o.role == m.role) {
-            return Err(ProtoError::Inconsistent(format!("two models with role {:?}", m.role)));
+            return Err(ProtoError::Inconsistent(format!(
+                "two models with role {:?}",
+                m.role
+            )));
         }
     }
     Ok(())
@@ -417,9 +428,11 @@ impl Message {
             }
             Message::Cancel(_) | Message::Ack(_) => Ok(()),
             Message::Values(v) => v.values.check("values", limits),
-            Message::Missing(m) => {
-                check_limit("missing model count", m.models.len() as u64, limits.max_items as u64)
-            }
+            Message::Missing(m) => check_limit(
+                "missing model count",
+                m.models.len() as u64,
+                limits.max_items as u64,
+            ),
             Message::Error(e) => check_string("error message", &e.message, limits),
             Message::PolicyQuery(q) => q.states.check("states", limits),
             Message::PolicyReply(r) => r.actions.check("actions", limits),

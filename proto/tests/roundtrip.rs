@@ -25,7 +25,10 @@ fn error_reply_is_one_line_and_bounded() {
     let e = ErrorReply::new(1, 2, ErrorCode::Internal, &"é\n".repeat(5000));
     assert!(!e.message.contains('\n'));
     assert!(e.message.len() <= Limits::default().max_string);
-    assert_eq!(decode(&encode(&Message::Error(e.clone())).unwrap()).unwrap(), Message::Error(e));
+    assert_eq!(
+        decode(&encode(&Message::Error(e.clone())).unwrap()).unwrap(),
+        Message::Error(e)
+    );
     // A hand-made error with a newline is refused both ways.
     let bad = Message::Error(ErrorReply {
         job_id: 0,
@@ -39,7 +42,9 @@ fn error_reply_is_one_line_and_bounded() {
 #[test]
 fn batch_bulk_is_raw_little_endian() {
     let m = &samples()[3];
-    let Message::Batch(b) = m else { panic!("sample 3 is a batch") };
+    let Message::Batch(b) = m else {
+        panic!("sample 3 is a batch")
+    };
     let bytes = encode(m).unwrap();
     let n = b.points.data().len() + b.actions.as_ref().unwrap().data().len();
     let bulk = &bytes[bytes.len() - 8 * n..];
@@ -53,7 +58,11 @@ fn truncated_at_every_offset_is_an_error() {
     for m in samples() {
         let bytes = encode(&m).unwrap();
         for cut in 0..bytes.len() {
-            assert!(decode(&bytes[..cut]).is_err(), "{} cut at {cut}", codec::kind_name(&m));
+            assert!(
+                decode(&bytes[..cut]).is_err(),
+                "{} cut at {cut}",
+                codec::kind_name(&m)
+            );
         }
         // And one byte too many.
         let mut long = bytes.clone();
@@ -71,7 +80,13 @@ fn wrong_magic_and_version_are_named() {
     let bytes = encode(&samples()[0]).unwrap();
     let mut v = bytes.clone();
     v[4] = 2;
-    assert_eq!(decode(&v), Err(ProtoError::Version { found: 2, expected: 1 }));
+    assert_eq!(
+        decode(&v),
+        Err(ProtoError::Version {
+            found: 2,
+            expected: 1
+        })
+    );
     assert!(decode(&v).unwrap_err().to_string().contains("version"));
     let mut m = bytes.clone();
     m[0] = b'X';
@@ -86,9 +101,18 @@ fn wrong_magic_and_version_are_named() {
     let blob = encode_model(&sample_function()).unwrap();
     let mut bv = blob.clone();
     bv[4] = 9;
-    assert_eq!(decode_model(&bv), Err(ProtoError::Version { found: 9, expected: 1 }));
+    assert_eq!(
+        decode_model(&bv),
+        Err(ProtoError::Version {
+            found: 9,
+            expected: 1
+        })
+    );
     // A frame is not a model blob and vice versa.
-    assert!(matches!(decode_model(&encode(&samples()[0]).unwrap()), Err(ProtoError::BadMagic { .. })));
+    assert!(matches!(
+        decode_model(&encode(&samples()[0]).unwrap()),
+        Err(ProtoError::BadMagic { .. })
+    ));
     assert!(matches!(decode(&blob), Err(ProtoError::BadMagic { .. })));
 }
 
@@ -110,14 +134,23 @@ fn model_blob_round_trips_and_evaluates_the_same() {
     h.tt = tt::TensorTrain::new(cores).unwrap();
     assert_ne!(model_hash(&h).unwrap(), model_hash(&f).unwrap());
     // Size: prefix + header + padding + 8 bytes per parameter (4*2 + 2*5*3 + 3*3 = 47).
-    assert!(blob.len() >= 12 + 47 * 8 && blob.len() < 12 + 47 * 8 + 200, "{}", blob.len());
+    assert!(
+        blob.len() >= 12 + 47 * 8 && blob.len() < 12 + 47 * 8 + 200,
+        "{}",
+        blob.len()
+    );
 }
 
 #[test]
 fn model_put_hash_is_checked() {
-    let Message::ModelPut(mut m) = samples()[2].clone() else { panic!("sample 2 is a model put") };
+    let Message::ModelPut(mut m) = samples()[2].clone() else {
+        panic!("sample 2 is a model put")
+    };
     m.hash = ModelHash(m.hash.0 ^ 1);
-    assert!(matches!(encode(&Message::ModelPut(m.clone())), Err(ProtoError::Inconsistent(_))));
+    assert!(matches!(
+        encode(&Message::ModelPut(m.clone())),
+        Err(ProtoError::Inconsistent(_))
+    ));
     // Hand-made frame with a wrong hash: refused on decoding too.
     let mut header = u64s(&[m.hash.0, m.blob.len() as u64]);
     let bytes = raw_frame(3, &header, &m.blob);
@@ -156,21 +189,35 @@ fn corrupted_model_blobs_are_refused() {
         max_dim: 2,
         ..Limits::default()
     };
-    assert!(matches!(decode_model_with(&blob, &tight), Err(ProtoError::TooLarge { .. })));
-    assert!(matches!(encode_model_with(&sample_function(), &tight), Err(ProtoError::TooLarge { .. })));
+    assert!(matches!(
+        decode_model_with(&blob, &tight),
+        Err(ProtoError::TooLarge { .. })
+    ));
+    assert!(matches!(
+        encode_model_with(&sample_function(), &tight),
+        Err(ProtoError::TooLarge { .. })
+    ));
 }
 
 #[test]
 fn inconsistent_batches_are_refused() {
-    let Message::Batch(b) = samples()[3].clone() else { panic!("sample 3 is a batch") };
+    let Message::Batch(b) = samples()[3].clone() else {
+        panic!("sample 3 is a batch")
+    };
     // Actions for a different number of points.
     let mut c = b.clone();
     c.actions = Some(arr(4, 2, 0.0));
-    assert!(matches!(encode(&Message::Batch(c)), Err(ProtoError::Inconsistent(_))));
+    assert!(matches!(
+        encode(&Message::Batch(c)),
+        Err(ProtoError::Inconsistent(_))
+    ));
     // Two models with one role.
     let mut c = b.clone();
     c.models.push(c.models[0]);
-    assert!(matches!(encode(&Message::Batch(c)), Err(ProtoError::Inconsistent(_))));
+    assert!(matches!(
+        encode(&Message::Batch(c)),
+        Err(ProtoError::Inconsistent(_))
+    ));
     // NaN in points: refused by default, allowed when asked.
     let mut c = b.clone();
     let mut d = c.points.data().to_vec();
@@ -190,20 +237,54 @@ fn inconsistent_batches_are_refused() {
     assert!(Array2::new(2, 0, vec![]).is_err());
     assert!(Array2::new(usize::MAX, 2, vec![]).is_err());
     // Hand-made: 5 points of dim 3 declared, 4 points of data, no actions.
-    let header = [u64s(&[1, 2]), vec![1], u64s(&[0, 5]), 3u32.to_le_bytes().to_vec(), vec![0; 4]].concat();
+    let header = [
+        u64s(&[1, 2]),
+        vec![1],
+        u64s(&[0, 5]),
+        3u32.to_le_bytes().to_vec(),
+        vec![0; 4],
+    ]
+    .concat();
     let bulk = vec![0u8; 8 * 12];
-    assert!(matches!(decode(&raw_frame(4, &header, &bulk)), Err(ProtoError::Truncated { .. })));
+    assert!(matches!(
+        decode(&raw_frame(4, &header, &bulk)),
+        Err(ProtoError::Truncated { .. })
+    ));
     let bulk = vec![0u8; 8 * 15];
     assert!(decode(&raw_frame(4, &header, &bulk)).is_ok());
     // Dimension 0 declared.
     let header = [u64s(&[1, 2]), vec![1], u64s(&[0, 5]), vec![0; 8]].concat();
-    assert!(matches!(decode(&raw_frame(4, &header, &[])), Err(ProtoError::Inconsistent(_))));
+    assert!(matches!(
+        decode(&raw_frame(4, &header, &[])),
+        Err(ProtoError::Inconsistent(_))
+    ));
     // Unknown kernel and role codes.
-    let header = [u64s(&[1, 2]), vec![9], u64s(&[0, 1]), 1u32.to_le_bytes().to_vec(), vec![0; 4]].concat();
-    assert!(matches!(decode(&raw_frame(4, &header, &[0; 8])), Err(ProtoError::Malformed(_))));
-    let header = [u64s(&[1, 2]), vec![1], u64s(&[1]), vec![7], u64s(&[5, 1]), 1u32.to_le_bytes().to_vec(), vec![0; 4]]
-        .concat();
-    assert!(matches!(decode(&raw_frame(4, &header, &[0; 8])), Err(ProtoError::Malformed(_))));
+    let header = [
+        u64s(&[1, 2]),
+        vec![9],
+        u64s(&[0, 1]),
+        1u32.to_le_bytes().to_vec(),
+        vec![0; 4],
+    ]
+    .concat();
+    assert!(matches!(
+        decode(&raw_frame(4, &header, &[0; 8])),
+        Err(ProtoError::Malformed(_))
+    ));
+    let header = [
+        u64s(&[1, 2]),
+        vec![1],
+        u64s(&[1]),
+        vec![7],
+        u64s(&[5, 1]),
+        1u32.to_le_bytes().to_vec(),
+        vec![0; 4],
+    ]
+    .concat();
+    assert!(matches!(
+        decode(&raw_frame(4, &header, &[0; 8])),
+        Err(ProtoError::Malformed(_))
+    ));
 }
 
 fn job_header(system: &str, params: &[(&str, &str)]) -> Vec<u8> {
@@ -226,9 +307,15 @@ fn job_fields_are_validated() {
     // Unsorted and duplicate keys: the encoding is canonical, so both are refused.
     for params in [[("b", "1"), ("a", "2")], [("a", "1"), ("a", "2")]] {
         let f = raw_frame(2, &job_header("sys", &params), &[]);
-        assert!(matches!(decode(&f), Err(ProtoError::Inconsistent(_))), "{params:?}");
+        assert!(
+            matches!(decode(&f), Err(ProtoError::Inconsistent(_))),
+            "{params:?}"
+        );
     }
-    assert!(matches!(decode(&raw_frame(2, &job_header("a/b", &[]), &[])), Err(ProtoError::InvalidId(_))));
+    assert!(matches!(
+        decode(&raw_frame(2, &job_header("a/b", &[]), &[])),
+        Err(ProtoError::InvalidId(_))
+    ));
     let f = raw_frame(2, &job_header("s", &[("k=1", "v")]), &[]);
     assert!(matches!(decode(&f), Err(ProtoError::Inconsistent(_))));
     let long = "v".repeat(5000);
@@ -237,7 +324,10 @@ fn job_fields_are_validated() {
     // Invalid UTF-8 in the system name.
     let mut h = job_header("sys", &[]);
     h[16] = 0xff;
-    assert!(matches!(decode(&raw_frame(2, &h, &[])), Err(ProtoError::Malformed(_))));
+    assert!(matches!(
+        decode(&raw_frame(2, &h, &[])),
+        Err(ProtoError::Malformed(_))
+    ));
     // Hello with a bad worker id.
     let hello = Message::Hello(WorkerHello {
         worker_id: "w*".into(),
@@ -263,27 +353,53 @@ fn oversized_declared_lengths_are_refused() {
     assert!(decode(&raw_frame(2, &h, &[])).is_err());
     // A list of params claiming 2^60 entries.
     let h = [u64s(&[9, 1]), b"s".to_vec(), u64s(&[1 << 60])].concat();
-    assert!(matches!(decode(&raw_frame(2, &h, &[])), Err(ProtoError::TooLarge { .. })));
+    assert!(matches!(
+        decode(&raw_frame(2, &h, &[])),
+        Err(ProtoError::Malformed(_))
+    ));
     // A batch of 2^40 points: over max_points; with max_points lifted, over the bytes.
-    let h = [u64s(&[1, 2]), vec![1], u64s(&[0, 1 << 40]), 1u32.to_le_bytes().to_vec(), vec![0; 4]].concat();
+    let h = [
+        u64s(&[1, 2]),
+        vec![1],
+        u64s(&[0, 1 << 40]),
+        1u32.to_le_bytes().to_vec(),
+        vec![0; 4],
+    ]
+    .concat();
     let f = raw_frame(4, &h, &[0; 64]);
     assert!(matches!(decode(&f), Err(ProtoError::TooLarge { .. })));
     let loose = Limits {
         max_points: usize::MAX,
         ..Limits::default()
     };
-    assert!(matches!(decode_with(&f, &loose), Err(ProtoError::Truncated { .. })));
+    assert!(matches!(
+        decode_with(&f, &loose),
+        Err(ProtoError::Truncated { .. })
+    ));
     // Points x dim overflowing u64.
-    let h = [u64s(&[1, 2]), vec![1], u64s(&[0, u64::MAX]), u32::MAX.to_le_bytes().to_vec(), vec![0; 4]].concat();
+    let h = [
+        u64s(&[1, 2]),
+        vec![1],
+        u64s(&[0, u64::MAX]),
+        u32::MAX.to_le_bytes().to_vec(),
+        vec![0; 4],
+    ]
+    .concat();
     let looser = Limits {
         max_points: usize::MAX,
         max_dim: usize::MAX,
         ..Limits::default()
     };
-    assert!(matches!(decode_with(&raw_frame(4, &h, &[]), &looser), Err(ProtoError::Truncated { .. })));
+    assert!(matches!(
+        decode_with(&raw_frame(4, &h, &[]), &looser),
+        Err(ProtoError::Truncated { .. })
+    ));
     // A model blob of 2^50 bytes declared.
     let h = u64s(&[0, 1 << 50]);
-    assert!(matches!(decode(&raw_frame(3, &h, &[0; 16])), Err(ProtoError::TooLarge { .. })));
+    assert!(matches!(
+        decode(&raw_frame(3, &h, &[0; 16])),
+        Err(ProtoError::TooLarge { .. })
+    ));
     // The whole payload over the limit.
     let small = Limits {
         max_payload: 100,
@@ -291,8 +407,14 @@ fn oversized_declared_lengths_are_refused() {
     };
     let big = encode(&samples()[3]).unwrap();
     assert!(big.len() > 100);
-    assert!(matches!(decode_with(&big, &small), Err(ProtoError::TooLarge { .. })));
-    assert!(matches!(encode_with(&samples()[3], &small), Err(ProtoError::TooLarge { .. })));
+    assert!(matches!(
+        decode_with(&big, &small),
+        Err(ProtoError::TooLarge { .. })
+    ));
+    assert!(matches!(
+        encode_with(&samples()[3], &small),
+        Err(ProtoError::TooLarge { .. })
+    ));
     // Too many missing models.
     let many = Message::Missing(Missing {
         job_id: 1,
@@ -307,7 +429,10 @@ fn policy_json_and_binary_forms() {
     let q = encode_policy_json_query(&[0.5, -1.0, 2.0]).unwrap();
     assert_eq!(std::str::from_utf8(&q).unwrap(), r#"{"state":[0.5,-1.0,2.0]}"#);
     let lim = Limits::default();
-    assert_eq!(decode_policy_request(&q, &lim).unwrap(), PolicyRequest::Json(vec![0.5, -1.0, 2.0]));
+    assert_eq!(
+        decode_policy_request(&q, &lim).unwrap(),
+        PolicyRequest::Json(vec![0.5, -1.0, 2.0])
+    );
     assert_eq!(
         decode_policy_request(br#"  {"state": [1, 2], "id": "x"}"#, &lim).unwrap(),
         PolicyRequest::Json(vec![1.0, 2.0])
@@ -317,16 +442,61 @@ fn policy_json_and_binary_forms() {
     let e = encode_policy_json_error("no such policy");
     let err = decode_policy_json_reply(&e, &lim).unwrap_err();
     assert!(err.to_string().contains("no such policy"), "{err}");
-    for bad in [&b"{"[..], br#"{"state": []}"#, br#"{"state": "x"}"#, br#"{"st": [1]}"#, b"[1,2]"] {
-        assert!(decode_policy_request(bad, &lim).is_err(), "{:?}", std::str::from_utf8(bad));
+    for bad in [
+        &b"{"[..],
+        br#"{"state": []}"#,
+        br#"{"state": "x"}"#,
+        br#"{"st": [1]}"#,
+        b"[1,2]",
+    ] {
+        assert!(
+            decode_policy_request(bad, &lim).is_err(),
+            "{:?}",
+            std::str::from_utf8(bad)
+        );
     }
     assert!(encode_policy_json_reply(&[f64::NAN]).is_err());
     let too_long = format!("{{\"state\": [{}1]}}", "0,".repeat(300));
-    assert!(matches!(decode_policy_request(too_long.as_bytes(), &lim), Err(ProtoError::TooLarge { .. })));
+    assert!(matches!(
+        decode_policy_request(too_long.as_bytes(), &lim),
+        Err(ProtoError::TooLarge { .. })
+    ));
     // Binary form.
     let states = arr(4, 3, 0.0);
-    let bq = encode(&Message::PolicyQuery(PolicyQuery { states: states.clone() })).unwrap();
-    assert_eq!(decode_policy_request(&bq, &lim).unwrap(), PolicyRequest::Binary(states));
+    let bq = encode(&Message::PolicyQuery(PolicyQuery {
+        states: states.clone(),
+    }))
+    .unwrap();
+    assert_eq!(
+        decode_policy_request(&bq, &lim).unwrap(),
+        PolicyRequest::Binary(states)
+    );
     let other = encode(&Message::Ack(Ack { id: 1 })).unwrap();
-    assert!(matches!(decode_policy_request(&other, &lim), Err(ProtoError::Malformed(_))));
+    assert!(matches!(
+        decode_policy_request(&other, &lim),
+        Err(ProtoError::Malformed(_))
+    ));
+}
+
+#[test]
+fn densest_valid_headers_still_decode() {
+    // bincode claims size_of::<(String, String)>() = 48 bytes per parameter up front,
+    // 2.7x the 18 wire bytes of a 2-byte key and an empty value: the claim limit must
+    // leave room for it at every header size.
+    for n in [1usize, 10, 40, 100, 256] {
+        let params = (0..n).map(|k| (format!("{k:02x}"), String::new())).collect();
+        let m = Message::JobPut(JobSpec {
+            job_id: 1,
+            system: "s".into(),
+            params,
+            models: vec![],
+        });
+        assert_eq!(decode(&encode(&m).unwrap()).unwrap(), m, "{n} params");
+    }
+    let m = Message::Missing(Missing {
+        job_id: 1,
+        job: false,
+        models: (0..256).map(ModelHash).collect(),
+    });
+    assert_eq!(decode(&encode(&m).unwrap()).unwrap(), m);
 }

@@ -1,7 +1,7 @@
 //! The low-level byte work shared by frames and model blobs: the 12-byte prefix, bincode
 //! headers, zero padding to 8, raw little-endian f64 arrays, and a bounds-checked cursor.
 
-use bincode::config::{self, Configuration, Fixint, LittleEndian, Limit, NoLimit};
+use bincode::config::{self, Configuration, Fixint, LittleEndian, NoLimit};
 use bincode::error::DecodeError;
 use bincode::{Decode, Encode};
 
@@ -13,16 +13,45 @@ use crate::message::Array2;
 pub(crate) const PREFIX_LEN: usize = 12;
 
 type EncodeConfig = Configuration<LittleEndian, Fixint, NoLimit>;
-type DecodeConfig = Configuration<LittleEndian, Fixint, Limit<HEADER_HARD_LIMIT>>;
 
 /// Fixed-width little-endian integers: every field has one size, easy to read elsewhere.
 const ENCODE: EncodeConfig = config::standard().with_little_endian().with_fixed_int_encoding();
-/// Same layout; bincode refuses to claim more than the hard limit for containers, so a
-/// lying length cannot make it allocate.
-const DECODE: DecodeConfig = config::standard()
-    .with_little_endian()
-    .with_fixed_int_encoding()
-    .with_limit::<HEADER_HARD_LIMIT>();
+
+/// A valid header never makes bincode claim more than this many times its length: a
+/// container claims `count * size_of::<T>()` up front, at most 3x the bytes its items
+/// take on the wire (48-byte `(String, String)` for 16 bytes of empty strings), plus the
+/// bytes read.
+const CLAIM_FACTOR: usize = 4;
+
+/// Decodes `bytes` with bincode's claim limit set to the smallest power of 4 (from 1 KiB)
+/// that is at least `CLAIM_FACTOR * bytes.len()`. Bincode checks a container's claimed
+/// size against the limit before reserving it, so a lying length makes it allocate at
+/// most about `16 * len` bytes (1 KiB for a small header), whatever it declares.
+fn decode_bounded<H: Decode<()>>(bytes: &[u8]) -> std::result::Result<(H, usize), DecodeError> {
+    fn with<H: Decode<()>, const L: usize>(b: &[u8]) -> std::result::Result<(H, usize), DecodeError> {
+        let c = config::standard()
+            .with_little_endian()
+            .with_fixed_int_encoding()
+            .with_limit::<L>();
+        bincode::decode_from_slice(b, c)
+    }
+    let claim = bytes.len().saturating_mul(CLAIM_FACTOR);
+    if claim <= 0x400 {
+        with::<H, 0x400>(bytes)
+    } else if claim <= 0x1000 {
+        with::<H, 0x1000>(bytes)
+    } else if claim <= 0x4000 {
+        with::<H, 0x4000>(bytes)
+    } else if claim <= 0x1_0000 {
+        with::<H, 0x1_0000>(bytes)
+    } else if claim <= 0x4_0000 {
+        with::<H, 0x4_0000>(bytes)
+    } else if claim <= 0x10_0000 {
+        with::<H, 0x10_0000>(bytes)
+    } else {
+        with::<H, { CLAIM_FACTOR * HEADER_HARD_LIMIT }>(bytes)
+    }
+}
 
 /// The prefix fields of a frame or a blob.
 pub(crate) struct Prefix {
@@ -113,15 +142,23 @@ impl<'a> Reader<'a> {
     pub(crate) fn prefix(&mut self, magic: [u8; 4], version: u16) -> Result<Prefix> {
         let found = self.array::<4>("magic")?;
         if found != magic {
-            return Err(ProtoError::BadMagic { found, expected: magic });
+            return Err(ProtoError::BadMagic {
+                found,
+                expected: magic,
+            });
         }
         let v = u16::from_le_bytes(self.array::<2>("version")?);
         if v != version {
-            return Err(ProtoError::Version { found: v, expected: version });
+            return Err(ProtoError::Version {
+                found: v,
+                expected: version,
+            });
         }
         let [kind, flags] = self.array::<2>("kind and flags")?;
         if flags != 0 {
-            return Err(ProtoError::Malformed(format!("flags byte is {flags}, expected 0")));
+            return Err(ProtoError::Malformed(format!(
+                "flags byte is {flags}, expected 0"
+            )));
         }
         Ok(Prefix { kind })
     }
@@ -132,7 +169,7 @@ impl<'a> Reader<'a> {
         let len = u32::from_le_bytes(self.array::<4>("header length")?) as usize;
         check_limit("header length", len as u64, limits.header_bound() as u64)?;
         let bytes = self.take(len, "header")?;
-        let (h, used) = bincode::decode_from_slice(bytes, DECODE).map_err(header_error)?;
+        let (h, used) = decode_bounded(bytes).map_err(|e| header_error(e, len))?;
         if used != len {
             return Err(ProtoError::Malformed(format!(
                 "header of {len} bytes holds {} trailing bytes",
@@ -187,19 +224,20 @@ impl<'a> Reader<'a> {
     /// Errors unless every byte was consumed.
     pub(crate) fn finish(&self) -> Result<()> {
         if self.remaining() != 0 {
-            return Err(ProtoError::Malformed(format!("{} trailing bytes", self.remaining())));
+            return Err(ProtoError::Malformed(format!(
+                "{} trailing bytes",
+                self.remaining()
+            )));
         }
         Ok(())
     }
 }
 
-fn header_error(e: DecodeError) -> ProtoError {
+fn header_error(e: DecodeError, len: usize) -> ProtoError {
     match e {
-        DecodeError::LimitExceeded => ProtoError::TooLarge {
-            what: "header allocation claim",
-            size: HEADER_HARD_LIMIT as u64 + 1,
-            limit: HEADER_HARD_LIMIT as u64,
-        },
+        DecodeError::LimitExceeded => ProtoError::Malformed(format!(
+            "a length in the {len}-byte header claims more than the header can hold"
+        )),
         DecodeError::UnexpectedEnd { .. } => {
             ProtoError::Malformed("header ends before its last field (a length says more)".into())
         }

@@ -111,7 +111,11 @@ fn refs_to_wire(models: &[ModelRef]) -> Vec<(u8, u64)> {
 }
 
 fn refs_from_wire(models: Vec<(u8, u64)>, limits: &Limits) -> Result<Vec<ModelRef>> {
-    check_limit("model reference count", models.len() as u64, limits.max_items as u64)?;
+    check_limit(
+        "model reference count",
+        models.len() as u64,
+        limits.max_items as u64,
+    )?;
     models
         .into_iter()
         .map(|(r, h)| {
@@ -251,8 +255,8 @@ fn array_message(kind: u8, a: &Array2, limits: &Limits) -> Result<Vec<u8>> {
 }
 
 /// Decodes one frame, checking it against `limits`; never panics and never allocates
-/// more than a length already checked against the bytes present (or, inside a header,
-/// [`crate::HEADER_HARD_LIMIT`]). O(size).
+/// more than a length already checked against the bytes present (inside a header of
+/// `H` bytes, about `16 H`). O(size).
 pub fn decode_with(bytes: &[u8], limits: &Limits) -> Result<Message> {
     check_limit("payload", bytes.len() as u64, limits.max_payload as u64)?;
     let mut r = Reader::new(bytes);

@@ -39,7 +39,9 @@ fn check_vector(what: &'static str, v: &[f64], limits: &Limits) -> Result<()> {
     }
     check_limit(what, v.len() as u64, limits.max_dim as u64)?;
     if !limits.allow_non_finite && v.iter().any(|x| !x.is_finite()) {
-        return Err(ProtoError::Inconsistent(format!("{what} holds a non-finite value")));
+        return Err(ProtoError::Inconsistent(format!(
+            "{what} holds a non-finite value"
+        )));
     }
     Ok(())
 }
@@ -58,7 +60,9 @@ fn to_json(v: &impl Serialize) -> Vec<u8> {
 /// `{"state":[..]}` for one state. O(dim).
 pub fn encode_policy_json_query(state: &[f64]) -> Result<Vec<u8>> {
     check_vector("state", state, &Limits::default())?;
-    Ok(to_json(&StateJ { state: state.to_vec() }))
+    Ok(to_json(&StateJ {
+        state: state.to_vec(),
+    }))
 }
 
 /// The state of a JSON query (other fields are ignored). O(len).
@@ -71,7 +75,9 @@ pub fn decode_policy_json_query(bytes: &[u8], limits: &Limits) -> Result<Vec<f64
 /// `{"action":[..]}`. O(dim).
 pub fn encode_policy_json_reply(action: &[f64]) -> Result<Vec<u8>> {
     check_vector("action", action, &Limits::default())?;
-    Ok(to_json(&ActionJ { action: action.to_vec() }))
+    Ok(to_json(&ActionJ {
+        action: action.to_vec(),
+    }))
 }
 
 /// The action of a JSON reply, or the server's `{"error": ..}` as `Malformed`. O(len).

@@ -58,9 +58,19 @@ pub fn encode_model_with(f: &TtFunction, limits: &Limits) -> Result<Vec<u8>> {
         .grids
         .iter()
         .map(|g| match g {
-            Grid::Uniform { lo, hi, n } => GridW::Uniform { lo: *lo, hi: *hi, n: *n as u64 },
-            Grid::Periodic { lo, hi, n } => GridW::Periodic { lo: *lo, hi: *hi, n: *n as u64 },
-            Grid::Discrete { values } => GridW::Discrete { values: values.clone() },
+            Grid::Uniform { lo, hi, n } => GridW::Uniform {
+                lo: *lo,
+                hi: *hi,
+                n: *n as u64,
+            },
+            Grid::Periodic { lo, hi, n } => GridW::Periodic {
+                lo: *lo,
+                hi: *hi,
+                n: *n as u64,
+            },
+            Grid::Discrete { values } => GridW::Discrete {
+                values: values.clone(),
+            },
         })
         .collect();
     let interp = f
@@ -77,9 +87,15 @@ pub fn encode_model_with(f: &TtFunction, limits: &Limits) -> Result<Vec<u8>> {
         .collect::<Result<_>>()?;
     let values: usize = cores.iter().map(|c| c.data.len()).sum();
     if !limits.allow_non_finite && cores.iter().any(|c| c.data.iter().any(|v| !v.is_finite())) {
-        return Err(ProtoError::Inconsistent("model holds a non-finite core value".into()));
+        return Err(ProtoError::Inconsistent(
+            "model holds a non-finite core value".into(),
+        ));
     }
-    let h = ModelH { grids, interp, shapes };
+    let h = ModelH {
+        grids,
+        interp,
+        shapes,
+    };
     let mut out = start(MODEL_MAGIC, MODEL_VERSION, MODEL_KIND, &h, 8 * values, limits)?;
     for c in cores {
         put_f64s(&mut out, &c.data);
@@ -104,7 +120,10 @@ pub fn decode_model_with(bytes: &[u8], limits: &Limits) -> Result<TtFunction> {
     let mut r = Reader::new(bytes);
     let p = r.prefix(MODEL_MAGIC, MODEL_VERSION)?;
     if p.kind != MODEL_KIND {
-        return Err(ProtoError::Malformed(format!("model blob kind {}, expected {MODEL_KIND}", p.kind)));
+        return Err(ProtoError::Malformed(format!(
+            "model blob kind {}, expected {MODEL_KIND}",
+            p.kind
+        )));
     }
     let h: ModelH = r.header(limits)?;
     let d = h.shapes.len();
@@ -136,7 +155,9 @@ pub fn decode_model_with(bytes: &[u8], limits: &Limits) -> Result<TtFunction> {
         let (a, n, b) = (a as usize, n as usize, b as usize);
         let data = r.f64s("model core", a * n * b)?;
         if !limits.allow_non_finite && data.iter().any(|v| !v.is_finite()) {
-            return Err(ProtoError::Inconsistent("model holds a non-finite core value".into()));
+            return Err(ProtoError::Inconsistent(
+                "model holds a non-finite core value".into(),
+            ));
         }
         cores.push(Core::from_data(a, n, b, data).map_err(tt_error)?);
     }

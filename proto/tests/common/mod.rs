@@ -100,11 +100,20 @@ pub fn samples() -> Vec<Message> {
             job: true,
             models: vec![v.hash, a.hash],
         }),
-        Message::Error(ErrorReply::new(17, 3, ErrorCode::KernelFailed, "dynamics diverged\nat step 4")),
+        Message::Error(ErrorReply::new(
+            17,
+            3,
+            ErrorCode::KernelFailed,
+            "dynamics diverged\nat step 4",
+        )),
         Message::Error(ErrorReply::new(1, 2, ErrorCode::Other(999), "from a newer peer")),
         Message::Ack(Ack { id: v.hash.0 }),
-        Message::PolicyQuery(PolicyQuery { states: arr(3, 4, 0.0) }),
-        Message::PolicyReply(PolicyReply { actions: arr(3, 2, 9.0) }),
+        Message::PolicyQuery(PolicyQuery {
+            states: arr(3, 4, 0.0),
+        }),
+        Message::PolicyReply(PolicyReply {
+            actions: arr(3, 2, 9.0),
+        }),
     ]
 }
 
