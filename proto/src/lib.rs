@@ -60,7 +60,7 @@
 //! | kind | message | header fields, in order | bulk |
 //! | --- | --- | --- | --- |
 //! | 1 | `Hello` (worker hello / load report) | `str worker_id, u16 protocol, u32 threads, u32 in_flight, u32 capacity` | none |
-//! | 2 | `JobPut` | `u64 job_id, str system, list<(str key, str value)> params` (keys strictly ascending), `list<ref> models` | none |
+//! | 2 | `JobPut` | `u64 job_id, str system` (an id, as for keys), `list<(str key, str value)> params` (keys non-empty, no `=`, strictly ascending), `list<ref> models` | none |
 //! | 3 | `ModelPut` | `u64 hash, u64 blob_len` | `blob_len` bytes of model blob; FNV-1a 64 must equal `hash` |
 //! | 4 | `Batch` | `u64 job_id, u64 batch_id, u8 kernel, list<ref> models` (one per role), `u64 n, u32 dim, u32 action_dim` | points `f64[n x dim]`, then actions `f64[n x action_dim]` unless `action_dim` = 0 |
 //! | 5 | `Cancel` | `u64 job_id, opt<u64> batch_id` (absent: the whole job) | none |
