@@ -70,10 +70,19 @@ pub const CONFIG_KEYS: &[(&str, &str)] = &[
     ("value_tol", "relative accuracy of each value cross"),
     ("advantage_tol", "relative accuracy of each advantage cross"),
     ("max_rank", "maximum TT rank of any cross"),
-    ("value_updates", "value updates (Bellman crosses) per policy iteration"),
+    (
+        "value_updates",
+        "value updates (Bellman crosses) per policy iteration",
+    ),
     ("max_iterations", "policy iterations at most"),
-    ("convergence_tol", "stop when the relative value change is below this"),
-    ("round_tol", "relative accuracy of rounding after policy evaluation"),
+    (
+        "convergence_tol",
+        "stop when the relative value change is below this",
+    ),
+    (
+        "round_tol",
+        "relative accuracy of rounding after policy evaluation",
+    ),
     ("beam", "TTGO beam width K for the policy"),
     ("interp", "interpolation of continuous variables: linear or cubic"),
     ("warm_start", "warm-start each cross from the previous pivots"),
@@ -105,20 +114,26 @@ impl TtpiConfig {
             let new = match old {
                 toml::Value::String(_) => toml::Value::String(v.clone()),
                 toml::Value::Integer(_) => toml::Value::Integer(
-                    v.parse().map_err(|_| format!("config key '{k}': '{v}' is not a non-negative integer"))?,
+                    v.parse()
+                        .map_err(|_| format!("config key '{k}': '{v}' is not a non-negative integer"))?,
                 ),
                 toml::Value::Float(_) => {
-                    let x: f64 = v.parse().map_err(|_| format!("config key '{k}': '{v}' is not a number"))?;
+                    let x: f64 = v
+                        .parse()
+                        .map_err(|_| format!("config key '{k}': '{v}' is not a number"))?;
                     toml::Value::Float(x)
                 }
                 toml::Value::Boolean(_) => toml::Value::Boolean(
-                    v.parse().map_err(|_| format!("config key '{k}': '{v}' is not true or false"))?,
+                    v.parse()
+                        .map_err(|_| format!("config key '{k}': '{v}' is not true or false"))?,
                 ),
                 _ => return Err(format!("config key '{k}' cannot be set from the command line")),
             };
             table.insert(k.clone(), new);
         }
-        let c: TtpiConfig = table.try_into().map_err(|e: toml::de::Error| format!("config: {}", e.message()))?;
+        let c: TtpiConfig = table
+            .try_into()
+            .map_err(|e: toml::de::Error| format!("config: {}", e.message()))?;
         c.validate()?;
         *self = c;
         Ok(rest)
@@ -158,7 +173,9 @@ impl TtpiConfig {
         match self.interp.as_str() {
             "linear" => Ok(Interp::Linear),
             "cubic" => Ok(Interp::Cubic),
-            other => Err(format!("config key 'interp' = '{other}' must be 'linear' or 'cubic'")),
+            other => Err(format!(
+                "config key 'interp' = '{other}' must be 'linear' or 'cubic'"
+            )),
         }
     }
 }

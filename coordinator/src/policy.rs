@@ -18,9 +18,16 @@ pub struct GreedyPolicy {
 impl GreedyPolicy {
     /// Prepares TTGO on `advantage`, whose first `state_dim` variables are the state.
     pub fn new(advantage: &TtFunction, state_dim: usize, beam: usize) -> tt::Result<Self> {
-        let opts = TtgoOptions { beam, ..TtgoOptions::default() };
+        let opts = TtgoOptions {
+            beam,
+            ..TtgoOptions::default()
+        };
         let ttgo = Ttgo::new(advantage, state_dim, &opts)?;
-        Ok(GreedyPolicy { ttgo, action_grids: advantage.grids[state_dim..].to_vec(), state_dim })
+        Ok(GreedyPolicy {
+            ttgo,
+            action_grids: advantage.grids[state_dim..].to_vec(),
+            state_dim,
+        })
     }
 
     /// Number of action variables.
@@ -33,19 +40,26 @@ impl GreedyPolicy {
     pub fn act(&self, states: &[f64], actions: &mut [f64]) -> tt::Result<()> {
         let (ds, da) = (self.state_dim, self.action_dim());
         let n = states.len() / ds;
-        assert_eq!(actions.len(), n * da, "actions buffer does not match the number of states");
-        actions.par_chunks_mut(CHUNK * da).enumerate().try_for_each(|(c, out)| {
-            let m = out.len() / da;
-            let s = &states[c * CHUNK * ds..(c * CHUNK + m) * ds];
-            let mut idx = vec![0u32; m * da];
-            let mut val = vec![0.0; m];
-            self.ttgo.argmax_batch(s, &mut idx, &mut val)?;
-            for p in 0..m {
-                for k in 0..da {
-                    out[p * da + k] = self.action_grids[k].node(idx[p * da + k] as usize);
+        assert_eq!(
+            actions.len(),
+            n * da,
+            "actions buffer does not match the number of states"
+        );
+        actions
+            .par_chunks_mut(CHUNK * da)
+            .enumerate()
+            .try_for_each(|(c, out)| {
+                let m = out.len() / da;
+                let s = &states[c * CHUNK * ds..(c * CHUNK + m) * ds];
+                let mut idx = vec![0u32; m * da];
+                let mut val = vec![0.0; m];
+                self.ttgo.argmax_batch(s, &mut idx, &mut val)?;
+                for p in 0..m {
+                    for k in 0..da {
+                        out[p * da + k] = self.action_grids[k].node(idx[p * da + k] as usize);
+                    }
                 }
-            }
-            Ok(())
-        })
+                Ok(())
+            })
     }
 }

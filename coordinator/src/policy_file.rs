@@ -36,7 +36,8 @@ impl PolicyFile {
         let text = serde_json::to_vec(self).map_err(|e| format!("encoding policy: {e}"))?;
         let tmp = path.with_extension("tmp");
         std::fs::write(&tmp, &text).map_err(|e| format!("writing {}: {e}", tmp.display()))?;
-        std::fs::rename(&tmp, path).map_err(|e| format!("renaming {} to {}: {e}", tmp.display(), path.display()))
+        std::fs::rename(&tmp, path)
+            .map_err(|e| format!("renaming {} to {}: {e}", tmp.display(), path.display()))
     }
 
     /// Reads and validates a policy file.
@@ -45,7 +46,11 @@ impl PolicyFile {
         let f: PolicyFile = serde_json::from_slice(&bytes)
             .map_err(|e| format!("{} is not a ttpi policy file ({e})", path.display()))?;
         if f.format != POLICY_FORMAT {
-            return Err(format!("{}: format '{}' is not '{POLICY_FORMAT}'", path.display(), f.format));
+            return Err(format!(
+                "{}: format '{}' is not '{POLICY_FORMAT}'",
+                path.display(),
+                f.format
+            ));
         }
         if f.version != POLICY_VERSION {
             return Err(format!(
@@ -54,8 +59,14 @@ impl PolicyFile {
                 f.version
             ));
         }
-        f.state.value.validate().map_err(|e| format!("{}: value function: {e}", path.display()))?;
-        f.state.advantage.validate().map_err(|e| format!("{}: advantage function: {e}", path.display()))?;
+        f.state
+            .value
+            .validate()
+            .map_err(|e| format!("{}: value function: {e}", path.display()))?;
+        f.state
+            .advantage
+            .validate()
+            .map_err(|e| format!("{}: advantage function: {e}", path.display()))?;
         Ok(f)
     }
 }

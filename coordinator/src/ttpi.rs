@@ -60,7 +60,10 @@ pub type TrainError = String;
 fn index_to_points(idx: &[u32], grids: &[Grid], out: &mut Vec<f64>) {
     out.clear();
     let d = grids.len();
-    out.extend(idx.chunks_exact(d).flat_map(|p| p.iter().zip(grids).map(|(&i, g)| g.node(i as usize))));
+    out.extend(
+        idx.chunks_exact(d)
+            .flat_map(|p| p.iter().zip(grids).map(|(&i, g)| g.node(i as usize))),
+    );
 }
 
 fn cross_opts(cfg: &TtpiConfig, tol: f64, warm: Option<&Pivots>, seed: u64) -> CrossOptions {
@@ -91,7 +94,13 @@ impl<'a> Trainer<'a> {
         let state_grids = sys.state_grids();
         let mut all_grids = state_grids.clone();
         all_grids.extend(sys.action_grids());
-        Ok(Trainer { sys, cfg, state_grids, all_grids, interp: cfg.interp_kind()? })
+        Ok(Trainer {
+            sys,
+            cfg,
+            state_grids,
+            all_grids,
+            interp: cfg.interp_kind()?,
+        })
     }
 
     fn function(&self, tt: TensorTrain, grids: &[Grid]) -> Result<TtFunction, TrainError> {
@@ -101,7 +110,10 @@ impl<'a> Trainer<'a> {
     /// V = 0 and A_0 = cross(R) (Alg. 2, lines 1-3).
     pub fn initial_state(&self) -> Result<TrainState, TrainError> {
         let sizes: Vec<usize> = self.state_grids.iter().map(Grid::len).collect();
-        let value = self.function(TensorTrain::constant(&sizes, 0.0).map_err(|e| e.to_string())?, &self.state_grids)?;
+        let value = self.function(
+            TensorTrain::constant(&sizes, 0.0).map_err(|e| e.to_string())?,
+            &self.state_grids,
+        )?;
         let mut rec = IterationRecord::default();
         let (advantage, pivots) = self.advantage_cross(&value, None, &mut rec)?;
         Ok(TrainState {
@@ -138,8 +150,16 @@ impl<'a> Trainer<'a> {
             Ok(())
         };
         let seed = self.cfg.seed.wrapping_add(1_000_003 * (rec.iteration as u64 + 1));
-        let res = cross(&sizes, f, &cross_opts(self.cfg, self.cfg.advantage_tol, warm, seed))
-            .map_err(|e| format!("advantage cross: {e}"))?;
+        let res = cross(
+            &sizes,
+            f,
+            &cross_opts(self.cfg, self.cfg.advantage_tol, warm, seed),
+        )
+        .map_err(|e| format!("advantage cross: {e}"))?;
+        tracing::debug!(
+            ranks = ?res.tt.ranks(), evals = res.evals, termination = ?res.termination,
+            sweeps = res.sweeps, holdout = ?res.holdout_error, "advantage cross"
+        );
         rec.advantage_evals += res.evals;
         rec.advantage_ranks = res.tt.ranks();
         rec.seconds_advantage += t0.elapsed().as_secs_f64();
@@ -149,10 +169,14 @@ impl<'a> Trainer<'a> {
     /// One policy iteration (Alg. 2, lines 2-11). Returns the new state.
     pub fn iterate(&self, st: &TrainState) -> Result<TrainState, TrainError> {
         let k = st.history.len() + 1;
-        let mut rec = IterationRecord { iteration: k, ..Default::default() };
+        let mut rec = IterationRecord {
+            iteration: k,
+            ..Default::default()
+        };
         let ds = self.sys.state_dim();
         let da = self.sys.action_dim();
-        let policy = GreedyPolicy::new(&st.advantage, ds, self.cfg.beam).map_err(|e| format!("policy: {e}"))?;
+        let policy =
+            GreedyPolicy::new(&st.advantage, ds, self.cfg.beam).map_err(|e| format!("policy: {e}"))?;
         // Actions of grid states, computed once per iteration (the policy is fixed).
         let mut cache: HashMap<Vec<u32>, usize> = HashMap::new();
         let mut actions: Vec<f64> = Vec::new();
@@ -176,7 +200,10 @@ impl<'a> Trainer<'a> {
                 }
                 if !todo.is_empty() {
                     let tp = Instant::now();
-                    let s: Vec<f64> = todo.iter().flat_map(|&p| pts[p * ds..(p + 1) * ds].iter().copied()).collect();
+                    let s: Vec<f64> = todo
+                        .iter()
+                        .flat_map(|&p| pts[p * ds..(p + 1) * ds].iter().copied())
+                        .collect();
                     let mut a = vec![0.0; todo.len() * da];
                     policy.act(&s, &mut a)?;
                     for (q, &p) in todo.iter().enumerate() {
@@ -196,13 +223,22 @@ impl<'a> Trainer<'a> {
                 Ok(())
             };
             let seed = self.cfg.seed.wrapping_add(7919 * (k as u64 * 64 + j as u64));
-            let res: CrossResult = cross(&sizes, f, &cross_opts(self.cfg, self.cfg.value_tol, pivots.as_ref(), seed))
-                .map_err(|e| format!("value cross (iteration {k}, update {}): {e}", j + 1))?;
+            let res: CrossResult = cross(
+                &sizes,
+                f,
+                &cross_opts(self.cfg, self.cfg.value_tol, pivots.as_ref(), seed),
+            )
+            .map_err(|e| format!("value cross (iteration {k}, update {}): {e}", j + 1))?;
+            tracing::debug!(
+                update = j + 1, ranks = ?res.tt.ranks(), evals = res.evals, termination = ?res.termination,
+                sweeps = res.sweeps, holdout = ?res.holdout_error, "value cross"
+            );
             rec.value_evals += res.evals;
             pivots = Some(res.pivots);
             value = self.function(res.tt, &self.state_grids)?;
         }
-        let rounded = tt::round::round(&value.tt, self.cfg.round_tol, self.cfg.max_rank).map_err(|e| e.to_string())?;
+        let rounded =
+            tt::round::round(&value.tt, self.cfg.round_tol, self.cfg.max_rank).map_err(|e| e.to_string())?;
         value = self.function(rounded, &self.state_grids)?;
         rec.value_ranks = value.tt.ranks();
         rec.seconds_value = t_value.elapsed().as_secs_f64() - t_policy;
@@ -210,7 +246,12 @@ impl<'a> Trainer<'a> {
         let diff = tt::algebra::sub(&value.tt, &st.value.tt).map_err(|e| e.to_string())?;
         let prev_norm = tt::contract::norm(&st.value.tt);
         let diff_norm = tt::contract::norm(&diff);
-        rec.residual = if prev_norm > 0.0 { diff_norm / prev_norm } else { f64::INFINITY };
+        // The first iteration starts from V = 0: its relative change is reported as 1.
+        rec.residual = if prev_norm > 0.0 {
+            diff_norm / prev_norm
+        } else {
+            1.0
+        };
         let (advantage, apiv) = self.advantage_cross(&value, st.advantage_pivots.as_ref(), &mut rec)?;
         let mut history = st.history.clone();
         let converged = rec.residual < self.cfg.convergence_tol;

@@ -15,6 +15,7 @@ use std::time::Instant;
 use serde_json::Value;
 use tt::cross::{cross, CrossOptions};
 use tt::rng::Rng;
+use tt::ttgo::{maximize, minimize, TtgoOptions};
 use tt::TensorTrain;
 
 /// A benchmark function on the grid, with every per-coordinate factor precomputed so that a
@@ -110,8 +111,17 @@ impl Bench {
 
 /// TTGO extrema of the TT: to be wired to `tt::ttgo` by the lead. Returns None until then.
 // TODO(lead): wire in tt::ttgo (max and min of `tt`).
-fn ttgo_extrema(_tt: &TensorTrain) -> Option<(f64, f64)> {
-    None
+/// TTGO max and min of the built TT (default options: beam 20, peak priority, three
+/// refinement passes), each scored by the TRUE function at the index TTGO returned, and
+/// the wall time of the two searches in milliseconds.
+fn ttgo_extrema(tt: &TensorTrain, b: &Bench) -> Result<(f64, f64, f64), Box<dyn std::error::Error>> {
+    let opts = TtgoOptions::default();
+    let t0 = Instant::now();
+    let hi = maximize(tt, &opts)?;
+    let lo = minimize(tt, &opts)?;
+    let ms = 1e3 * t0.elapsed().as_secs_f64() / 2.0;
+    let idx = |o: &tt::ttgo::Optimum| o.index.iter().map(|&i| i as u32).collect::<Vec<u32>>();
+    Ok((b.eval(&idx(&hi)), b.eval(&idx(&lo)), ms))
 }
 
 /// Cyclic coordinate search for the max (`sign = 1`) or min (`sign = -1`) over the grid,
@@ -168,8 +178,19 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     names.sort_by_key(|k| order.iter().position(|o| o == k).unwrap_or(order.len()));
     let mut json_lines = Vec::new();
     println!(
-        "{:<10} {:>9} {:>9} {:>5} {:>11} {:>10} {:>6}",
-        "function", "evals", "seconds", "rank", "termination", "rel_error", "sweeps"
+        "{:<10} {:>9} {:>9} {:>5} {:>11} {:>10} {:>6} {:>12} {:>12} {:>12} {:>12} {:>7}",
+        "function",
+        "evals",
+        "seconds",
+        "rank",
+        "termination",
+        "rel_error",
+        "sweeps",
+        "ttgo_max",
+        "ref_max",
+        "ttgo_min",
+        "ref_min",
+        "ttgo_ms"
     );
     for name in names {
         let (bench, d) = Bench::from_json(&funcs[name], n)?;
@@ -210,22 +231,27 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let rel = (e2 / f2).sqrt();
         let ref_max = coordinate_search(&bench, d, n, 1.0, &mut rng);
         let ref_min = coordinate_search(&bench, d, n, -1.0, &mut rng);
-        let ttgo = ttgo_extrema(&res.tt);
+        let (tmax, tmin, tms) = ttgo_extrema(&res.tt, &bench)?;
         let term = format!("{:?}", res.termination);
         println!(
-            "{:<10} {:>9} {:>9.4} {:>5} {:>11} {:>10.2e} {:>6}",
+            "{:<10} {:>9} {:>9.4} {:>5} {:>11} {:>10.2e} {:>6} {:>12.6} {:>12.6} {:>12.6} {:>12.6} {:>7.2}",
             name,
             res.evals,
             secs,
             res.tt.max_rank(),
             term,
             rel,
-            res.sweeps
+            res.sweeps,
+            tmax,
+            ref_max,
+            tmin,
+            ref_min,
+            tms
         );
         json_lines.push(serde_json::json!({
             "name": name, "evals": res.evals, "seconds": secs, "max_rank": res.tt.max_rank(),
             "termination": term, "rel_error": rel,
-            "ttgo_max": ttgo.map(|t| t.0), "ttgo_min": ttgo.map(|t| t.1),
+            "ttgo_max": tmax, "ttgo_min": tmin, "ttgo_ms": tms,
             "ref_max": ref_max, "ref_min": ref_min,
         }));
     }

@@ -17,7 +17,11 @@ use worker::systems::{build_system, registry};
 use worker::System;
 
 #[derive(Parser)]
-#[command(name = "ttpi", version, about = "Policy iteration with tensor trains for hybrid robot control")]
+#[command(
+    name = "ttpi",
+    version,
+    about = "Policy iteration with tensor trains for hybrid robot control"
+)]
 struct Cli {
     #[command(subcommand)]
     cmd: Cmd,
@@ -76,10 +80,21 @@ fn main() -> ExitCode {
         .init();
     let cli = Cli::parse();
     let res = match cli.cmd {
-        Cmd::Train { system, set, config, out, resume, eval_episodes } => {
-            train(&system, &set, config, &out, resume, eval_episodes)
-        }
-        Cmd::Eval { policy, episodes, seed, json, baseline } => eval(&policy, episodes, seed, json, baseline),
+        Cmd::Train {
+            system,
+            set,
+            config,
+            out,
+            resume,
+            eval_episodes,
+        } => train(&system, &set, config, &out, resume, eval_episodes),
+        Cmd::Eval {
+            policy,
+            episodes,
+            seed,
+            json,
+            baseline,
+        } => eval(&policy, episodes, seed, json, baseline),
         Cmd::Act { policy } => act(&policy),
         Cmd::Inspect { policy } => inspect(&policy),
         Cmd::Systems => {
@@ -99,7 +114,9 @@ fn main() -> ExitCode {
 fn parse_sets(set: &[String]) -> Result<BTreeMap<String, String>, String> {
     let mut m = BTreeMap::new();
     for s in set {
-        let (k, v) = s.split_once('=').ok_or_else(|| format!("--set '{s}' is not of the form key=value"))?;
+        let (k, v) = s
+            .split_once('=')
+            .ok_or_else(|| format!("--set '{s}' is not of the form key=value"))?;
         m.insert(k.trim().to_string(), v.trim().to_string());
     }
     Ok(m)
@@ -127,7 +144,11 @@ fn train(
         Some(p) => {
             let f = PolicyFile::load(p)?;
             if f.system != system {
-                return Err(format!("checkpoint {} is for system '{}', not '{system}'", p.display(), f.system));
+                return Err(format!(
+                    "checkpoint {} is for system '{}', not '{system}'",
+                    p.display(),
+                    f.system
+                ));
             }
             (f.config, f.params, Some(f.state), f.train_seconds)
         }
@@ -181,7 +202,11 @@ fn train(
             r.value_evals,
             r.advantage_evals
         ));
-        tracing::info!(iteration = r.iteration, residual = r.residual, "policy iteration done");
+        tracing::info!(
+            iteration = r.iteration,
+            residual = r.residual,
+            "policy iteration done"
+        );
         save(&st, secs + t0.elapsed().as_secs_f64())?;
     }
     bar.finish();
@@ -196,8 +221,11 @@ fn train(
         "iterations": st.history,
     });
     let report_path = out.with_extension("report.json");
-    std::fs::write(&report_path, serde_json::to_vec_pretty(&report).map_err(|e| e.to_string())?)
-        .map_err(|e| format!("writing {}: {e}", report_path.display()))?;
+    std::fs::write(
+        &report_path,
+        serde_json::to_vec_pretty(&report).map_err(|e| e.to_string())?,
+    )
+    .map_err(|e| format!("writing {}: {e}", report_path.display()))?;
     println!(
         "trained {system} in {secs:.1} s, {} iterations ({:?}); policy: {}",
         st.history.len(),
@@ -206,7 +234,8 @@ fn train(
     );
     let episodes = eval_episodes.unwrap_or(sys.episodes());
     if episodes > 0 {
-        let policy = GreedyPolicy::new(&st.advantage, sys.state_dim(), cfg.beam).map_err(|e| e.to_string())?;
+        let policy =
+            GreedyPolicy::new(&st.advantage, sys.state_dim(), cfg.beam).map_err(|e| e.to_string())?;
         let rep = run_eval(sys.as_ref(), Some(&policy), episodes, 0);
         print_table(system, &rep);
     }
@@ -229,22 +258,42 @@ fn run_eval(sys: &dyn System, policy: Option<&GreedyPolicy>, episodes: usize, se
 
 fn print_table(name: &str, r: &EvalReport) {
     println!("{:<14} {:>9} {:>9} {:>8}", "system", "episodes", "success", "mu");
-    println!("{:<14} {:>9} {:>8.1}% {:>8.3}", name, r.episodes, 100.0 * r.success_rate, r.mu);
+    println!(
+        "{:<14} {:>9} {:>8.1}% {:>8.3}",
+        name,
+        r.episodes,
+        100.0 * r.success_rate,
+        r.mu
+    );
     for (k, v) in &r.extras {
         println!("  {k}: {v:.4}");
     }
 }
 
-fn eval(path: &std::path::Path, episodes: Option<usize>, seed: u64, json: bool, baseline: bool) -> Result<(), String> {
+fn eval(
+    path: &std::path::Path,
+    episodes: Option<usize>,
+    seed: u64,
+    json: bool,
+    baseline: bool,
+) -> Result<(), String> {
     let f = PolicyFile::load(path)?;
     let sys = load_system(&f)?;
     init_threads(f.config.threads);
     let policy = if baseline {
         None
     } else {
-        Some(GreedyPolicy::new(&f.state.advantage, sys.state_dim(), f.config.beam).map_err(|e| e.to_string())?)
+        Some(
+            GreedyPolicy::new(&f.state.advantage, sys.state_dim(), f.config.beam)
+                .map_err(|e| e.to_string())?,
+        )
     };
-    let rep = run_eval(sys.as_ref(), policy.as_ref(), episodes.unwrap_or(sys.episodes()), seed);
+    let rep = run_eval(
+        sys.as_ref(),
+        policy.as_ref(),
+        episodes.unwrap_or(sys.episodes()),
+        seed,
+    );
     if json {
         let v = serde_json::json!({
             "system": f.system, "episodes": rep.episodes, "success_rate": rep.success_rate,
@@ -261,7 +310,8 @@ fn act(path: &std::path::Path) -> Result<(), String> {
     let f = PolicyFile::load(path)?;
     let sys = load_system(&f)?;
     init_threads(1);
-    let policy = GreedyPolicy::new(&f.state.advantage, sys.state_dim(), f.config.beam).map_err(|e| e.to_string())?;
+    let policy =
+        GreedyPolicy::new(&f.state.advantage, sys.state_dim(), f.config.beam).map_err(|e| e.to_string())?;
     let (ds, da) = (sys.state_dim(), sys.action_dim());
     let stdin = std::io::stdin();
     let mut out = std::io::stdout().lock();
@@ -274,7 +324,12 @@ fn act(path: &std::path::Path) -> Result<(), String> {
         let s: Vec<f64> = match serde_json::from_str::<Vec<f64>>(&line) {
             Ok(s) if s.len() == ds && s.iter().all(|x| x.is_finite()) => s,
             Ok(s) if s.len() != ds => {
-                eprintln!("line {}: state has {} values, {} expects {ds}", n + 1, s.len(), f.system);
+                eprintln!(
+                    "line {}: state has {} values, {} expects {ds}",
+                    n + 1,
+                    s.len(),
+                    f.system
+                );
                 continue;
             }
             Ok(_) => {
@@ -288,7 +343,9 @@ fn act(path: &std::path::Path) -> Result<(), String> {
         };
         policy.act(&s, &mut a).map_err(|e| e.to_string())?;
         let text = serde_json::to_string(&a).map_err(|e| e.to_string())?;
-        writeln!(out, "{text}").and_then(|_| out.flush()).map_err(|e| format!("writing stdout: {e}"))?;
+        writeln!(out, "{text}")
+            .and_then(|_| out.flush())
+            .map_err(|e| format!("writing stdout: {e}"))?;
     }
     Ok(())
 }
@@ -300,7 +357,11 @@ fn inspect(path: &std::path::Path) -> Result<(), String> {
     println!("format: {} v{}", f.format, f.version);
     let names = sys.variable_names();
     for (k, g) in f.state.advantage.grids.iter().enumerate() {
-        println!("  var {k:>2} {:<10} {:?}", names.get(k).map(String::as_str).unwrap_or("?"), g);
+        println!(
+            "  var {k:>2} {:<10} {:?}",
+            names.get(k).map(String::as_str).unwrap_or("?"),
+            g
+        );
     }
     let v = &f.state.value.tt;
     let a = &f.state.advantage.tt;
@@ -332,7 +393,12 @@ fn systems() {
     for info in registry() {
         println!("{}: {}", info.name, info.summary);
         for s in (info.specs)() {
-            println!("    {:<16} default {:<12} {}", s.key, format!("{:?}", s.default), s.help);
+            println!(
+                "    {:<16} default {:<12} {}",
+                s.key,
+                format!("{:?}", s.default),
+                s.help
+            );
         }
     }
     println!("hyperparameters (--set key=value), defaults:");

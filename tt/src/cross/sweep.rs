@@ -32,6 +32,7 @@ where
     let mut built: Option<(TensorTrain, Option<f64>)> = None;
     let (mut sweeps, mut capped_streak) = (0usize, 0usize);
     let mut prev: Option<(f64, Vec<usize>)> = None;
+    let mut missed_before = false;
     let termination = 'outer: loop {
         let forward = sweeps % 2 == 0;
         for step in 0..bonds {
@@ -69,10 +70,35 @@ where
                 Some(e) => e <= opts.tol,
                 None => prev.as_ref().is_some_and(|(p, r)| *p <= opts.tol && *r == ranks),
             };
-        built = Some((tt, he));
         if converged {
+            built = Some((tt, he));
             break Termination::Converged;
         }
+        // Global pivots: the rook search only sees blocks near the current pivots and can
+        // miss a feature entirely (a narrow peak), while the pivot error looks perfect.
+        // Hold-out points with large errors are proof of what was missed: insert the worst
+        // few into every bond's pivot sets, as TensorCrossInterpolation.jl does with its
+        // global pivot search. The next half-sweep's rrLU keeps them only where they raise
+        // the rank. (They then fit exactly, so the hold-out error is slightly optimistic
+        // afterwards; a handful among hundreds of points barely moves it.)
+        // Only when the local search has believed it was done (pivot error below tol) for
+        // two half-sweeps in a row while the hold-out disagreed: that is a search stuck
+        // away from a feature. A search still making progress (ackley10 needs one more
+        // half-sweep) would pay ~20 % more evaluations for pivots it finds by itself.
+        let missed = pe <= opts.tol && he.is_some_and(|e| e > opts.tol);
+        let stuck = missed && missed_before;
+        missed_before = missed;
+        if stuck {
+            insert_global_pivots(
+                &mut piv,
+                &tt,
+                &hidx,
+                &hval,
+                opts.tol * cache.max_abs(),
+                opts.max_rank,
+            )?;
+        }
+        built = Some((tt, he));
         capped_streak = if capped.iter().any(|&c| c) {
             capped_streak + 1
         } else {
@@ -197,6 +223,52 @@ where
             cols: vec![],
         },
     })
+}
+
+/// Most hold-out points inserted as global pivots per half-sweep.
+const GLOBAL_PIVOTS: usize = 2;
+
+/// Adds the (at most [`GLOBAL_PIVOTS`]) hold-out points whose error exceeds `abstol` most
+/// to the pivot sets of every bond that is below `max_rank` and lacks them. O(N d r^2).
+fn insert_global_pivots(
+    piv: &mut Pivots,
+    tt: &TensorTrain,
+    hidx: &[u32],
+    hval: &[f64],
+    abstol: f64,
+    max_rank: usize,
+) -> Result<()> {
+    let d = piv.dim();
+    let mut out = vec![0.0; hval.len()];
+    tt.eval_batch(hidx, &mut out)?;
+    let mut worst: Vec<(f64, usize)> = out
+        .iter()
+        .zip(hval)
+        .enumerate()
+        .map(|(p, (a, b))| ((a - b).abs(), p))
+        .filter(|&(e, _)| e > abstol)
+        .collect();
+    // Largest error first; ties by position, so the choice is deterministic.
+    worst.sort_by(|x, y| y.0.total_cmp(&x.0).then(x.1.cmp(&y.1)));
+    for &(_, p) in worst.iter().take(GLOBAL_PIVOTS) {
+        let x = &hidx[p * d..(p + 1) * d];
+        for b in 0..d - 1 {
+            let (pre, suf) = (&x[..=b], &x[b + 1..]);
+            let r = piv.rows[b].len() / (b + 1);
+            if r >= max_rank {
+                continue;
+            }
+            let has_pre = piv.rows[b].chunks_exact(b + 1).any(|q| q == pre);
+            let has_suf = piv.cols[b].chunks_exact(d - 1 - b).any(|q| q == suf);
+            // A prefix or suffix already present would duplicate a row or column of P.
+            if has_pre || has_suf {
+                continue;
+            }
+            piv.rows[b].extend_from_slice(pre);
+            piv.cols[b].extend_from_slice(suf);
+        }
+    }
+    Ok(())
 }
 
 /// Relative RMS error of `tt` on the hold-out points (relative to their RMS, or to
