@@ -114,8 +114,10 @@ impl TtpiConfig {
             let new = match old {
                 toml::Value::String(_) => toml::Value::String(v.clone()),
                 toml::Value::Integer(_) => toml::Value::Integer(
-                    v.parse()
-                        .map_err(|_| format!("config key '{k}': '{v}' is not a non-negative integer"))?,
+                    v.parse::<u64>()
+                        .ok()
+                        .and_then(|x| i64::try_from(x).ok())
+                        .ok_or_else(|| format!("config key '{k}': '{v}' is not a non-negative integer"))?,
                 ),
                 toml::Value::Float(_) => {
                     let x: f64 = v
