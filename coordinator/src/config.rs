@@ -43,18 +43,24 @@ pub struct TtpiConfig {
     pub threads: usize,
 }
 
+/// Defaults, measured on catch-point (30 state nodes, 40 headings; 2-core CPU): with
+/// `value_tol` 1e-3 the value ranks hit the cap of 100 within 8 iterations and the
+/// policy degraded; 1e-2 keeps ranks near 40 and reached 77 % success in 20 s. Linear
+/// interpolation is the default because cubic Lagrange weights are not a convex
+/// combination: interpolate-then-discount stops being a contraction (Lebesgue constant
+/// 1.25 > 1/gamma) and the value iteration diverged with it.
 impl Default for TtpiConfig {
     fn default() -> Self {
         TtpiConfig {
-            value_tol: 1e-3,
-            advantage_tol: 1e-3,
+            value_tol: 1e-2,
+            advantage_tol: 1e-2,
             max_rank: 100,
-            value_updates: 10,
-            max_iterations: 30,
+            value_updates: 2,
+            max_iterations: 25,
             convergence_tol: 1e-3,
-            round_tol: 1e-4,
+            round_tol: 1e-2,
             beam: 10,
-            interp: "cubic".into(),
+            interp: "linear".into(),
             warm_start: true,
             max_evals: 2_000_000,
             max_sweeps: 8,

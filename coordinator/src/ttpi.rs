@@ -235,11 +235,13 @@ impl<'a> Trainer<'a> {
             );
             rec.value_evals += res.evals;
             pivots = Some(res.pivots);
-            value = self.function(res.tt, &self.state_grids)?;
+            // Rounding after every update, not only after the last: each cross fits its
+            // input to `value_tol`, and the residual noise, fed back through the next
+            // backup, would otherwise be fitted too and inflate the ranks update by update.
+            let rounded = tt::round::round(&res.tt, self.cfg.round_tol, self.cfg.max_rank)
+                .map_err(|e| e.to_string())?;
+            value = self.function(rounded, &self.state_grids)?;
         }
-        let rounded =
-            tt::round::round(&value.tt, self.cfg.round_tol, self.cfg.max_rank).map_err(|e| e.to_string())?;
-        value = self.function(rounded, &self.state_grids)?;
         rec.value_ranks = value.tt.ranks();
         rec.seconds_value = t_value.elapsed().as_secs_f64() - t_policy;
         rec.seconds_policy = t_policy;
