@@ -147,6 +147,47 @@ impl TtpiConfig {
         Ok(rest)
     }
 
+    /// True when `key` names a hyperparameter (as opposed to a system parameter).
+    pub fn is_key(key: &str) -> bool {
+        CONFIG_KEYS.iter().any(|(k, _)| *k == key)
+    }
+
+    /// The configuration of a run, by precedence: generic defaults, then the system's
+    /// training defaults, then a TOML file's keys, then `--set` pairs (keys that are not
+    /// hyperparameters are system parameters and are skipped here).
+    pub fn resolve(
+        system_defaults: &[(&str, &str)],
+        file: Option<&str>,
+        sets: &BTreeMap<String, String>,
+    ) -> Result<Self, String> {
+        let mut c = TtpiConfig::default();
+        let sys: BTreeMap<String, String> = system_defaults
+            .iter()
+            .map(|(k, v)| (k.to_string(), v.to_string()))
+            .collect();
+        let unknown = c.apply(&sys)?;
+        if let Some(k) = unknown.keys().next() {
+            return Err(format!("system training default '{k}' is not a hyperparameter"));
+        }
+        if let Some(text) = file {
+            let given: toml::Table =
+                toml::from_str(text).map_err(|e| format!("config file: {}", e.message()))?;
+            let mut table = toml::Table::try_from(&c).map_err(|e| e.to_string())?;
+            for (k, v) in given {
+                if !table.contains_key(&k) {
+                    return Err(format!("config file: unknown key '{k}'"));
+                }
+                table.insert(k, v);
+            }
+            c = table
+                .try_into()
+                .map_err(|e: toml::de::Error| format!("config file: {}", e.message()))?;
+            c.validate()?;
+        }
+        c.apply(sets)?;
+        Ok(c)
+    }
+
     /// Checks ranges; one-line errors.
     pub fn validate(&self) -> Result<(), String> {
         let pos = |k: &str, v: f64| {
@@ -210,6 +251,21 @@ mod tests {
         p.insert("value_tol".to_string(), "2".to_string());
         assert!(c.apply(&p).unwrap_err().contains("value_tol"));
         assert!(TtpiConfig::from_toml("nope = 1").is_err());
+        // Precedence: defaults < system < file < --set.
+        let mut sets = BTreeMap::new();
+        sets.insert("beam".to_string(), "9".to_string());
+        sets.insert("actuators".to_string(), "8".to_string());
+        let c = TtpiConfig::resolve(
+            &[("value_tol", "1e-4"), ("beam", "3")],
+            Some("value_tol = 0.002"),
+            &sets,
+        )
+        .unwrap();
+        assert_eq!((c.value_tol, c.beam), (0.002, 9));
+        assert!(TtpiConfig::resolve(&[], Some("bogus = 1"), &BTreeMap::new())
+            .unwrap_err()
+            .contains("bogus"));
+        assert!(TtpiConfig::is_key("beam") && !TtpiConfig::is_key("actuators"));
         assert_eq!(TtpiConfig::from_toml("beam = 3").unwrap().beam, 3);
     }
 }

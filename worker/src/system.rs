@@ -84,6 +84,14 @@ pub trait System: Send + Sync {
     /// `ttpi eval --baseline` to show that a policy beats doing nothing.
     fn baseline_action(&self, state: &[f64], action: &mut [f64]);
 
+    /// TTPI hyperparameters this system trains well with, as `(config key, value)` text
+    /// pairs. Applied over the generic defaults and under a config file or `--set`, so a
+    /// user always has the last word. Empty unless a system needs more than the defaults
+    /// (e.g. a value tolerance fine enough to resolve its O(dt) action effects).
+    fn training_defaults(&self) -> Vec<(&'static str, &'static str)> {
+        Vec::new()
+    }
+
     /// Number of state variables.
     fn state_dim(&self) -> usize {
         self.state_grids().len()

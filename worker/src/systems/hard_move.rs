@@ -253,6 +253,19 @@ impl System for HardMove {
     fn baseline_action(&self, _state: &[f64], action: &mut [f64]) {
         action.fill(0.0);
     }
+
+    /// The velocity's effect on V starts at O(dt) of its range: at the generic 1e-2 the
+    /// value cross and the rounding cut it off, V became a function of position only, and
+    /// the policy switched every actuator off (1 % success, n = 4). 1e-4 keeps it.
+    fn training_defaults(&self) -> Vec<(&'static str, &'static str)> {
+        vec![
+            ("value_tol", "1e-4"),
+            ("round_tol", "1e-4"),
+            ("advantage_tol", "1e-3"),
+            ("value_updates", "5"),
+            ("max_iterations", "15"),
+        ]
+    }
 }
 
 /// The Hard-Move evaluation: success when `|p| <= 0.02` at any step (the episode stops
