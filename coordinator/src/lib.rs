@@ -6,8 +6,14 @@
 //! - [`ttpi`]: the policy-iteration loop.
 //! - [`policy`]: the greedy policy by batched TTGO on the advantage TT.
 //! - [`policy_file`]: the versioned policy / checkpoint file.
+//! - [`run`]: one training run (fresh or resumed) with its report, and evaluation.
+//! - [`bench`]: the benchmark cases of `ttpi bench`.
+//! - [`plot_cmd`]: the figures of `ttpi plot`.
 
+pub mod bench;
 pub mod config;
+pub mod plot_cmd;
 pub mod policy;
 pub mod policy_file;
+pub mod run;
 pub mod ttpi;

@@ -1,6 +1,12 @@
 //! The versioned policy file: system, parameters, hyperparameters, the value and advantage
 //! TTs with their grids, and the training history. Also used as the checkpoint format
 //! (with the cross pivots, so a resumed run warm-starts exactly where it stopped).
+//!
+//! The file holds only what the result depends on, so the same training gives a
+//! byte-identical file: wall-clock times (`seconds_*` of each iteration record) are
+//! written as 0, and the thread count (an execution setting that does not change any
+//! value) as 0 ("all cores"). The times live in the run report next to the file
+//! ([`crate::run::RunReport`]).
 
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -25,15 +31,27 @@ pub struct PolicyFile {
     pub params: BTreeMap<String, String>,
     pub config: TtpiConfig,
     pub state: TrainState,
-    /// Wall-clock seconds spent training (all sessions of a resumed run).
-    pub train_seconds: f64,
 }
 
 impl PolicyFile {
-    /// Writes the file atomically (temporary file, then rename), so an interrupted write
-    /// never destroys the previous checkpoint.
+    /// This file without its run-dependent parts: iteration timings zeroed and `threads`
+    /// set to 0. O(iterations) plus a copy of the state.
+    pub fn canonical(&self) -> PolicyFile {
+        let mut f = self.clone();
+        f.config.threads = 0;
+        for r in &mut f.state.history {
+            r.seconds_value = 0.0;
+            r.seconds_advantage = 0.0;
+            r.seconds_policy = 0.0;
+            r.seconds_dynamics = 0.0;
+        }
+        f
+    }
+
+    /// Writes the [`canonical`](Self::canonical) file atomically (temporary file, then
+    /// rename), so an interrupted write never destroys the previous checkpoint.
     pub fn save(&self, path: &Path) -> Result<(), String> {
-        let text = serde_json::to_vec(self).map_err(|e| format!("encoding policy: {e}"))?;
+        let text = serde_json::to_vec(&self.canonical()).map_err(|e| format!("encoding policy: {e}"))?;
         let tmp = path.with_extension("tmp");
         std::fs::write(&tmp, &text).map_err(|e| format!("writing {}: {e}", tmp.display()))?;
         std::fs::rename(&tmp, path)

@@ -1,18 +1,18 @@
-//! `ttpi`: train, evaluate, inspect and use TTPI policies.
+//! `ttpi`: train, evaluate, inspect, plot, benchmark and use TTPI policies.
 
-use std::collections::BTreeMap;
 use std::io::{BufRead, Write};
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
-use std::time::Instant;
 
 use clap::{Parser, Subcommand};
+use coordinator::bench;
 use coordinator::config::{TtpiConfig, CONFIG_KEYS};
+use coordinator::plot_cmd::plot_policy;
 use coordinator::policy::GreedyPolicy;
-use coordinator::policy_file::{PolicyFile, POLICY_FORMAT, POLICY_VERSION};
-use coordinator::ttpi::Trainer;
+use coordinator::policy_file::PolicyFile;
+use coordinator::run::{evaluate_policy, init_threads, parse_sets, Run, RunReport};
 use indicatif::{ProgressBar, ProgressStyle};
-use worker::rollout::{evaluate, EvalReport};
+use worker::rollout::EvalReport;
 use worker::systems::{build_system, registry};
 use worker::System;
 
@@ -39,10 +39,12 @@ enum Cmd {
         /// TOML file of hyperparameters.
         #[arg(long)]
         config: Option<PathBuf>,
-        /// Policy file to write.
+        /// Policy file to write (its run report, with the timings, goes next to it as
+        /// `<name>.report.json`).
         #[arg(long, default_value = "policy.ttpi.json")]
         out: PathBuf,
-        /// Continue from this checkpoint (a policy file written by an earlier run).
+        /// Continue from this checkpoint (a policy file written by an earlier run): its
+        /// configuration and parameters, then the --set overrides.
         #[arg(long)]
         resume: Option<PathBuf>,
         /// Episodes of the evaluation run after training (0 = skip; default: the system's).
@@ -63,10 +65,39 @@ enum Cmd {
         #[arg(long)]
         baseline: bool,
     },
-    /// Read states (one JSON array per line) on stdin, write actions on stdout.
+    /// Read states (one JSON array per line) on stdin, write actions on stdout. A bad line
+    /// is reported on stderr with its number and skipped; the exit status is then 1.
     Act { policy: PathBuf },
     /// Show a policy file's system, grids, ranks, sizes and training summary.
     Inspect { policy: PathBuf },
+    /// Write PNG figures of a policy: value slice, rollouts, ranks and residuals.
+    Plot {
+        policy: PathBuf,
+        /// Directory for the PNG files (created if missing).
+        #[arg(long)]
+        out: PathBuf,
+        /// Number of rollouts drawn.
+        #[arg(long, default_value_t = 8)]
+        rollouts: usize,
+        /// Seed of the rollouts' initial states (as `ttpi eval --seed`).
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+    },
+    /// Train and evaluate the benchmark cases, and print success, time and ranks.
+    Bench {
+        /// Comma-separated systems to run (default: every case).
+        #[arg(long, value_delimiter = ',')]
+        systems: Option<Vec<String>>,
+        /// Trainings per case (the time is their median).
+        #[arg(long, default_value_t = 3)]
+        runs: usize,
+        /// Print one JSON object per case instead of a table.
+        #[arg(long)]
+        json: bool,
+        /// Extra key=value applied to every case after its own settings (repeatable).
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        set: Vec<String>,
+    },
     /// List the systems with their parameters and the hyperparameters.
     Systems,
 }
@@ -79,6 +110,7 @@ fn main() -> ExitCode {
         .with_writer(std::io::stderr)
         .init();
     let cli = Cli::parse();
+    let ok = |r: Result<(), String>| r.map(|()| ExitCode::SUCCESS);
     let res = match cli.cmd {
         Cmd::Train {
             system,
@@ -87,44 +119,40 @@ fn main() -> ExitCode {
             out,
             resume,
             eval_episodes,
-        } => train(&system, &set, config, &out, resume, eval_episodes),
+        } => ok(train(&system, &set, config, &out, resume, eval_episodes)),
         Cmd::Eval {
             policy,
             episodes,
             seed,
             json,
             baseline,
-        } => eval(&policy, episodes, seed, json, baseline),
+        } => ok(eval(&policy, episodes, seed, json, baseline)),
         Cmd::Act { policy } => act(&policy),
-        Cmd::Inspect { policy } => inspect(&policy),
+        Cmd::Inspect { policy } => ok(inspect(&policy)),
+        Cmd::Plot {
+            policy,
+            out,
+            rollouts,
+            seed,
+        } => ok(plot(&policy, &out, rollouts, seed)),
+        Cmd::Bench {
+            systems,
+            runs,
+            json,
+            set,
+        } => ok(run_bench(systems.as_deref(), runs, json, &set)),
         Cmd::Systems => {
             systems();
-            Ok(())
+            Ok(ExitCode::SUCCESS)
         }
     };
     match res {
-        Ok(()) => ExitCode::SUCCESS,
+        Ok(code) => code,
         Err(e) => {
             eprintln!("error: {e}");
             ExitCode::FAILURE
         }
     }
-}
-
-fn parse_sets(set: &[String]) -> Result<BTreeMap<String, String>, String> {
-    let mut m = BTreeMap::new();
-    for s in set {
-        let (k, v) = s
-            .split_once('=')
-            .ok_or_else(|| format!("--set '{s}' is not of the form key=value"))?;
-        m.insert(k.trim().to_string(), v.trim().to_string());
-    }
-    Ok(m)
-}
-
-fn init_threads(n: usize) {
-    // Ignore the error of a second initialisation (tests call in one process).
-    let _ = rayon::ThreadPoolBuilder::new().num_threads(n).build_global();
 }
 
 fn load_system(f: &PolicyFile) -> Result<Box<dyn System>, String> {
@@ -135,63 +163,39 @@ fn train(
     system: &str,
     set: &[String],
     config: Option<PathBuf>,
-    out: &std::path::Path,
+    out: &Path,
     resume: Option<PathBuf>,
     eval_episodes: Option<usize>,
 ) -> Result<(), String> {
     let pairs = parse_sets(set)?;
-    let (mut cfg, params, mut state, mut secs) = match &resume {
+    let base = match config {
+        Some(p) => TtpiConfig::from_toml(
+            &std::fs::read_to_string(&p).map_err(|e| format!("reading {}: {e}", p.display()))?,
+        )?,
+        None => TtpiConfig::default(),
+    };
+    let resume = match &resume {
         Some(p) => {
             let f = PolicyFile::load(p)?;
-            if f.system != system {
-                return Err(format!(
-                    "checkpoint {} is for system '{}', not '{system}'",
-                    p.display(),
-                    f.system
-                ));
-            }
-            (f.config, f.params, Some(f.state), f.train_seconds)
-        }
-        None => {
-            let cfg = match config {
-                Some(p) => TtpiConfig::from_toml(
-                    &std::fs::read_to_string(&p).map_err(|e| format!("reading {}: {e}", p.display()))?,
-                )?,
-                None => TtpiConfig::default(),
+            // The timings of the checkpoint's iterations are in its report, if it is there.
+            let rp = RunReport::path_for(p);
+            let report = if rp.exists() {
+                Some(RunReport::load(&rp)?)
+            } else {
+                None
             };
-            (cfg, BTreeMap::new(), None, 0.0)
+            Some((f, report))
         }
+        None => None,
     };
-    let mut params = params;
-    params.extend(cfg.apply(&pairs)?);
-    let sys = build_system(system, &params).map_err(|e| e.to_string())?;
-    init_threads(cfg.threads);
-    let trainer = Trainer::new(sys.as_ref(), &cfg)?;
-    let t0 = Instant::now();
-    let mut st = match state.take() {
-        Some(s) => s,
-        None => trainer.initial_state()?,
-    };
-    let save = |st: &coordinator::ttpi::TrainState, secs: f64| {
-        PolicyFile {
-            format: POLICY_FORMAT.into(),
-            version: POLICY_VERSION,
-            system: system.to_string(),
-            params: params.clone(),
-            config: cfg.clone(),
-            state: st.clone(),
-            train_seconds: secs,
-        }
-        .save(out)
-    };
-    let bar = ProgressBar::new(cfg.max_iterations as u64);
+    let mut run = Run::prepare(system, &pairs, base, resume)?;
+    init_threads(run.cfg.threads);
+    let bar = ProgressBar::new(run.cfg.max_iterations as u64);
     bar.set_style(
         ProgressStyle::with_template("{spinner} iter {pos}/{len} [{elapsed_precise}] {msg}")
             .map_err(|e| e.to_string())?,
     );
-    bar.set_position(st.history.len() as u64);
-    while st.stop.is_none() {
-        st = trainer.iterate(&st)?;
+    let (st, secs) = run.train(&mut |run, st, secs| {
         let r = st.history.last().expect("one iteration done");
         bar.set_position(st.history.len() as u64);
         bar.set_message(format!(
@@ -207,53 +211,25 @@ fn train(
             residual = r.residual,
             "policy iteration done"
         );
-        save(&st, secs + t0.elapsed().as_secs_f64())?;
-    }
+        run.save(out, st, secs)
+    })?;
     bar.finish();
-    secs += t0.elapsed().as_secs_f64();
-    save(&st, secs)?;
-    let report = serde_json::json!({
-        "system": system,
-        "params": params,
-        "config": cfg,
-        "stop": st.stop,
-        "train_seconds": secs,
-        "iterations": st.history,
-    });
-    let report_path = out.with_extension("report.json");
-    std::fs::write(
-        &report_path,
-        serde_json::to_vec_pretty(&report).map_err(|e| e.to_string())?,
-    )
-    .map_err(|e| format!("writing {}: {e}", report_path.display()))?;
+    run.save(out, &st, secs)?;
     println!(
         "trained {system} in {secs:.1} s, {} iterations ({:?}); policy: {}",
         st.history.len(),
         st.stop.expect("loop ended"),
         out.display()
     );
+    let sys = run.sys.as_ref();
     let episodes = eval_episodes.unwrap_or(sys.episodes());
     if episodes > 0 {
         let policy =
-            GreedyPolicy::new(&st.advantage, sys.state_dim(), cfg.beam).map_err(|e| e.to_string())?;
-        let rep = run_eval(sys.as_ref(), Some(&policy), episodes, 0);
+            GreedyPolicy::new(&st.advantage, sys.state_dim(), run.cfg.beam).map_err(|e| e.to_string())?;
+        let rep = evaluate_policy(sys, Some(&policy), episodes, 0)?;
         print_table(system, &rep);
     }
     Ok(())
-}
-
-fn run_eval(sys: &dyn System, policy: Option<&GreedyPolicy>, episodes: usize, seed: u64) -> EvalReport {
-    let da = sys.action_dim();
-    let ds = sys.state_dim();
-    let act = |s: &[f64], a: &mut [f64]| match policy {
-        Some(p) => p.act(s, a).expect("TTGO on a validated policy"),
-        None => {
-            for (sp, ap) in s.chunks_exact(ds).zip(a.chunks_exact_mut(da)) {
-                sys.baseline_action(sp, ap);
-            }
-        }
-    };
-    evaluate(sys, &act, episodes, seed)
 }
 
 fn print_table(name: &str, r: &EvalReport) {
@@ -270,13 +246,7 @@ fn print_table(name: &str, r: &EvalReport) {
     }
 }
 
-fn eval(
-    path: &std::path::Path,
-    episodes: Option<usize>,
-    seed: u64,
-    json: bool,
-    baseline: bool,
-) -> Result<(), String> {
+fn eval(path: &Path, episodes: Option<usize>, seed: u64, json: bool, baseline: bool) -> Result<(), String> {
     let f = PolicyFile::load(path)?;
     let sys = load_system(&f)?;
     init_threads(f.config.threads);
@@ -288,12 +258,12 @@ fn eval(
                 .map_err(|e| e.to_string())?,
         )
     };
-    let rep = run_eval(
+    let rep = evaluate_policy(
         sys.as_ref(),
         policy.as_ref(),
         episodes.unwrap_or(sys.episodes()),
         seed,
-    );
+    )?;
     if json {
         let v = serde_json::json!({
             "system": f.system, "episodes": rep.episodes, "success_rate": rep.success_rate,
@@ -306,7 +276,10 @@ fn eval(
     Ok(())
 }
 
-fn act(path: &std::path::Path) -> Result<(), String> {
+/// Answers each stdin line (a JSON array of `state_dim` finite numbers) with the action
+/// as a JSON array. A bad line gets one `error: line N: ...` on stderr and no output line;
+/// the stream goes on, and the exit status is 1 if any line was bad.
+fn act(path: &Path) -> Result<ExitCode, String> {
     let f = PolicyFile::load(path)?;
     let sys = load_system(&f)?;
     init_threads(1);
@@ -316,43 +289,48 @@ fn act(path: &std::path::Path) -> Result<(), String> {
     let stdin = std::io::stdin();
     let mut out = std::io::stdout().lock();
     let mut a = vec![0.0; da];
+    let mut bad = 0usize;
     for (n, line) in stdin.lock().lines().enumerate() {
         let line = line.map_err(|e| format!("reading stdin: {e}"))?;
         if line.trim().is_empty() {
             continue;
         }
-        let s: Vec<f64> = match serde_json::from_str::<Vec<f64>>(&line) {
-            Ok(s) if s.len() == ds && s.iter().all(|x| x.is_finite()) => s,
+        let problem = match serde_json::from_str::<Vec<f64>>(&line) {
             Ok(s) if s.len() != ds => {
-                eprintln!(
-                    "line {}: state has {} values, {} expects {ds}",
-                    n + 1,
-                    s.len(),
-                    f.system
-                );
-                continue;
+                Some(format!("state has {} values, {} expects {ds}", s.len(), f.system))
             }
-            Ok(_) => {
-                eprintln!("line {}: state has a non-finite value", n + 1);
-                continue;
+            Ok(s) if !s.iter().all(|x| x.is_finite()) => Some("state has a non-finite value".to_string()),
+            Ok(s) => {
+                policy.act(&s, &mut a).map_err(|e| e.to_string())?;
+                let text = serde_json::to_string(&a).map_err(|e| e.to_string())?;
+                writeln!(out, "{text}")
+                    .and_then(|_| out.flush())
+                    .map_err(|e| format!("writing stdout: {e}"))?;
+                None
             }
-            Err(e) => {
-                eprintln!("line {}: not a JSON array of numbers ({e})", n + 1);
-                continue;
-            }
+            // serde's message may name a column; keep it on one line.
+            Err(e) => Some(format!("not a JSON array of numbers ({e})").replace('\n', " ")),
         };
-        policy.act(&s, &mut a).map_err(|e| e.to_string())?;
-        let text = serde_json::to_string(&a).map_err(|e| e.to_string())?;
-        writeln!(out, "{text}")
-            .and_then(|_| out.flush())
-            .map_err(|e| format!("writing stdout: {e}"))?;
+        if let Some(p) = problem {
+            eprintln!("error: line {}: {p}", n + 1);
+            bad += 1;
+        }
     }
-    Ok(())
+    Ok(if bad == 0 {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::FAILURE
+    })
 }
 
-fn inspect(path: &std::path::Path) -> Result<(), String> {
+fn inspect(path: &Path) -> Result<(), String> {
     let f = PolicyFile::load(path)?;
     let sys = load_system(&f)?;
+    // Timings are not in the policy file; the run report next to it has them.
+    let rp = RunReport::path_for(path);
+    let report = RunReport::load(&rp)
+        .ok()
+        .filter(|r| r.iterations.len() == f.state.history.len());
     println!("system: {}  params: {:?}", f.system, f.params);
     println!("format: {} v{}", f.format, f.version);
     let names = sys.variable_names();
@@ -367,13 +345,23 @@ fn inspect(path: &std::path::Path) -> Result<(), String> {
     let a = &f.state.advantage.tt;
     println!("value:     ranks {:?}  params {}", v.ranks(), v.num_params());
     println!("advantage: ranks {:?}  params {}", a.ranks(), a.num_params());
-    println!(
-        "training: {} iterations, stop {:?}, {:.1} s",
-        f.state.history.len(),
-        f.state.stop,
-        f.train_seconds
-    );
-    for r in &f.state.history {
+    match &report {
+        Some(r) => println!(
+            "training: {} iterations, stop {:?}, {:.1} s (from {})",
+            f.state.history.len(),
+            f.state.stop,
+            r.train_seconds,
+            rp.display()
+        ),
+        None => println!(
+            "training: {} iterations, stop {:?} (no run report at {}: times unknown)",
+            f.state.history.len(),
+            f.state.stop,
+            rp.display()
+        ),
+    }
+    let history = report.as_ref().map_or(&f.state.history, |r| &r.iterations);
+    for r in history {
         println!(
             "  iter {:>3} residual {:.3e} V evals {:>8} A evals {:>8} policy {:>7} time V {:.2}s A {:.2}s pi {:.2}s",
             r.iteration,
@@ -385,6 +373,38 @@ fn inspect(path: &std::path::Path) -> Result<(), String> {
             r.seconds_advantage,
             r.seconds_policy
         );
+    }
+    Ok(())
+}
+
+fn plot(path: &Path, dir: &Path, rollouts: usize, seed: u64) -> Result<(), String> {
+    let f = PolicyFile::load(path)?;
+    init_threads(f.config.threads);
+    for p in plot_policy(&f, dir, rollouts, seed)? {
+        println!("wrote {}", p.display());
+    }
+    Ok(())
+}
+
+fn run_bench(systems: Option<&[String]>, runs: usize, json: bool, set: &[String]) -> Result<(), String> {
+    let cases = bench::select(systems)?;
+    if runs == 0 {
+        return Err("--runs must be at least 1".into());
+    }
+    // All cases share the process's pool, sized by `--set threads=N` (default: all cores).
+    let mut cfg = TtpiConfig::default();
+    cfg.apply(&parse_sets(set)?)?;
+    init_threads(cfg.threads);
+    if !json {
+        println!("{}", bench::header());
+    }
+    for c in &cases {
+        let row = bench::run_case(c, runs, set)?;
+        if json {
+            println!("{}", serde_json::to_string(&row).map_err(|e| e.to_string())?);
+        } else {
+            println!("{}", bench::table_line(&row));
+        }
     }
     Ok(())
 }

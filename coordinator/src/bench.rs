@@ -1,0 +1,230 @@
+//! `ttpi bench`: trains each benchmark case in-process with its settings, evaluates it on
+//! the system's protocol and reports success, mu, training time and ranks.
+//!
+//! The settings of each case are `--set` strings in [`CASES`] (tuned there, nowhere else).
+//! Training is deterministic, so repeated runs differ only in time: the figures of merit
+//! come from the first run (a later run that disagrees is reported as an error), the times
+//! are medians over the runs.
+
+use serde::Serialize;
+
+use crate::config::TtpiConfig;
+use crate::policy::GreedyPolicy;
+use crate::run::{evaluate_policy, parse_sets, Run};
+use crate::ttpi::TrainState;
+
+/// One benchmark case: a system and its `--set key=value` settings.
+#[derive(Clone, Copy, Debug)]
+pub struct BenchCase {
+    pub system: &'static str,
+    pub sets: &'static [&'static str],
+}
+
+const HARD_MOVE: [&str; 5] = [
+    "value_tol=1e-4",
+    "round_tol=1e-4",
+    "advantage_tol=1e-3",
+    "value_updates=5",
+    "max_iterations=15",
+];
+
+const fn hard_move(actuators: &'static str) -> [&'static str; 6] {
+    [
+        actuators,
+        HARD_MOVE[0],
+        HARD_MOVE[1],
+        HARD_MOVE[2],
+        HARD_MOVE[3],
+        HARD_MOVE[4],
+    ]
+}
+
+/// The benchmark cases, in report order.
+pub const CASES: &[BenchCase] = &[
+    BenchCase {
+        system: "catch-point",
+        sets: &[],
+    },
+    BenchCase {
+        system: "hard-move",
+        sets: &hard_move("actuators=4"),
+    },
+    BenchCase {
+        system: "hard-move",
+        sets: &hard_move("actuators=8"),
+    },
+];
+
+/// One row of the report.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct BenchRow {
+    pub system: String,
+    /// The case's system parameters (`key=value`, the non-config `--set` keys).
+    pub params: String,
+    /// All `--set` strings of the case.
+    pub sets: Vec<String>,
+    pub runs: usize,
+    pub episodes: usize,
+    pub success_rate: f64,
+    pub mu: f64,
+    pub iterations: usize,
+    /// Median over runs of the training wall time (s).
+    pub train_seconds: f64,
+    /// Every run's training wall time (s).
+    pub train_seconds_runs: Vec<f64>,
+    /// Phase split of the median run, summed over its iterations (s). Dynamics time is
+    /// not measured separately (it is inside the value and advantage phases): None.
+    pub seconds_value: f64,
+    pub seconds_advantage: f64,
+    pub seconds_policy: f64,
+    pub seconds_dynamics: Option<f64>,
+    /// Largest TT rank of the final V and A.
+    pub value_rank: usize,
+    pub advantage_rank: usize,
+}
+
+/// The cases whose system is in `systems` (all when None); unknown names are an error.
+pub fn select(systems: Option<&[String]>) -> Result<Vec<BenchCase>, String> {
+    let Some(names) = systems else {
+        return Ok(CASES.to_vec());
+    };
+    for n in names {
+        if !CASES.iter().any(|c| c.system == n) {
+            let mut known: Vec<&str> = CASES.iter().map(|c| c.system).collect();
+            known.dedup();
+            return Err(format!(
+                "no benchmark case for system '{n}' (cases: {})",
+                known.join(", ")
+            ));
+        }
+    }
+    Ok(CASES
+        .iter()
+        .filter(|c| names.iter().any(|n| n == c.system))
+        .copied()
+        .collect())
+}
+
+/// Trains `case` `runs` times, with the `key=value` strings of `extra` applied after the
+/// case's own settings, and evaluates the first run on the protocol (system's episode
+/// count, seed 0). Cost: `runs` trainings plus one evaluation.
+pub fn run_case(case: &BenchCase, runs: usize, extra: &[String]) -> Result<BenchRow, String> {
+    let runs = runs.max(1);
+    let mut pairs = parse_sets(case.sets)?;
+    pairs.extend(parse_sets(extra)?);
+    let train_once = || -> Result<(Run, TrainState, f64), String> {
+        let mut run = Run::prepare(case.system, &pairs, TtpiConfig::default(), None)?;
+        let (st, secs) = run.train(&mut |_, _, _| Ok(()))?;
+        Ok((run, st, secs))
+    };
+    let split = |st: &TrainState| {
+        st.history.iter().fold((0.0, 0.0, 0.0), |s, r| {
+            (
+                s.0 + r.seconds_value,
+                s.1 + r.seconds_advantage,
+                s.2 + r.seconds_policy,
+            )
+        })
+    };
+    let (run, first, secs) = train_once()?;
+    let mut timed = vec![(secs, split(&first))];
+    for k in 1..runs {
+        let (_, st, secs) = train_once()?;
+        if st.value != first.value || st.advantage != first.advantage {
+            return Err(format!(
+                "{} {:?}: run {} trained a different policy than run 1 (training is not deterministic)",
+                case.system,
+                case.sets,
+                k + 1
+            ));
+        }
+        timed.push((secs, split(&st)));
+    }
+    let sys = run.sys.as_ref();
+    let policy =
+        GreedyPolicy::new(&first.advantage, sys.state_dim(), run.cfg.beam).map_err(|e| e.to_string())?;
+    let rep = evaluate_policy(sys, Some(&policy), sys.episodes(), 0)?;
+    let params: Vec<String> = run.params.iter().map(|(k, v)| format!("{k}={v}")).collect();
+    let mut sorted = timed.clone();
+    sorted.sort_by(|a, b| a.0.total_cmp(&b.0));
+    let median = sorted[(sorted.len() - 1) / 2];
+    Ok(BenchRow {
+        system: case.system.to_string(),
+        params: params.join(" "),
+        sets: case
+            .sets
+            .iter()
+            .map(|s| s.to_string())
+            .chain(extra.iter().cloned())
+            .collect(),
+        runs,
+        episodes: rep.episodes,
+        success_rate: rep.success_rate,
+        mu: rep.mu,
+        iterations: first.history.len(),
+        train_seconds: median.0,
+        train_seconds_runs: timed.iter().map(|t| t.0).collect(),
+        seconds_value: median.1 .0,
+        seconds_advantage: median.1 .1,
+        seconds_policy: median.1 .2,
+        seconds_dynamics: None,
+        value_rank: first.value.tt.max_rank(),
+        advantage_rank: first.advantage.tt.max_rank(),
+    })
+}
+
+/// The table header line.
+pub fn header() -> String {
+    format!(
+        "{:<12} {:>8} {:>7} {:>5} {:>9} {:>8} {:>8} {:>8} {:>6} {:>6} {:>6}  params",
+        "system",
+        "success",
+        "mu",
+        "iters",
+        "train_s",
+        "value_s",
+        "adv_s",
+        "policy_s",
+        "dyn_s",
+        "V_rank",
+        "A_rank"
+    )
+}
+
+/// One table line for a row (the parameters last: their width varies).
+pub fn table_line(r: &BenchRow) -> String {
+    format!(
+        "{:<12} {:>7.1}% {:>7.3} {:>5} {:>9.2} {:>8.2} {:>8.2} {:>8.2} {:>6} {:>6} {:>6}  {}",
+        r.system,
+        100.0 * r.success_rate,
+        r.mu,
+        r.iterations,
+        r.train_seconds,
+        r.seconds_value,
+        r.seconds_advantage,
+        r.seconds_policy,
+        r.seconds_dynamics
+            .map_or("n/a".to_string(), |s| format!("{s:.2}")),
+        r.value_rank,
+        r.advantage_rank,
+        if r.params.is_empty() { "-" } else { &r.params },
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn cases_are_valid_settings_and_selectable() {
+        for c in CASES {
+            let pairs = parse_sets(c.sets).unwrap();
+            let mut cfg = TtpiConfig::default();
+            let rest = cfg.apply(&pairs).unwrap();
+            worker::systems::build_system(c.system, &rest).unwrap();
+        }
+        assert_eq!(select(Some(&["hard-move".to_string()])).unwrap().len(), 2);
+        assert!(select(Some(&["nope".to_string()])).unwrap_err().contains("nope"));
+        assert_eq!(select(None).unwrap().len(), CASES.len());
+    }
+}
