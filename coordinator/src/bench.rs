@@ -8,7 +8,6 @@
 
 use serde::Serialize;
 
-use crate::config::TtpiConfig;
 use crate::policy::GreedyPolicy;
 use crate::run::{evaluate_policy, parse_sets, Run};
 use crate::ttpi::TrainState;
@@ -113,7 +112,7 @@ pub fn run_case(case: &BenchCase, runs: usize, extra: &[String]) -> Result<Bench
     let mut pairs = parse_sets(case.sets)?;
     pairs.extend(parse_sets(extra)?);
     let train_once = || -> Result<(Run, TrainState, f64), String> {
-        let mut run = Run::prepare(case.system, &pairs, TtpiConfig::default(), None)?;
+        let mut run = Run::prepare(case.system, &pairs, None, None)?;
         let (st, secs) = run.train(&mut |_, _, _| Ok(()))?;
         Ok((run, st, secs))
     };
@@ -214,6 +213,7 @@ pub fn table_line(r: &BenchRow) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::config::TtpiConfig;
 
     #[test]
     fn cases_are_valid_settings_and_selectable() {

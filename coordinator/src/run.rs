@@ -89,53 +89,70 @@ pub struct Run {
 }
 
 impl Run {
-    /// Resolves a fresh run (`base` config, then `pairs`) or a resumed one (the
-    /// checkpoint's config and parameters, then `pairs`). On resume the timings of the
-    /// checkpoint's iterations are taken from `report` when given (the file has them as 0),
-    /// a stop by `max_iterations` is lifted when the new limit allows more, and a change
-    /// of the system's grids is an error. Cost: O(parameters + iterations).
+    /// Resolves a fresh run or a resumed one. Fresh: the configuration by
+    /// [`TtpiConfig::resolve`] (generic defaults < the system's training defaults <
+    /// `config_file` (TOML text) < the config keys of `pairs`); the other keys of `pairs`
+    /// are system parameters. Resumed: the checkpoint's config and parameters, then
+    /// `pairs` (`config_file` is ignored); the timings of the checkpoint's iterations are
+    /// taken from `report` when given (the file has them as 0), a stop by
+    /// `max_iterations` is lifted when the new limit allows more, and a change of the
+    /// system's grids is an error. Cost: O(parameters + iterations).
     pub fn prepare(
         system: &str,
         pairs: &BTreeMap<String, String>,
-        base: TtpiConfig,
+        config_file: Option<&str>,
         resume: Option<(PolicyFile, Option<RunReport>)>,
     ) -> Result<Run, String> {
-        let (mut cfg, mut params, mut start, mut prior_seconds) = (base, BTreeMap::new(), None, 0.0);
-        if let Some((f, report)) = resume {
-            if f.system != system {
-                return Err(format!(
-                    "the checkpoint is for system '{}', not '{system}'",
-                    f.system
-                ));
-            }
-            let mut st = f.state;
-            if let Some(rep) = report.filter(|r| r.system == f.system) {
-                prior_seconds = rep.train_seconds;
-                for r in &mut st.history {
-                    if let Some(t) = rep.iterations.iter().find(|t| t.iteration == r.iteration) {
-                        r.seconds_value = t.seconds_value;
-                        r.seconds_advantage = t.seconds_advantage;
-                        r.seconds_policy = t.seconds_policy;
-                        r.seconds_dynamics = t.seconds_dynamics;
-                    }
+        let Some((f, report)) = resume else {
+            let params: BTreeMap<String, String> = pairs
+                .iter()
+                .filter(|(k, _)| !TtpiConfig::is_key(k))
+                .map(|(k, v)| (k.clone(), v.clone()))
+                .collect();
+            let sys = build_system(system, &params).map_err(|e| e.to_string())?;
+            let cfg = TtpiConfig::resolve(&sys.training_defaults(), config_file, pairs)?;
+            return Ok(Run {
+                system: system.to_string(),
+                params,
+                cfg,
+                sys,
+                start: None,
+                prior_seconds: 0.0,
+            });
+        };
+        if f.system != system {
+            return Err(format!(
+                "the checkpoint is for system '{}', not '{system}'",
+                f.system
+            ));
+        }
+        let mut st = f.state;
+        let mut prior_seconds = 0.0;
+        if let Some(rep) = report.filter(|r| r.system == f.system) {
+            prior_seconds = rep.train_seconds;
+            for r in &mut st.history {
+                if let Some(t) = rep.iterations.iter().find(|t| t.iteration == r.iteration) {
+                    r.seconds_value = t.seconds_value;
+                    r.seconds_advantage = t.seconds_advantage;
+                    r.seconds_policy = t.seconds_policy;
+                    r.seconds_dynamics = t.seconds_dynamics;
                 }
             }
-            (cfg, params, start) = (f.config, f.params, Some(st));
         }
+        let (mut cfg, mut params) = (f.config, f.params);
         params.extend(cfg.apply(pairs)?);
         let sys = build_system(system, &params).map_err(|e| e.to_string())?;
-        if let Some(st) = &mut start {
-            let mut grids = sys.state_grids();
-            grids.extend(sys.action_grids());
-            if grids != st.advantage.grids {
-                return Err(format!(
-                    "the checkpoint's grids do not match system '{system}' with parameters {params:?}"
-                ));
-            }
-            if st.stop == Some(StopReason::MaxIterations) && st.history.len() < cfg.max_iterations {
-                st.stop = None;
-            }
+        let mut grids = sys.state_grids();
+        grids.extend(sys.action_grids());
+        if grids != st.advantage.grids {
+            return Err(format!(
+                "the checkpoint's grids do not match system '{system}' with parameters {params:?}"
+            ));
         }
+        if st.stop == Some(StopReason::MaxIterations) && st.history.len() < cfg.max_iterations {
+            st.stop = None;
+        }
+        let start = Some(st);
         Ok(Run {
             system: system.to_string(),
             params,

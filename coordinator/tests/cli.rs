@@ -388,3 +388,41 @@ fn bench_reports_one_json_row_per_case() {
         assert!((0.0..=1.0).contains(&s));
     }
 }
+
+#[test]
+fn config_precedence_system_defaults_then_file_then_set() {
+    let d = dir("precedence");
+    let tiny = [
+        "hard-move",
+        "--set",
+        "actuators=3",
+        "--set",
+        "state_nodes=8",
+        "--set",
+        "acc_nodes=8",
+        "--set",
+        "max_iterations=1",
+        "--set",
+        "holdout=50",
+    ];
+    let p = d.join("defaults.json");
+    train(&tiny, &[], &p);
+    let c = PolicyFile::load(&p).unwrap().config;
+    // hard-move's own training defaults over the generic ones.
+    assert_eq!((c.value_tol, c.value_updates), (1e-4, 5));
+    let toml = d.join("c.toml");
+    std::fs::write(&toml, "value_tol = 0.002\nbeam = 4\n").unwrap();
+    let p = d.join("file.json");
+    train(
+        &tiny,
+        &["--config", toml.to_str().unwrap(), "--set", "beam=6"],
+        &p,
+    );
+    let c = PolicyFile::load(&p).unwrap().config;
+    assert_eq!((c.value_tol, c.beam, c.value_updates), (0.002, 6, 5));
+    std::fs::write(&toml, "bogus = 1\n").unwrap();
+    let mut args = vec!["train"];
+    args.extend(tiny);
+    args.extend(["--config", toml.to_str().unwrap()]);
+    assert_one_line_error(&ttpi(&args, None), "unknown key 'bogus'");
+}

@@ -168,11 +168,9 @@ fn train(
     eval_episodes: Option<usize>,
 ) -> Result<(), String> {
     let pairs = parse_sets(set)?;
-    let base = match config {
-        Some(p) => TtpiConfig::from_toml(
-            &std::fs::read_to_string(&p).map_err(|e| format!("reading {}: {e}", p.display()))?,
-        )?,
-        None => TtpiConfig::default(),
+    let file = match &config {
+        Some(p) => Some(std::fs::read_to_string(p).map_err(|e| format!("reading {}: {e}", p.display()))?),
+        None => None,
     };
     let resume = match &resume {
         Some(p) => {
@@ -188,7 +186,7 @@ fn train(
         }
         None => None,
     };
-    let mut run = Run::prepare(system, &pairs, base, resume)?;
+    let mut run = Run::prepare(system, &pairs, file.as_deref(), resume)?;
     init_threads(run.cfg.threads);
     let bar = ProgressBar::new(run.cfg.max_iterations as u64);
     bar.set_style(
