@@ -19,26 +19,8 @@ pub struct BenchCase {
     pub sets: &'static [&'static str],
 }
 
-const HARD_MOVE: [&str; 5] = [
-    "value_tol=1e-4",
-    "round_tol=1e-4",
-    "advantage_tol=1e-3",
-    "value_updates=5",
-    "max_iterations=15",
-];
-
-const fn hard_move(actuators: &'static str) -> [&'static str; 6] {
-    [
-        actuators,
-        HARD_MOVE[0],
-        HARD_MOVE[1],
-        HARD_MOVE[2],
-        HARD_MOVE[3],
-        HARD_MOVE[4],
-    ]
-}
-
-/// The benchmark cases, in report order.
+/// The benchmark cases, in report order: the table of the single-machine issue (paper
+/// Table 1 sizes). Hyperparameters come from each system's training defaults.
 pub const CASES: &[BenchCase] = &[
     BenchCase {
         system: "catch-point",
@@ -46,11 +28,19 @@ pub const CASES: &[BenchCase] = &[
     },
     BenchCase {
         system: "hard-move",
-        sets: &hard_move("actuators=4"),
+        sets: &["actuators=4"],
     },
     BenchCase {
         system: "hard-move",
-        sets: &hard_move("actuators=8"),
+        sets: &["actuators=8"],
+    },
+    BenchCase {
+        system: "hard-move",
+        sets: &["actuators=12"],
+    },
+    BenchCase {
+        system: "hard-move",
+        sets: &["actuators=16"],
     },
 ];
 
@@ -223,7 +213,7 @@ mod tests {
             let rest = cfg.apply(&pairs).unwrap();
             worker::systems::build_system(c.system, &rest).unwrap();
         }
-        assert_eq!(select(Some(&["hard-move".to_string()])).unwrap().len(), 2);
+        assert_eq!(select(Some(&["hard-move".to_string()])).unwrap().len(), 4);
         assert!(select(Some(&["nope".to_string()])).unwrap_err().contains("nope"));
         assert_eq!(select(None).unwrap().len(), CASES.len());
     }

@@ -366,7 +366,7 @@ fn bench_reports_one_json_row_per_case() {
         .lines()
         .map(|l| serde_json::from_str(l).unwrap())
         .collect();
-    assert_eq!(rows.len(), 2, "two hard-move cases");
+    assert_eq!(rows.len(), 4, "four hard-move cases");
     for r in &rows {
         assert_eq!(r["system"], "hard-move");
         assert_eq!(r["runs"], 2);
@@ -409,7 +409,7 @@ fn config_precedence_system_defaults_then_file_then_set() {
     train(&tiny, &[], &p);
     let c = PolicyFile::load(&p).unwrap().config;
     // hard-move's own training defaults over the generic ones.
-    assert_eq!((c.value_tol, c.value_updates), (1e-4, 5));
+    assert_eq!((c.value_tol, c.value_updates), (1e-3, 3));
     let toml = d.join("c.toml");
     std::fs::write(&toml, "value_tol = 0.002\nbeam = 4\n").unwrap();
     let p = d.join("file.json");
@@ -419,7 +419,7 @@ fn config_precedence_system_defaults_then_file_then_set() {
         &p,
     );
     let c = PolicyFile::load(&p).unwrap().config;
-    assert_eq!((c.value_tol, c.beam, c.value_updates), (0.002, 6, 5));
+    assert_eq!((c.value_tol, c.beam, c.value_updates), (0.002, 6, 3));
     std::fs::write(&toml, "bogus = 1\n").unwrap();
     let mut args = vec!["train"];
     args.extend(tiny);

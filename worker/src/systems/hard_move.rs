@@ -256,13 +256,15 @@ impl System for HardMove {
 
     /// The velocity's effect on V starts at O(dt) of its range: at the generic 1e-2 the
     /// value cross and the rounding cut it off, V became a function of position only, and
-    /// the policy switched every actuator off (1 % success, n = 4). 1e-4 keeps it.
+    /// the policy switched every actuator off (1 % success, n = 4). 1e-3 keeps it; 1e-4
+    /// also worked for n = 4 but let the value ranks grow to ~80 within one policy
+    /// evaluation at n = 8, and the policy queries of those crosses took minutes.
     fn training_defaults(&self) -> Vec<(&'static str, &'static str)> {
         vec![
-            ("value_tol", "1e-4"),
-            ("round_tol", "1e-4"),
+            ("value_tol", "1e-3"),
+            ("round_tol", "1e-3"),
             ("advantage_tol", "1e-3"),
-            ("value_updates", "5"),
+            ("value_updates", "3"),
             ("max_iterations", "15"),
         ]
     }
