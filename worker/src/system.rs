@@ -19,6 +19,33 @@ pub struct ParamSpec {
     pub help: String,
 }
 
+impl ParamSpec {
+    /// An integer parameter.
+    pub fn int(key: &str, default: i64, help: &str) -> Self {
+        ParamSpec {
+            key: key.into(),
+            default: ParamValue::Int(default),
+            help: help.into(),
+        }
+    }
+    /// A real-valued parameter.
+    pub fn float(key: &str, default: f64, help: &str) -> Self {
+        ParamSpec {
+            key: key.into(),
+            default: ParamValue::Float(default),
+            help: help.into(),
+        }
+    }
+    /// A list-of-numbers parameter.
+    pub fn list(key: &str, default: Vec<f64>, help: &str) -> Self {
+        ParamSpec {
+            key: key.into(),
+            default: ParamValue::List(default),
+            help: help.into(),
+        }
+    }
+}
+
 /// The value of a system parameter.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub enum ParamValue {

@@ -22,7 +22,7 @@ use tt::rng::Rng;
 use tt::Grid;
 
 use super::{nodes_param, wrap_pi, HoldMonitor};
-use crate::system::{EpisodeMonitor, ParamSpec, ParamValue, Params, System, SystemError};
+use crate::system::{EpisodeMonitor, ParamSpec, Params, System, SystemError};
 
 /// Time step (s).
 pub const DT: f64 = 0.01;
@@ -45,11 +45,7 @@ pub const HOLD_STEPS: usize = 200;
 
 /// The `--set` keys of `cart-pole`.
 pub fn specs() -> Vec<ParamSpec> {
-    let int = |key: &str, v: i64, help: &str| ParamSpec {
-        key: key.into(),
-        default: ParamValue::Int(v),
-        help: help.into(),
-    };
+    let int = ParamSpec::int;
     vec![
         int(
             "state_nodes",

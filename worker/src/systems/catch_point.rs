@@ -20,7 +20,7 @@ use tt::rng::Rng;
 use tt::Grid;
 
 use super::nodes_param;
-use crate::system::{EpisodeMonitor, EpisodeOutcome, ParamSpec, ParamValue, Params, System, SystemError};
+use crate::system::{EpisodeMonitor, EpisodeOutcome, ParamSpec, Params, System, SystemError};
 
 /// Time step (s).
 pub const DT: f64 = 0.05;
@@ -47,11 +47,7 @@ pub fn catch_succeeds(dx: f64, dy: f64) -> bool {
 
 /// The `--set` keys of catch-point.
 pub fn specs() -> Vec<ParamSpec> {
-    let int = |key: &str, v: i64, help: &str| ParamSpec {
-        key: key.into(),
-        default: ParamValue::Int(v),
-        help: help.into(),
-    };
+    let int = ParamSpec::int;
     vec![
         int(
             "state_nodes",

@@ -24,7 +24,7 @@ use tt::rng::Rng;
 use tt::Grid;
 
 use super::nodes_param;
-use crate::system::{EpisodeMonitor, EpisodeOutcome, ParamSpec, ParamValue, Params, System, SystemError};
+use crate::system::{EpisodeMonitor, EpisodeOutcome, ParamSpec, Params, System, SystemError};
 
 /// Time step (s).
 pub const DT: f64 = 0.01;
@@ -48,11 +48,7 @@ const W_ACC: f64 = 1e4;
 
 /// The `--set` keys of hard-move.
 pub fn specs() -> Vec<ParamSpec> {
-    let int = |key: &str, v: i64, help: &str| ParamSpec {
-        key: key.into(),
-        default: ParamValue::Int(v),
-        help: help.into(),
-    };
+    let int = ParamSpec::int;
     vec![
         int(
             "actuators",

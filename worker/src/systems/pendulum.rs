@@ -22,7 +22,7 @@ use tt::rng::Rng;
 use tt::Grid;
 
 use super::{nodes_param, positive_param, wrap_pi as wrap, HoldMonitor};
-use crate::system::{EpisodeMonitor, ParamSpec, ParamValue, Params, System, SystemError};
+use crate::system::{EpisodeMonitor, ParamSpec, Params, System, SystemError};
 
 /// Time step (s).
 pub const DT: f64 = 0.01;
@@ -47,11 +47,7 @@ pub const E_TOL: f64 = 0.1;
 
 /// The `--set` keys of `pendulum`.
 pub fn specs() -> Vec<ParamSpec> {
-    let int = |key: &str, v: i64, help: &str| ParamSpec {
-        key: key.into(),
-        default: ParamValue::Int(v),
-        help: help.into(),
-    };
+    let int = ParamSpec::int;
     vec![
         int("theta_nodes", 100, "nodes for theta (periodic)"),
         int("omega_nodes", 100, "nodes for omega"),
@@ -60,11 +56,7 @@ pub fn specs() -> Vec<ParamSpec> {
             101,
             "nodes of the monotone torque grid (odd keeps 0 a node)",
         ),
-        ParamSpec {
-            key: "tau_max_factor".into(),
-            default: ParamValue::Float(0.25),
-            help: "tau_max = factor * m g l, in (0, 10]".into(),
-        },
+        ParamSpec::float("tau_max_factor", 0.25, "tau_max = factor * m g l, in (0, 10]"),
     ]
 }
 

@@ -31,7 +31,7 @@ use tt::rng::Rng;
 use tt::Grid;
 
 use super::{nodes_param, HoldMonitor};
-use crate::system::{EpisodeMonitor, ParamSpec, ParamValue, Params, System, SystemError};
+use crate::system::{EpisodeMonitor, ParamSpec, Params, System, SystemError};
 
 /// Box half length (m).
 pub const L1: f64 = 0.06;
@@ -66,11 +66,7 @@ pub const THETA_TOL: f64 = 0.05;
 
 /// The `--set` keys of `pivoting`.
 pub fn specs() -> Vec<ParamSpec> {
-    let int = |key: &str, v: i64, help: &str| ParamSpec {
-        key: key.into(),
-        default: ParamValue::Int(v),
-        help: help.into(),
-    };
+    let int = ParamSpec::int;
     vec![
         int(
             "state_nodes",

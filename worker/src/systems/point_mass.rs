@@ -23,7 +23,7 @@ use tt::rng::Rng;
 use tt::Grid;
 
 use super::nodes_param;
-use crate::system::{EpisodeMonitor, EpisodeOutcome, ParamSpec, ParamValue, Params, System, SystemError};
+use crate::system::{EpisodeMonitor, EpisodeOutcome, ParamSpec, Params, System, SystemError};
 
 /// Time step (s), both variants.
 pub const DT: f64 = 0.01;
@@ -128,25 +128,17 @@ impl Obstacles {
 
 fn obstacle_specs() -> Vec<ParamSpec> {
     vec![
-        ParamSpec {
-            key: "obstacles".into(),
-            default: ParamValue::List(vec![0.0, -0.4, 0.2]),
-            help: "obstacles as a flat list cx,cy,r,... (empty: none)".into(),
-        },
-        ParamSpec {
-            key: "margin".into(),
-            default: ParamValue::Float(0.01),
-            help: "safety margin added to every obstacle radius (>= 0)".into(),
-        },
+        ParamSpec::list(
+            "obstacles",
+            vec![0.0, -0.4, 0.2],
+            "obstacles as a flat list cx,cy,r,... (empty: none)",
+        ),
+        ParamSpec::float(
+            "margin",
+            0.01,
+            "safety margin added to every obstacle radius (>= 0)",
+        ),
     ]
-}
-
-fn int_spec(key: &str, v: i64, help: &str) -> ParamSpec {
-    ParamSpec {
-        key: key.into(),
-        default: ParamValue::Int(v),
-        help: help.into(),
-    }
 }
 
 fn grid(lo: f64, hi: f64, n: usize) -> Grid {
@@ -157,8 +149,8 @@ fn grid(lo: f64, hi: f64, n: usize) -> Grid {
 /// The `--set` keys of `point-mass` (velocity control).
 pub fn specs_vel() -> Vec<ParamSpec> {
     let mut v = vec![
-        int_spec("state_nodes", 50, "nodes for x and y"),
-        int_spec("action_nodes", 50, "nodes for vx and vy"),
+        ParamSpec::int("state_nodes", 50, "nodes for x and y"),
+        ParamSpec::int("action_nodes", 50, "nodes for vx and vy"),
     ];
     v.extend(obstacle_specs());
     v
@@ -176,9 +168,9 @@ pub fn build_vel(p: &Params) -> Result<Box<dyn System>, SystemError> {
 /// The `--set` keys of `point-mass-acc` (acceleration control).
 pub fn specs_acc() -> Vec<ParamSpec> {
     let mut v = vec![
-        int_spec("pos_nodes", 100, "nodes for x and y"),
-        int_spec("vel_nodes", 100, "nodes for vx and vy"),
-        int_spec("acc_nodes", 100, "nodes for ax and ay"),
+        ParamSpec::int("pos_nodes", 100, "nodes for x and y"),
+        ParamSpec::int("vel_nodes", 100, "nodes for vx and vy"),
+        ParamSpec::int("acc_nodes", 100, "nodes for ax and ay"),
     ];
     v.extend(obstacle_specs());
     v

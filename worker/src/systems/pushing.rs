@@ -48,7 +48,7 @@ use tt::rng::Rng;
 use tt::Grid;
 
 use super::{nodes_param, wrap_pi, HoldMonitor};
-use crate::system::{EpisodeMonitor, ParamSpec, ParamValue, Params, System, SystemError};
+use crate::system::{EpisodeMonitor, ParamSpec, Params, System, SystemError};
 
 /// Slider half-width r_s (m).
 pub const R_S: f64 = 0.06;
@@ -88,11 +88,7 @@ pub fn limit_surface_c(r: f64, m: usize) -> f64 {
 
 /// The `--set` keys of `pushing`.
 pub fn specs() -> Vec<ParamSpec> {
-    let int = |key: &str, v: i64, help: &str| ParamSpec {
-        key: key.into(),
-        default: ParamValue::Int(v),
-        help: help.into(),
-    };
+    let int = ParamSpec::int;
     vec![
         int(
             "state_nodes",
