@@ -29,6 +29,9 @@ pub struct TtpiConfig {
     pub beam: usize,
     /// Interpolation of continuous variables: "linear" or "cubic".
     pub interp: String,
+    /// Interpolation of V inside the advantage A = R + gamma (V(f(s, a)) - V(s)):
+    /// "linear" or "cubic".
+    pub advantage_interp: String,
     /// Warm-start every cross from the previous one's pivots.
     pub warm_start: bool,
     /// Budget of unique evaluations per cross.
@@ -61,6 +64,7 @@ impl Default for TtpiConfig {
             round_tol: 1e-2,
             beam: 10,
             interp: "linear".into(),
+            advantage_interp: "cubic".into(),
             warm_start: true,
             max_evals: 2_000_000,
             max_sweeps: 8,
@@ -91,6 +95,10 @@ pub const CONFIG_KEYS: &[(&str, &str)] = &[
     ),
     ("beam", "TTGO beam width K for the policy"),
     ("interp", "interpolation of continuous variables: linear or cubic"),
+    (
+        "advantage_interp",
+        "interpolation of V inside the advantage: linear or cubic",
+    ),
     ("warm_start", "warm-start each cross from the previous pivots"),
     ("max_evals", "unique evaluations per cross at most"),
     ("max_sweeps", "sweeps per cross at most"),
@@ -214,18 +222,28 @@ impl TtpiConfig {
             }
         }
         self.interp_kind()?;
+        self.advantage_interp_kind()?;
         Ok(())
     }
 
     /// The interpolation as a [`tt::Interp`].
     pub fn interp_kind(&self) -> Result<Interp, String> {
-        match self.interp.as_str() {
-            "linear" => Ok(Interp::Linear),
-            "cubic" => Ok(Interp::Cubic),
-            other => Err(format!(
-                "config key 'interp' = '{other}' must be 'linear' or 'cubic'"
-            )),
-        }
+        parse_interp("interp", &self.interp)
+    }
+
+    /// The advantage's interpolation of V as a [`tt::Interp`].
+    pub fn advantage_interp_kind(&self) -> Result<Interp, String> {
+        parse_interp("advantage_interp", &self.advantage_interp)
+    }
+}
+
+fn parse_interp(key: &str, v: &str) -> Result<Interp, String> {
+    match v {
+        "linear" => Ok(Interp::Linear),
+        "cubic" => Ok(Interp::Cubic),
+        other => Err(format!(
+            "config key '{key}' = '{other}' must be 'linear' or 'cubic'"
+        )),
     }
 }
 

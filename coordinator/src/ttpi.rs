@@ -86,6 +86,7 @@ pub struct Trainer<'a> {
     state_grids: Vec<Grid>,
     all_grids: Vec<Grid>,
     interp: tt::Interp,
+    advantage_interp: tt::Interp,
 }
 
 impl<'a> Trainer<'a> {
@@ -100,6 +101,7 @@ impl<'a> Trainer<'a> {
             state_grids,
             all_grids,
             interp: cfg.interp_kind()?,
+            advantage_interp: cfg.advantage_interp_kind()?,
         })
     }
 
@@ -136,6 +138,14 @@ impl<'a> Trainer<'a> {
         let ds = self.sys.state_dim();
         let d = self.all_grids.len();
         let sizes: Vec<usize> = self.all_grids.iter().map(Grid::len).collect();
+        // V read with the advantage's own interpolation: A only ranks actions (it feeds no
+        // backup, so the contraction argument for linear weights does not apply), and a
+        // linearly interpolated V puts a kink into A wherever the next state crosses a
+        // cell boundary; across a chain of actuators those kinks cost rank (hard-move(8):
+        // advantage ranks grew from 12 to 57 over 13 iterations with V at rank 3).
+        let mut value = value.clone();
+        value.interp = vec![self.advantage_interp; value.interp.len()];
+        let value = &value;
         let mut pts = Vec::new();
         let f = |idx: &[u32], out: &mut [f64]| -> tt::Result<()> {
             index_to_points(idx, &self.all_grids, &mut pts);
