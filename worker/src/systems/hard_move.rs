@@ -261,6 +261,10 @@ impl System for HardMove {
             ("round_tol", "1e-3"),
             ("advantage_tol", "1e-3"),
             ("value_updates", "3"),
+            // The advantage's rank across the actuator chain reached 85 at n = 8, and TTGO
+            // (O(K sum n r^2) per state) then took 90 s an iteration; capped at 40 the same
+            // training took 25 s with the same success and mu.
+            ("max_rank", "40"),
             ("max_iterations", "15"),
         ]
     }
