@@ -61,12 +61,12 @@ pub struct BenchRow {
     pub train_seconds: f64,
     /// Every run's training wall time (s).
     pub train_seconds_runs: Vec<f64>,
-    /// Phase split of the median run, summed over its iterations (s). Dynamics time is
-    /// not measured separately (it is inside the value and advantage phases): None.
+    /// Phase split of the median run, summed over its iterations (s). Dynamics is the
+    /// thread-seconds inside the systems' `step`, a part of the value and advantage phases.
     pub seconds_value: f64,
     pub seconds_advantage: f64,
     pub seconds_policy: f64,
-    pub seconds_dynamics: Option<f64>,
+    pub seconds_dynamics: f64,
     /// Largest TT rank of the final V and A.
     pub value_rank: usize,
     pub advantage_rank: usize,
@@ -107,11 +107,12 @@ pub fn run_case(case: &BenchCase, runs: usize, extra: &[String]) -> Result<Bench
         Ok((run, st, secs))
     };
     let split = |st: &TrainState| {
-        st.history.iter().fold((0.0, 0.0, 0.0), |s, r| {
+        st.history.iter().fold((0.0, 0.0, 0.0, 0.0), |s, r| {
             (
                 s.0 + r.seconds_value,
                 s.1 + r.seconds_advantage,
                 s.2 + r.seconds_policy,
+                s.3 + r.seconds_dynamics,
             )
         })
     };
@@ -156,7 +157,7 @@ pub fn run_case(case: &BenchCase, runs: usize, extra: &[String]) -> Result<Bench
         seconds_value: median.1 .0,
         seconds_advantage: median.1 .1,
         seconds_policy: median.1 .2,
-        seconds_dynamics: None,
+        seconds_dynamics: median.1 .3,
         value_rank: first.value.tt.max_rank(),
         advantage_rank: first.advantage.tt.max_rank(),
     })
@@ -192,8 +193,7 @@ pub fn table_line(r: &BenchRow) -> String {
         r.seconds_value,
         r.seconds_advantage,
         r.seconds_policy,
-        r.seconds_dynamics
-            .map_or("n/a".to_string(), |s| format!("{s:.2}")),
+        format!("{:.2}", r.seconds_dynamics),
         r.value_rank,
         r.advantage_rank,
         if r.params.is_empty() { "-" } else { &r.params },

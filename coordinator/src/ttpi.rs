@@ -32,6 +32,8 @@ pub struct IterationRecord {
     pub seconds_value: f64,
     pub seconds_advantage: f64,
     pub seconds_policy: f64,
+    /// Thread-seconds inside the system's `step` (part of the value and advantage
+    /// phases, summed over the worker threads).
     pub seconds_dynamics: f64,
 }
 
@@ -146,6 +148,7 @@ impl<'a> Trainer<'a> {
         let mut value = value.clone();
         value.interp = vec![self.advantage_interp; value.interp.len()];
         let value = &value;
+        let mut dynamics = 0.0;
         let mut pts = Vec::new();
         let f = |idx: &[u32], out: &mut [f64]| -> tt::Result<()> {
             index_to_points(idx, &self.all_grids, &mut pts);
@@ -156,7 +159,7 @@ impl<'a> Trainer<'a> {
                 s.extend_from_slice(&p[..ds]);
                 a.extend_from_slice(&p[ds..]);
             }
-            kernels::advantage(self.sys, value, &s, &a, out);
+            dynamics += kernels::advantage(self.sys, value, &s, &a, out);
             Ok(())
         };
         let seed = self.cfg.seed.wrapping_add(1_000_003 * (rec.iteration as u64 + 1));
@@ -173,6 +176,7 @@ impl<'a> Trainer<'a> {
         rec.advantage_evals += res.evals;
         rec.advantage_ranks = res.tt.ranks();
         rec.seconds_advantage += t0.elapsed().as_secs_f64();
+        rec.seconds_dynamics += dynamics;
         Ok((self.function(res.tt, &self.all_grids)?, res.pivots))
     }
 
@@ -197,6 +201,7 @@ impl<'a> Trainer<'a> {
         let mut t_policy = 0.0;
         for j in 0..self.cfg.value_updates {
             let v_prev = value.clone();
+            let mut dynamics = 0.0;
             let mut pts = Vec::new();
             let f = |idx: &[u32], out: &mut [f64]| -> tt::Result<()> {
                 index_to_points(idx, &self.state_grids, &mut pts);
@@ -229,7 +234,7 @@ impl<'a> Trainer<'a> {
                     let slot = cache[key];
                     a.extend_from_slice(&actions[slot * da..(slot + 1) * da]);
                 }
-                kernels::backup(self.sys, &v_prev, &pts, &a, out);
+                dynamics += kernels::backup(self.sys, &v_prev, &pts, &a, out);
                 Ok(())
             };
             let seed = self.cfg.seed.wrapping_add(7919 * (k as u64 * 64 + j as u64));
@@ -244,6 +249,7 @@ impl<'a> Trainer<'a> {
                 sweeps = res.sweeps, holdout = ?res.holdout_error, "value cross"
             );
             rec.value_evals += res.evals;
+            rec.seconds_dynamics += dynamics;
             pivots = Some(res.pivots);
             // Rounding after every update, not only after the last: each cross fits its
             // input to `value_tol`, and the residual noise, fed back through the next

@@ -382,7 +382,8 @@ fn bench_reports_one_json_row_per_case() {
             phases > 0.0 && phases <= total,
             "phases {phases} vs total {total}"
         );
-        assert!(r["seconds_dynamics"].is_null());
+        let dynamics = r["seconds_dynamics"].as_f64().unwrap();
+        assert!(dynamics > 0.0, "dynamics time {dynamics}");
         assert!(r["value_rank"].as_u64().unwrap() >= 1);
         let s = r["success_rate"].as_f64().unwrap();
         assert!((0.0..=1.0).contains(&s));

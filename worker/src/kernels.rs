@@ -6,6 +6,9 @@
 //! parallel (rayon); each point's value depends on that point alone, so the result does
 //! not depend on the number of threads or on how a batch is split.
 
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::time::Instant;
+
 use rayon::prelude::*;
 use tt::function::EvalScratch;
 use tt::TtFunction;
@@ -18,12 +21,20 @@ pub const CHUNK: usize = 256;
 
 /// Bellman backup of a fixed policy: `out[p] = R(s_p, a_p) + gamma * V(f(s_p, a_p))`.
 /// `states` is `N x ds`, `actions` is `N x da`, row-major. O(N (step + d r^2)).
-pub fn backup(sys: &dyn System, value: &TtFunction, states: &[f64], actions: &[f64], out: &mut [f64]) {
+/// Returns the seconds spent in the system's `step`, summed over threads.
+pub fn backup(sys: &dyn System, value: &TtFunction, states: &[f64], actions: &[f64], out: &mut [f64]) -> f64 {
     q_value(sys, value, states, actions, false, out)
 }
 
 /// Advantage `out[p] = R(s_p, a_p) + gamma * (V(f(s_p, a_p)) - V(s_p))` (paper Alg. 2, line 9).
-pub fn advantage(sys: &dyn System, value: &TtFunction, states: &[f64], actions: &[f64], out: &mut [f64]) {
+/// Returns the seconds spent in the system's `step`, summed over threads.
+pub fn advantage(
+    sys: &dyn System,
+    value: &TtFunction,
+    states: &[f64],
+    actions: &[f64],
+    out: &mut [f64],
+) -> f64 {
     q_value(sys, value, states, actions, true, out)
 }
 
@@ -34,8 +45,9 @@ fn q_value(
     actions: &[f64],
     subtract_v: bool,
     out: &mut [f64],
-) {
+) -> f64 {
     let (ds, da) = (sys.state_dim(), sys.action_dim());
+    let step_nanos = AtomicU64::new(0);
     assert_eq!(
         states.len(),
         out.len() * ds,
@@ -53,7 +65,9 @@ fn q_value(
         let a = &actions[p0 * da..(p0 + o.len()) * da];
         let mut next = vec![0.0; s.len()];
         let mut reward = vec![0.0; o.len()];
+        let t0 = Instant::now();
         sys.step(s, a, &mut next, &mut reward);
+        step_nanos.fetch_add(t0.elapsed().as_nanos() as u64, Ordering::Relaxed);
         let mut scratch = EvalScratch::default();
         for p in 0..o.len() {
             let v_next = value.eval_with(&next[p * ds..(p + 1) * ds], &mut scratch);
@@ -65,4 +79,5 @@ fn q_value(
             o[p] = reward[p] + gamma * (v_next - v_here);
         }
     });
+    step_nanos.into_inner() as f64 * 1e-9
 }
