@@ -108,13 +108,6 @@ pub const CONFIG_KEYS: &[(&str, &str)] = &[
 ];
 
 impl TtpiConfig {
-    /// Reads a TOML file of config keys (unknown keys are errors).
-    pub fn from_toml(text: &str) -> Result<Self, String> {
-        let c: TtpiConfig = toml::from_str(text).map_err(|e| format!("config file: {}", e.message()))?;
-        c.validate()?;
-        Ok(c)
-    }
-
     /// Applies `key=value` overrides for config keys; returns the pairs that are not
     /// config keys (system parameters) untouched.
     pub fn apply(&mut self, pairs: &BTreeMap<String, String>) -> Result<BTreeMap<String, String>, String> {
@@ -268,7 +261,7 @@ mod tests {
         let mut p = BTreeMap::new();
         p.insert("value_tol".to_string(), "2".to_string());
         assert!(c.apply(&p).unwrap_err().contains("value_tol"));
-        assert!(TtpiConfig::from_toml("nope = 1").is_err());
+        assert!(TtpiConfig::resolve(&[], Some("nope = 1"), &BTreeMap::new()).is_err());
         // Precedence: defaults < system < file < --set.
         let mut sets = BTreeMap::new();
         sets.insert("beam".to_string(), "9".to_string());
@@ -284,6 +277,11 @@ mod tests {
             .unwrap_err()
             .contains("bogus"));
         assert!(TtpiConfig::is_key("beam") && !TtpiConfig::is_key("actuators"));
-        assert_eq!(TtpiConfig::from_toml("beam = 3").unwrap().beam, 3);
+        assert_eq!(
+            TtpiConfig::resolve(&[], Some("beam = 3"), &BTreeMap::new())
+                .unwrap()
+                .beam,
+            3
+        );
     }
 }

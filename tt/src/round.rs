@@ -63,13 +63,7 @@ pub fn round(tt: &TensorTrain, rel_tol: f64, max_rank: usize) -> Result<TensorTr
 mod tests {
     use super::*;
     use crate::algebra::{add, axpby};
-    use crate::tensor_train::tests::random_tt;
-
-    fn rel_err(a: &[f64], b: &[f64]) -> f64 {
-        let e: f64 = a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum();
-        let n: f64 = b.iter().map(|y| y * y).sum();
-        (e / n).sqrt()
-    }
+    use crate::tensor_train::tests::{random_tt, rel_err};
 
     #[test]
     fn rounding_a_sum_of_equal_terms_gives_back_the_ranks() {

@@ -93,13 +93,7 @@ pub fn tt_svd(dense: &[f64], sizes: &[usize], rel_tol: f64, max_rank: usize) -> 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::tensor_train::tests::random_tt;
-
-    fn rel_err(a: &[f64], b: &[f64]) -> f64 {
-        let e: f64 = a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum();
-        let n: f64 = b.iter().map(|y| y * y).sum();
-        (e / n).sqrt()
-    }
+    use crate::tensor_train::tests::{random_tt, rel_err};
 
     #[test]
     fn recovers_exactly_low_rank_tensors_and_their_ranks() {

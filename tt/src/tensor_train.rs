@@ -357,6 +357,13 @@ pub(crate) mod tests {
         TensorTrain::new(cores).unwrap()
     }
 
+    /// Relative Frobenius error of `a` against the reference `b`.
+    pub fn rel_err(a: &[f64], b: &[f64]) -> f64 {
+        let e: f64 = a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum();
+        let n: f64 = b.iter().map(|y| y * y).sum();
+        (e / n).sqrt()
+    }
+
     /// Brute-force value: explicit product of the slices.
     fn brute(tt: &TensorTrain, idx: &[usize]) -> f64 {
         let mut v = vec![1.0];
