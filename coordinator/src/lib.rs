@@ -4,7 +4,8 @@
 //! `worker` kernels, with in-process dispatch (rayon), checkpoints and the `ttpi` CLI.
 //! - [`config`]: hyperparameters, each a documented key.
 //! - [`ttpi`]: the policy-iteration loop.
-//! - [`policy`]: the greedy policy by batched TTGO on the advantage TT.
+//! - [`dispatch`]: where kernels run ([`dispatch::Evaluator`]; in process by default).
+//! - [`policy`]: the greedy policy (re-exported from `worker`, where the kernels live).
 //! - [`policy_file`]: the versioned policy / checkpoint file.
 //! - [`run`]: one training run (fresh or resumed) with its report, and evaluation.
 //! - [`bench`]: the benchmark cases of `ttpi bench`.
@@ -12,8 +13,12 @@
 
 pub mod bench;
 pub mod config;
+pub mod dispatch;
 pub mod plot_cmd;
-pub mod policy;
+/// The greedy policy, defined next to the kernels that use it.
+pub mod policy {
+    pub use worker::policy::*;
+}
 pub mod policy_file;
 pub mod run;
 pub mod ttpi;

@@ -12,11 +12,10 @@ use std::time::Instant;
 use serde::{Deserialize, Serialize};
 use tt::cross::{cross, CrossOptions, CrossResult, Pivots};
 use tt::{Grid, TensorTrain, TtFunction};
-use worker::kernels;
 use worker::System;
 
 use crate::config::TtpiConfig;
-use crate::policy::GreedyPolicy;
+use crate::dispatch::{Evaluator, InProcess, Model};
 
 /// What one policy iteration did, for the report and the plots.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
@@ -85,6 +84,7 @@ fn cross_opts(cfg: &TtpiConfig, tol: f64, warm: Option<&Pivots>, seed: u64) -> C
 pub struct Trainer<'a> {
     pub sys: &'a dyn System,
     pub cfg: &'a TtpiConfig,
+    eval: Box<dyn Evaluator + 'a>,
     state_grids: Vec<Grid>,
     all_grids: Vec<Grid>,
     interp: tt::Interp,
@@ -92,7 +92,18 @@ pub struct Trainer<'a> {
 }
 
 impl<'a> Trainer<'a> {
+    /// A trainer whose kernels run in this process.
     pub fn new(sys: &'a dyn System, cfg: &'a TtpiConfig) -> Result<Self, TrainError> {
+        Self::with_evaluator(sys, cfg, Box::new(InProcess::new(sys)))
+    }
+
+    /// A trainer whose kernels run on `eval` (e.g. remote workers); `eval` must evaluate
+    /// the same system as `sys`.
+    pub fn with_evaluator(
+        sys: &'a dyn System,
+        cfg: &'a TtpiConfig,
+        eval: Box<dyn Evaluator + 'a>,
+    ) -> Result<Self, TrainError> {
         cfg.validate()?;
         let state_grids = sys.state_grids();
         let mut all_grids = state_grids.clone();
@@ -100,6 +111,7 @@ impl<'a> Trainer<'a> {
         Ok(Trainer {
             sys,
             cfg,
+            eval,
             state_grids,
             all_grids,
             interp: cfg.interp_kind()?,
@@ -147,7 +159,7 @@ impl<'a> Trainer<'a> {
         // advantage ranks grew from 12 to 57 over 13 iterations with V at rank 3).
         let mut value = value.clone();
         value.interp = vec![self.advantage_interp; value.interp.len()];
-        let value = &value;
+        let value = Model::new(value);
         let mut dynamics = 0.0;
         let mut pts = Vec::new();
         let f = |idx: &[u32], out: &mut [f64]| -> tt::Result<()> {
@@ -159,7 +171,10 @@ impl<'a> Trainer<'a> {
                 s.extend_from_slice(&p[..ds]);
                 a.extend_from_slice(&p[ds..]);
             }
-            dynamics += kernels::advantage(self.sys, value, &s, &a, out);
+            dynamics += self
+                .eval
+                .advantage(&value, &s, &a, out)
+                .map_err(tt::TtError::Function)?;
             Ok(())
         };
         let seed = self.cfg.seed.wrapping_add(1_000_003 * (rec.iteration as u64 + 1));
@@ -189,8 +204,7 @@ impl<'a> Trainer<'a> {
         };
         let ds = self.sys.state_dim();
         let da = self.sys.action_dim();
-        let policy =
-            GreedyPolicy::new(&st.advantage, ds, self.cfg.beam).map_err(|e| format!("policy: {e}"))?;
+        let policy = Model::new(st.advantage.clone());
         // Actions of grid states, computed once per iteration (the policy is fixed).
         let mut cache: HashMap<Vec<u32>, usize> = HashMap::new();
         let mut actions: Vec<f64> = Vec::new();
@@ -200,7 +214,7 @@ impl<'a> Trainer<'a> {
         let t_value = Instant::now();
         let mut t_policy = 0.0;
         for j in 0..self.cfg.value_updates {
-            let v_prev = value.clone();
+            let v_prev = Model::new(value.clone());
             let mut dynamics = 0.0;
             let mut pts = Vec::new();
             let f = |idx: &[u32], out: &mut [f64]| -> tt::Result<()> {
@@ -220,7 +234,9 @@ impl<'a> Trainer<'a> {
                         .flat_map(|&p| pts[p * ds..(p + 1) * ds].iter().copied())
                         .collect();
                     let mut a = vec![0.0; todo.len() * da];
-                    policy.act(&s, &mut a)?;
+                    self.eval
+                        .policy(&policy, self.cfg.beam, &s, &mut a)
+                        .map_err(tt::TtError::Function)?;
                     for (q, &p) in todo.iter().enumerate() {
                         let slot = actions.len() / da;
                         actions.extend_from_slice(&a[q * da..(q + 1) * da]);
@@ -234,7 +250,10 @@ impl<'a> Trainer<'a> {
                     let slot = cache[key];
                     a.extend_from_slice(&actions[slot * da..(slot + 1) * da]);
                 }
-                dynamics += kernels::backup(self.sys, &v_prev, &pts, &a, out);
+                dynamics += self
+                    .eval
+                    .backup(&v_prev, &pts, &a, out)
+                    .map_err(tt::TtError::Function)?;
                 Ok(())
             };
             let seed = self.cfg.seed.wrapping_add(7919 * (k as u64 * 64 + j as u64));

@@ -1,0 +1,143 @@
+//! Where the kernels run. The policy iteration asks an [`Evaluator`] for batches of
+//! Bellman backups, advantages and greedy actions; [`InProcess`] computes them with the
+//! `worker` kernels on this machine's threads, a remote evaluator sends the same batches
+//! to `ttpi-worker`s. Both call the same kernel functions, so results are bit-identical.
+//!
+//! Models (V, A) are wrapped in a [`Model`] that gives each version an identity: a
+//! process-unique serial for caches on this side, and a content hash (computed once, on
+//! first use) that names the version on the wire.
+
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, Mutex, OnceLock};
+
+use tt::TtFunction;
+use worker::kernels;
+use worker::policy::GreedyPolicy;
+use worker::System;
+
+/// One version of a model a kernel reads.
+#[derive(Debug)]
+pub struct Model {
+    pub function: TtFunction,
+    serial: u64,
+    hash: OnceLock<u64>,
+}
+
+static NEXT_SERIAL: AtomicU64 = AtomicU64::new(1);
+
+impl Model {
+    /// Wraps a function as a new version. O(1).
+    pub fn new(function: TtFunction) -> Self {
+        Model {
+            function,
+            serial: NEXT_SERIAL.fetch_add(1, Ordering::Relaxed),
+            hash: OnceLock::new(),
+        }
+    }
+
+    /// Unique within this process; two `Model`s never share it.
+    pub fn serial(&self) -> u64 {
+        self.serial
+    }
+
+    /// The content hash, computed by `f` on first use and remembered (`f` is the wire
+    /// encoder's hash; the cost is that of encoding the model once).
+    pub fn hash_with(&self, f: impl FnOnce(&TtFunction) -> u64) -> u64 {
+        *self.hash.get_or_init(|| f(&self.function))
+    }
+}
+
+/// Evaluates the kernels of policy iteration for one system, in batches. Row-major
+/// buffers: `states` is `N x state_dim`, `actions` is `N x action_dim`, `out` has `N`
+/// entries. Implementations must give the same value for a point whatever the batch it
+/// comes in (the determinism of training rests on it).
+pub trait Evaluator: Sync {
+    /// `out[p] = R(s_p, a_p) + gamma V(f(s_p, a_p))`. Returns thread-seconds in `step`.
+    fn backup(&self, value: &Model, states: &[f64], actions: &[f64], out: &mut [f64]) -> Result<f64, String>;
+    /// `out[p] = R(s_p, a_p) + gamma (V(f(s_p, a_p)) - V(s_p))`. Returns thread-seconds in `step`.
+    fn advantage(
+        &self,
+        value: &Model,
+        states: &[f64],
+        actions: &[f64],
+        out: &mut [f64],
+    ) -> Result<f64, String>;
+    /// Greedy actions `argmax_a A(s, a)` by TTGO with beam width `beam`.
+    fn policy(
+        &self,
+        advantage: &Model,
+        beam: usize,
+        states: &[f64],
+        actions: &mut [f64],
+    ) -> Result<(), String>;
+}
+
+/// The kernels on this machine's rayon pool.
+pub struct InProcess<'a> {
+    sys: &'a dyn System,
+    /// The TTGO set-up of the last advantage asked for (serial, beam), reused across the
+    /// many batches of one iteration.
+    policy: Mutex<Option<(u64, usize, Arc<GreedyPolicy>)>>,
+}
+
+impl<'a> InProcess<'a> {
+    /// Evaluates `sys` here.
+    pub fn new(sys: &'a dyn System) -> Self {
+        InProcess {
+            sys,
+            policy: Mutex::new(None),
+        }
+    }
+
+    fn greedy(&self, advantage: &Model, beam: usize) -> Result<Arc<GreedyPolicy>, String> {
+        let mut slot = self
+            .policy
+            .lock()
+            .map_err(|_| "policy cache poisoned".to_string())?;
+        if let Some((serial, b, p)) = slot.as_ref() {
+            if *serial == advantage.serial() && *b == beam {
+                return Ok(p.clone());
+            }
+        }
+        let p = Arc::new(
+            GreedyPolicy::new(&advantage.function, self.sys.state_dim(), beam)
+                .map_err(|e| format!("policy: {e}"))?,
+        );
+        *slot = Some((advantage.serial(), beam, p.clone()));
+        Ok(p)
+    }
+}
+
+impl Evaluator for InProcess<'_> {
+    fn backup(&self, value: &Model, states: &[f64], actions: &[f64], out: &mut [f64]) -> Result<f64, String> {
+        Ok(kernels::backup(self.sys, &value.function, states, actions, out))
+    }
+
+    fn advantage(
+        &self,
+        value: &Model,
+        states: &[f64],
+        actions: &[f64],
+        out: &mut [f64],
+    ) -> Result<f64, String> {
+        Ok(kernels::advantage(
+            self.sys,
+            &value.function,
+            states,
+            actions,
+            out,
+        ))
+    }
+
+    fn policy(
+        &self,
+        advantage: &Model,
+        beam: usize,
+        states: &[f64],
+        actions: &mut [f64],
+    ) -> Result<(), String> {
+        self.greedy(advantage, beam)?
+            .act(states, actions)
+            .map_err(|e| format!("policy: {e}"))
+    }
+}
