@@ -132,7 +132,7 @@ pub fn run_case(case: &BenchCase, runs: usize, extra: &[String]) -> Result<Bench
     }
     let sys = run.sys.as_ref();
     let policy =
-        GreedyPolicy::new(&first.advantage, sys.state_dim(), run.cfg.beam).map_err(|e| e.to_string())?;
+        GreedyPolicy::new(&first.advantage, sys, &run.cfg.policy_options()).map_err(|e| e.to_string())?;
     let rep = evaluate_policy(sys, Some(&policy), sys.episodes(), 0)?;
     let params: Vec<String> = run.params.iter().map(|(k, v)| format!("{k}={v}")).collect();
     let mut sorted = timed.clone();

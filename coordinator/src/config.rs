@@ -27,6 +27,12 @@ pub struct TtpiConfig {
     pub round_tol: f64,
     /// Beam width K of TTGO for the policy.
     pub beam: usize,
+    /// When acting (eval, act, plot, serve), shrink an action whose next state would
+    /// leave the state box toward the baseline action (worker::guard): V is only known in
+    /// the box, and past its edge it reads as the edge, which makes pushing out look free.
+    /// Training keeps the plain greedy policy: on hard-move(8) guarding it too gave the
+    /// same mu (0.937 against 0.933) for 10x more value-cross evaluations.
+    pub box_guard: bool,
     /// Interpolation of continuous variables: "linear" or "cubic".
     pub interp: String,
     /// Interpolation of V inside the advantage A = R + gamma (V(f(s, a)) - V(s)):
@@ -63,6 +69,7 @@ impl Default for TtpiConfig {
             convergence_tol: 1e-3,
             round_tol: 1e-2,
             beam: 10,
+            box_guard: false,
             interp: "linear".into(),
             advantage_interp: "cubic".into(),
             warm_start: true,
@@ -94,6 +101,10 @@ pub const CONFIG_KEYS: &[(&str, &str)] = &[
         "relative accuracy of rounding after policy evaluation",
     ),
     ("beam", "TTGO beam width K for the policy"),
+    (
+        "box_guard",
+        "when acting, keep the next state in the state box (shrink actions toward the baseline)",
+    ),
     ("interp", "interpolation of continuous variables: linear or cubic"),
     (
         "advantage_interp",
@@ -217,6 +228,14 @@ impl TtpiConfig {
         self.interp_kind()?;
         self.advantage_interp_kind()?;
         Ok(())
+    }
+
+    /// How the policy is read off the advantage.
+    pub fn policy_options(&self) -> worker::policy::PolicyOptions {
+        worker::policy::PolicyOptions {
+            beam: self.beam,
+            box_guard: self.box_guard,
+        }
     }
 
     /// The interpolation as a [`tt::Interp`].

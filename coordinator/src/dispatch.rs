@@ -12,7 +12,7 @@ use std::sync::{Arc, Mutex, OnceLock};
 
 use tt::TtFunction;
 use worker::kernels;
-use worker::policy::GreedyPolicy;
+use worker::policy::{GreedyPolicy, PolicyOptions};
 use worker::System;
 
 /// One version of a model a kernel reads.
@@ -62,11 +62,11 @@ pub trait Evaluator: Sync {
         actions: &[f64],
         out: &mut [f64],
     ) -> Result<f64, String>;
-    /// Greedy actions `argmax_a A(s, a)` by TTGO with beam width `beam`.
+    /// Greedy actions `argmax_a A(s, a)` by TTGO, as `opts` say.
     fn policy(
         &self,
         advantage: &Model,
-        beam: usize,
+        opts: &PolicyOptions,
         states: &[f64],
         actions: &mut [f64],
     ) -> Result<(), String>;
@@ -75,9 +75,9 @@ pub trait Evaluator: Sync {
 /// The kernels on this machine's rayon pool.
 pub struct InProcess<'a> {
     sys: &'a dyn System,
-    /// The TTGO set-up of the last advantage asked for (serial, beam), reused across the
-    /// many batches of one iteration.
-    policy: Mutex<Option<(u64, usize, Arc<GreedyPolicy>)>>,
+    /// The TTGO set-up of the last advantage asked for (serial, options), reused across
+    /// the many batches of one iteration.
+    policy: Mutex<Option<(u64, PolicyOptions, Arc<GreedyPolicy>)>>,
 }
 
 impl<'a> InProcess<'a> {
@@ -89,21 +89,20 @@ impl<'a> InProcess<'a> {
         }
     }
 
-    fn greedy(&self, advantage: &Model, beam: usize) -> Result<Arc<GreedyPolicy>, String> {
+    fn greedy(&self, advantage: &Model, opts: &PolicyOptions) -> Result<Arc<GreedyPolicy>, String> {
         let mut slot = self
             .policy
             .lock()
             .map_err(|_| "policy cache poisoned".to_string())?;
-        if let Some((serial, b, p)) = slot.as_ref() {
-            if *serial == advantage.serial() && *b == beam {
+        if let Some((serial, o, p)) = slot.as_ref() {
+            if *serial == advantage.serial() && o == opts {
                 return Ok(p.clone());
             }
         }
         let p = Arc::new(
-            GreedyPolicy::new(&advantage.function, self.sys.state_dim(), beam)
-                .map_err(|e| format!("policy: {e}"))?,
+            GreedyPolicy::new(&advantage.function, self.sys, opts).map_err(|e| format!("policy: {e}"))?,
         );
-        *slot = Some((advantage.serial(), beam, p.clone()));
+        *slot = Some((advantage.serial(), *opts, p.clone()));
         Ok(p)
     }
 }
@@ -132,12 +131,12 @@ impl Evaluator for InProcess<'_> {
     fn policy(
         &self,
         advantage: &Model,
-        beam: usize,
+        opts: &PolicyOptions,
         states: &[f64],
         actions: &mut [f64],
     ) -> Result<(), String> {
-        self.greedy(advantage, beam)?
-            .act(states, actions)
+        self.greedy(advantage, opts)?
+            .act(self.sys, states, actions)
             .map_err(|e| format!("policy: {e}"))
     }
 }

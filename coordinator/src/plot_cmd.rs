@@ -96,7 +96,7 @@ fn rollouts(
         }
         // Finished rollouts are stepped too (a batch of fixed shape); their steps are not kept.
         policy
-            .act(&states, &mut actions)
+            .act(sys, &states, &mut actions)
             .map_err(|e| format!("policy: {e}"))?;
         sys.step(&states, &actions, &mut next, &mut reward);
         for j in 0..count {
@@ -163,7 +163,8 @@ pub fn plot_policy(f: &PolicyFile, dir: &Path, count: usize, seed: u64) -> Resul
 
     // (b) Rollouts.
     if count > 0 {
-        let policy = GreedyPolicy::new(&f.state.advantage, ds, f.config.beam).map_err(|e| e.to_string())?;
+        let policy = GreedyPolicy::new(&f.state.advantage, sys.as_ref(), &f.config.policy_options())
+            .map_err(|e| e.to_string())?;
         let paths = rollouts(sys.as_ref(), &policy, count, seed)?;
         let planar: Vec<Vec<(f64, f64)>> = paths
             .iter()

@@ -228,7 +228,7 @@ pub fn evaluate_policy(
     let failure: Mutex<Option<String>> = Mutex::new(None);
     let act = |s: &[f64], a: &mut [f64]| match policy {
         Some(p) => {
-            if let Err(e) = p.act(s, a) {
+            if let Err(e) = p.act(sys, s, a) {
                 a.fill(0.0);
                 failure
                     .lock()

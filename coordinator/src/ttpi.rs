@@ -12,6 +12,7 @@ use std::time::Instant;
 use serde::{Deserialize, Serialize};
 use tt::cross::{cross, CrossOptions, CrossResult, Pivots};
 use tt::{Grid, TensorTrain, TtFunction};
+use worker::policy::PolicyOptions;
 use worker::System;
 
 use crate::config::TtpiConfig;
@@ -205,6 +206,12 @@ impl<'a> Trainer<'a> {
         let ds = self.sys.state_dim();
         let da = self.sys.action_dim();
         let policy = Model::new(st.advantage.clone());
+        // Training queries the plain greedy policy: the box guard is for acting only (see
+        // the `box_guard` key).
+        let policy_opts = PolicyOptions {
+            box_guard: false,
+            ..self.cfg.policy_options()
+        };
         // Actions of grid states, computed once per iteration (the policy is fixed).
         let mut cache: HashMap<Vec<u32>, usize> = HashMap::new();
         let mut actions: Vec<f64> = Vec::new();
@@ -235,7 +242,7 @@ impl<'a> Trainer<'a> {
                         .collect();
                     let mut a = vec![0.0; todo.len() * da];
                     self.eval
-                        .policy(&policy, self.cfg.beam, &s, &mut a)
+                        .policy(&policy, &policy_opts, &s, &mut a)
                         .map_err(tt::TtError::Function)?;
                     for (q, &p) in todo.iter().enumerate() {
                         let slot = actions.len() / da;

@@ -145,7 +145,7 @@ fn act_and_eval_agree_with_the_library() {
     let path = hard_move_policy();
     let f = PolicyFile::load(path).unwrap();
     let sys = build_system(&f.system, &f.params).unwrap();
-    let policy = GreedyPolicy::new(&f.state.advantage, sys.state_dim(), f.config.beam).unwrap();
+    let policy = GreedyPolicy::new(&f.state.advantage, sys.as_ref(), &f.config.policy_options()).unwrap();
     // States inside the box and beyond it (the value function clamps).
     let mut rng = Rng::new(7);
     let states: Vec<Vec<f64>> = (0..25)
@@ -179,7 +179,7 @@ fn act_and_eval_agree_with_the_library() {
     assert_eq!(got.len(), states.len(), "the stream goes on after a bad line");
     let flat: Vec<f64> = states.concat();
     let mut want = vec![0.0; states.len() * sys.action_dim()];
-    policy.act(&flat, &mut want).unwrap();
+    policy.act(sys.as_ref(), &flat, &mut want).unwrap();
     for (k, a) in got.iter().enumerate() {
         assert_eq!(
             a.as_slice(),

@@ -7,9 +7,11 @@
 //!   and its parameters.
 //! - [`systems`]: the benchmark systems of SYSTEMS.md and the registry by name.
 //! - [`kernels`]: the batched Bellman backup and advantage evaluated by cross.
+//! - [`guard`]: keeps a policy's next state in the box where V is known.
 //! - [`policy`]: the greedy policy, by batched TTGO on the advantage TT.
 //! - [`rollout`]: running a policy through a system's evaluation protocol.
 
+pub mod guard;
 pub mod kernels;
 pub mod policy;
 pub mod rollout;

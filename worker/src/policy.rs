@@ -1,9 +1,22 @@
 //! The greedy policy pi(s) = argmax_a A(s, a), retrieved by batched TTGO on the advantage
-//! TT conditioned on the state (paper A.7, A.11, A.12).
+//! TT conditioned on the state (paper A.7, A.11, A.12), optionally kept in the state box
+//! by the [`BoxGuard`].
 
 use rayon::prelude::*;
 use tt::ttgo::{Ttgo, TtgoOptions};
 use tt::{Grid, TtFunction};
+
+use crate::guard::BoxGuard;
+use crate::system::System;
+
+/// How a policy is read off the advantage.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct PolicyOptions {
+    /// TTGO beam width K.
+    pub beam: usize,
+    /// Shrink actions that would leave the state box (see [`crate::guard`]).
+    pub box_guard: bool,
+}
 
 /// States per parallel TTGO chunk.
 const CHUNK: usize = 64;
@@ -13,20 +26,32 @@ pub struct GreedyPolicy {
     ttgo: Ttgo,
     action_grids: Vec<Grid>,
     state_dim: usize,
+    guard: Option<BoxGuard>,
 }
 
 impl GreedyPolicy {
-    /// Prepares TTGO on `advantage`, whose first `state_dim` variables are the state.
-    pub fn new(advantage: &TtFunction, state_dim: usize, beam: usize) -> tt::Result<Self> {
-        let opts = TtgoOptions {
-            beam,
+    /// Prepares TTGO on `advantage`, a TT over the state then the action variables of
+    /// `sys`. Cost: that of [`Ttgo::new`].
+    pub fn new(advantage: &TtFunction, sys: &dyn System, opts: &PolicyOptions) -> tt::Result<Self> {
+        let state_dim = sys.state_dim();
+        if advantage.dim() != state_dim + sys.action_dim() {
+            return Err(tt::TtError::Shape(format!(
+                "an advantage over {} variables for a system with {} state and {} action variables",
+                advantage.dim(),
+                state_dim,
+                sys.action_dim()
+            )));
+        }
+        let ttgo_opts = TtgoOptions {
+            beam: opts.beam,
             ..TtgoOptions::default()
         };
-        let ttgo = Ttgo::new(advantage, state_dim, &opts)?;
+        let ttgo = Ttgo::new(advantage, state_dim, &ttgo_opts)?;
         Ok(GreedyPolicy {
             ttgo,
             action_grids: advantage.grids[state_dim..].to_vec(),
             state_dim,
+            guard: opts.box_guard.then(|| BoxGuard::new(sys)),
         })
     }
 
@@ -35,9 +60,9 @@ impl GreedyPolicy {
         self.action_grids.len()
     }
 
-    /// Actions for a batch of states (row-major), in parallel chunks; the result does not
-    /// depend on the chunking.
-    pub fn act(&self, states: &[f64], actions: &mut [f64]) -> tt::Result<()> {
+    /// Actions of `sys` (the system the policy was built for) for a batch of states
+    /// (row-major), in parallel chunks; the result does not depend on the chunking.
+    pub fn act(&self, sys: &dyn System, states: &[f64], actions: &mut [f64]) -> tt::Result<()> {
         let (ds, da) = (self.state_dim, self.action_dim());
         let n = states.len() / ds;
         assert_eq!(
@@ -58,6 +83,9 @@ impl GreedyPolicy {
                     for k in 0..da {
                         out[p * da + k] = self.action_grids[k].node(idx[p * da + k] as usize);
                     }
+                }
+                if let Some(g) = &self.guard {
+                    g.apply(sys, s, out);
                 }
                 Ok(())
             })

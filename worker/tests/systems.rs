@@ -307,6 +307,13 @@ fn parameter_errors_are_one_line() {
     assert_eq!(hm.action_grids()[0].len(), 100);
     assert_eq!(hm.action_dim(), 24);
     assert_eq!(hm.gamma(), 0.99);
+    // Positions default to an odd count, so a node sits on the goal.
+    let hm = build_system("hard-move", &set(&[])).unwrap();
+    let x = &hm.state_grids()[0];
+    assert_eq!((x.len(), hm.state_grids()[2].len()), (51, 50));
+    assert_eq!(x.node(25), 0.0);
+    let hm = build_system("hard-move", &set(&[("state_nodes", "17")])).unwrap();
+    assert_eq!(hm.state_grids()[1].len(), 17);
 }
 
 #[test]

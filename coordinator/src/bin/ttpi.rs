@@ -223,7 +223,7 @@ fn train(
     let episodes = eval_episodes.unwrap_or(sys.episodes());
     if episodes > 0 {
         let policy =
-            GreedyPolicy::new(&st.advantage, sys.state_dim(), run.cfg.beam).map_err(|e| e.to_string())?;
+            GreedyPolicy::new(&st.advantage, sys, &run.cfg.policy_options()).map_err(|e| e.to_string())?;
         let rep = evaluate_policy(sys, Some(&policy), episodes, 0)?;
         print_table(system, &rep);
     }
@@ -252,7 +252,7 @@ fn eval(path: &Path, episodes: Option<usize>, seed: u64, json: bool, baseline: b
         None
     } else {
         Some(
-            GreedyPolicy::new(&f.state.advantage, sys.state_dim(), f.config.beam)
+            GreedyPolicy::new(&f.state.advantage, sys.as_ref(), &f.config.policy_options())
                 .map_err(|e| e.to_string())?,
         )
     };
@@ -281,8 +281,8 @@ fn act(path: &Path) -> Result<ExitCode, String> {
     let f = PolicyFile::load(path)?;
     let sys = load_system(&f)?;
     init_threads(1);
-    let policy =
-        GreedyPolicy::new(&f.state.advantage, sys.state_dim(), f.config.beam).map_err(|e| e.to_string())?;
+    let policy = GreedyPolicy::new(&f.state.advantage, sys.as_ref(), &f.config.policy_options())
+        .map_err(|e| e.to_string())?;
     let (ds, da) = (sys.state_dim(), sys.action_dim());
     let stdin = std::io::stdin();
     let mut out = std::io::stdout().lock();
@@ -299,7 +299,7 @@ fn act(path: &Path) -> Result<ExitCode, String> {
             }
             Ok(s) if !s.iter().all(|x| x.is_finite()) => Some("state has a non-finite value".to_string()),
             Ok(s) => {
-                policy.act(&s, &mut a).map_err(|e| e.to_string())?;
+                policy.act(sys.as_ref(), &s, &mut a).map_err(|e| e.to_string())?;
                 let text = serde_json::to_string(&a).map_err(|e| e.to_string())?;
                 writeln!(out, "{text}")
                     .and_then(|_| out.flush())

@@ -60,7 +60,11 @@ pub fn specs() -> Vec<ParamSpec> {
             50,
             "nodes per state variable (100 for the paper comparison)",
         ),
-        int("pos_nodes", 0, "nodes for x and y (0: use state_nodes)"),
+        int(
+            "pos_nodes",
+            0,
+            "nodes for x and y (0: state_nodes rounded up to odd, so a node sits on the goal)",
+        ),
         int("vel_nodes", 0, "nodes for vx and vy (0: use state_nodes)"),
         int("acc_nodes", 100, "nodes per actuator acceleration"),
     ]
@@ -135,12 +139,16 @@ impl HardMove {
             }
         };
         let n = check_actuators(p.int("actuators"))?;
-        HardMove::new(
-            n,
-            or_state("pos_nodes")?,
-            or_state("vel_nodes")?,
-            nodes_param(p, "acc_nodes")?,
-        )
+        // Positions default to an odd count (51 for the 50 of state_nodes): an odd count
+        // puts a node on the goal. With 50 the nearest nodes are 0.029 from it and linear
+        // interpolation is flat across the goal's cell, so V showed no way in: at n = 12,
+        // 33 % of the episodes parked at |p| = 0.028, outside the 0.02 target (67 %
+        // success; 100 % with 51).
+        let pos_nodes = match p.int("pos_nodes") {
+            0 => state | 1,
+            _ => nodes_param(p, "pos_nodes")?,
+        };
+        HardMove::new(n, pos_nodes, or_state("vel_nodes")?, nodes_param(p, "acc_nodes")?)
     }
 
     /// Number of actuators.
@@ -266,6 +274,10 @@ impl System for HardMove {
             // training took 25 s with the same success and mu.
             ("max_rank", "40"),
             ("max_iterations", "15"),
+            // V knows nothing past |v| = 0.25 (it reads the edge there), so the greedy
+            // policy kept accelerating to |v| ~ 0.9 and braked too late: mu 0.745 at n = 8;
+            // keeping the next state in the box, the same policy reached mu 0.933.
+            ("box_guard", "true"),
         ]
     }
 }
