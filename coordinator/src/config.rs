@@ -33,6 +33,9 @@ pub struct TtpiConfig {
     /// Training keeps the plain greedy policy: on hard-move(8) guarding it too gave the
     /// same mu (0.937 against 0.933) for 10x more value-cross evaluations.
     pub box_guard: bool,
+    /// Coordinate-refinement passes of TTGO after its beam (each costs about one beam
+    /// item: O(sum n r^2) per state).
+    pub ttgo_refine: usize,
     /// Interpolation of continuous variables: "linear" or "cubic".
     pub interp: String,
     /// Interpolation of V inside the advantage A = R + gamma (V(f(s, a)) - V(s)):
@@ -70,6 +73,7 @@ impl Default for TtpiConfig {
             round_tol: 1e-2,
             beam: 10,
             box_guard: false,
+            ttgo_refine: 3,
             interp: "linear".into(),
             advantage_interp: "cubic".into(),
             warm_start: true,
@@ -101,6 +105,7 @@ pub const CONFIG_KEYS: &[(&str, &str)] = &[
         "relative accuracy of rounding after policy evaluation",
     ),
     ("beam", "TTGO beam width K for the policy"),
+    ("ttgo_refine", "TTGO coordinate-refinement passes after the beam"),
     (
         "box_guard",
         "when acting, keep the next state in the state box (shrink actions toward the baseline)",
@@ -235,6 +240,7 @@ impl TtpiConfig {
         worker::policy::PolicyOptions {
             beam: self.beam,
             box_guard: self.box_guard,
+            refine_passes: self.ttgo_refine,
         }
     }
 

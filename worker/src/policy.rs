@@ -16,6 +16,8 @@ pub struct PolicyOptions {
     pub beam: usize,
     /// Shrink actions that would leave the state box (see [`crate::guard`]).
     pub box_guard: bool,
+    /// TTGO coordinate-refinement passes after the beam.
+    pub refine_passes: usize,
 }
 
 /// States per parallel TTGO chunk.
@@ -44,6 +46,7 @@ impl GreedyPolicy {
         }
         let ttgo_opts = TtgoOptions {
             beam: opts.beam,
+            refine_passes: opts.refine_passes,
             ..TtgoOptions::default()
         };
         let ttgo = Ttgo::new(advantage, state_dim, &ttgo_opts)?;
