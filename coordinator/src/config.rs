@@ -41,6 +41,11 @@ pub struct TtpiConfig {
     /// Interpolation of V inside the advantage A = R + gamma (V(f(s, a)) - V(s)):
     /// "linear" or "cubic".
     pub advantage_interp: String,
+    /// Weight of the advantage cross: A(s, a) is divided by |V(s)| + floor * max|V|
+    /// (floor = this key; 0 = no weighting). The argmax over actions is unchanged, and
+    /// the cross's relative accuracy then reaches states where little is at stake (near a
+    /// goal), where an unweighted A is below the tolerance.
+    pub advantage_weight_floor: f64,
     /// Warm-start every cross from the previous one's pivots.
     pub warm_start: bool,
     /// Budget of unique evaluations per cross.
@@ -76,6 +81,7 @@ impl Default for TtpiConfig {
             ttgo_refine: 3,
             interp: "linear".into(),
             advantage_interp: "cubic".into(),
+            advantage_weight_floor: 0.0,
             warm_start: true,
             max_evals: 2_000_000,
             max_sweeps: 8,
@@ -114,6 +120,10 @@ pub const CONFIG_KEYS: &[(&str, &str)] = &[
     (
         "advantage_interp",
         "interpolation of V inside the advantage: linear or cubic",
+    ),
+    (
+        "advantage_weight_floor",
+        "divide A(s, a) by |V(s)| + this * max|V| before its cross (0 = off)",
     ),
     ("warm_start", "warm-start each cross from the previous pivots"),
     ("max_evals", "unique evaluations per cross at most"),
@@ -218,6 +228,12 @@ impl TtpiConfig {
         pos("advantage_tol", self.advantage_tol)?;
         pos("convergence_tol", self.convergence_tol)?;
         pos("round_tol", self.round_tol)?;
+        if !(self.advantage_weight_floor.is_finite() && self.advantage_weight_floor >= 0.0) {
+            return Err(format!(
+                "config key 'advantage_weight_floor' = {} must be a non-negative number",
+                self.advantage_weight_floor
+            ));
+        }
         for (k, v, lo) in [
             ("max_rank", self.max_rank, 1),
             ("value_updates", self.value_updates, 1),

@@ -158,11 +158,14 @@ impl<'a> Trainer<'a> {
         // linearly interpolated V puts a kink into A wherever the next state crosses a
         // cell boundary; across a chain of actuators those kinks cost rank (hard-move(8):
         // advantage ranks grew from 12 to 57 over 13 iterations with V at rank 3).
+        let weight_floor = self.advantage_weight_floor(value)?;
+        let plain_value = value;
         let mut value = value.clone();
         value.interp = vec![self.advantage_interp; value.interp.len()];
         let value = Model::new(value);
         let mut dynamics = 0.0;
         let mut pts = Vec::new();
+        let mut scratch = tt::function::EvalScratch::default();
         let f = |idx: &[u32], out: &mut [f64]| -> tt::Result<()> {
             index_to_points(idx, &self.all_grids, &mut pts);
             let n = out.len();
@@ -176,6 +179,11 @@ impl<'a> Trainer<'a> {
                 .eval
                 .advantage(&value, &s, &a, out)
                 .map_err(tt::TtError::Function)?;
+            if let Some(floor) = weight_floor {
+                for (o, sp) in out.iter_mut().zip(s.chunks_exact(ds)) {
+                    *o /= plain_value.eval_with(sp, &mut scratch).abs() + floor;
+                }
+            }
             Ok(())
         };
         let seed = self.cfg.seed.wrapping_add(1_000_003 * (rec.iteration as u64 + 1));
@@ -194,6 +202,32 @@ impl<'a> Trainer<'a> {
         rec.seconds_advantage += t0.elapsed().as_secs_f64();
         rec.seconds_dynamics += dynamics;
         Ok((self.function(res.tt, &self.all_grids)?, res.pivots))
+    }
+
+    /// The floor `eps max|V|` of the advantage's state weight `1 / (|V(s)| + floor)`, or
+    /// None when weighting is off or V is zero (the first iteration).
+    ///
+    /// Why: the policy only needs `argmax_a A(s, a)`, which a positive factor per state
+    /// does not change, but the cross fits A to a tolerance relative to its largest value.
+    /// Near a goal the action differences of A shrink with the cost still to come (on
+    /// hard-move(16) to ~1e-3 of max|A|, the tolerance) and the policy parked on a ring
+    /// 0.04 from the goal. Dividing by |V(s)| evens the scale across states; it changes no
+    /// rank across the state/action bond (a factor of the state alone). Cost: one TTGO of
+    /// V for max|V| per cross, one V evaluation per point.
+    fn advantage_weight_floor(&self, value: &TtFunction) -> Result<Option<f64>, TrainError> {
+        let eps = self.cfg.advantage_weight_floor;
+        if eps <= 0.0 {
+            return Ok(None);
+        }
+        let opts = tt::ttgo::TtgoOptions::default();
+        let hi = tt::ttgo::maximize(&value.tt, &opts)
+            .map_err(|e| e.to_string())?
+            .value;
+        let lo = tt::ttgo::minimize(&value.tt, &opts)
+            .map_err(|e| e.to_string())?
+            .value;
+        let vmax = hi.abs().max(lo.abs());
+        Ok((vmax > 0.0).then_some(eps * vmax))
     }
 
     /// One policy iteration (Alg. 2, lines 2-11). Returns the new state.
