@@ -23,7 +23,7 @@ pub const CHUNK: usize = 256;
 /// `states` is `N x ds`, `actions` is `N x da`, row-major. O(N (step + d r^2)).
 /// Returns the seconds spent in the system's `step`, summed over threads.
 pub fn backup(sys: &dyn System, value: &TtFunction, states: &[f64], actions: &[f64], out: &mut [f64]) -> f64 {
-    q_value(sys, value, states, actions, false, out)
+    q_value(sys, value, states, actions, None, Kind::Backup, out)
 }
 
 /// Advantage `out[p] = R(s_p, a_p) + gamma * (V(f(s_p, a_p)) - V(s_p))` (paper Alg. 2, line 9).
@@ -35,7 +35,51 @@ pub fn advantage(
     actions: &[f64],
     out: &mut [f64],
 ) -> f64 {
-    q_value(sys, value, states, actions, true, out)
+    q_value(sys, value, states, actions, None, Kind::Advantage, out)
+}
+
+/// The value change under given noise, `out[p] = V(f(s_p, a_p, w_p)) - V(s_p)`, with
+/// `noise` `N x noise_dim` (stochastic TTPI: its expectation over w is `W(s, a) - V(s)`).
+/// The difference, not `V(f)` itself, is what a cross approximates well: the action's
+/// effect is O(dt) of V and would drown in a relative tolerance on V. Cost as [`backup`].
+/// Returns the seconds spent in the system's `step_noisy`, summed over threads.
+pub fn value_change(
+    sys: &dyn System,
+    value: &TtFunction,
+    states: &[f64],
+    actions: &[f64],
+    noise: &[f64],
+    out: &mut [f64],
+) -> f64 {
+    assert_eq!(
+        noise.len(),
+        out.len() * sys.noise_dim(),
+        "noise buffer does not match the output length"
+    );
+    q_value(sys, value, states, actions, Some(noise), Kind::Change, out)
+}
+
+/// The reward alone, `out[p] = R(s_p, a_p)` (the nominal step's). O(N step).
+/// Returns the seconds spent in the system's `step`, summed over threads.
+pub fn reward(sys: &dyn System, states: &[f64], actions: &[f64], out: &mut [f64]) -> f64 {
+    // V is not read for a reward; a constant stands in for it.
+    let sizes: Vec<usize> = sys.state_grids().iter().map(|g| g.len()).collect();
+    let zero = TtFunction::with_interp(
+        tt::TensorTrain::constant(&sizes, 0.0).expect("valid grids"),
+        sys.state_grids(),
+        tt::Interp::Linear,
+    )
+    .expect("grids match");
+    q_value(sys, &zero, states, actions, None, Kind::Reward, out)
+}
+
+/// What [`q_value`] computes from the reward and the values at the next and current state.
+#[derive(Clone, Copy, PartialEq)]
+enum Kind {
+    Backup,
+    Advantage,
+    Change,
+    Reward,
 }
 
 fn q_value(
@@ -43,10 +87,11 @@ fn q_value(
     value: &TtFunction,
     states: &[f64],
     actions: &[f64],
-    subtract_v: bool,
+    noise: Option<&[f64]>,
+    kind: Kind,
     out: &mut [f64],
 ) -> f64 {
-    let (ds, da) = (sys.state_dim(), sys.action_dim());
+    let (ds, da, dn) = (sys.state_dim(), sys.action_dim(), sys.noise_dim());
     let step_nanos = AtomicU64::new(0);
     assert_eq!(
         states.len(),
@@ -66,17 +111,27 @@ fn q_value(
         let mut next = vec![0.0; s.len()];
         let mut reward = vec![0.0; o.len()];
         let t0 = Instant::now();
-        sys.step(s, a, &mut next, &mut reward);
+        match noise {
+            Some(w) => sys.step_noisy(s, a, &w[p0 * dn..(p0 + o.len()) * dn], &mut next, &mut reward),
+            None => sys.step(s, a, &mut next, &mut reward),
+        }
         step_nanos.fetch_add(t0.elapsed().as_nanos() as u64, Ordering::Relaxed);
+        if kind == Kind::Reward {
+            o.copy_from_slice(&reward);
+            return;
+        }
         let mut scratch = EvalScratch::default();
         for p in 0..o.len() {
             let v_next = value.eval_with(&next[p * ds..(p + 1) * ds], &mut scratch);
-            let v_here = if subtract_v {
-                value.eval_with(&s[p * ds..(p + 1) * ds], &mut scratch)
-            } else {
+            let v_here = if kind == Kind::Backup {
                 0.0
+            } else {
+                value.eval_with(&s[p * ds..(p + 1) * ds], &mut scratch)
             };
-            o[p] = reward[p] + gamma * (v_next - v_here);
+            o[p] = match kind {
+                Kind::Change => v_next - v_here,
+                _ => reward[p] + gamma * (v_next - v_here),
+            };
         }
     });
     step_nanos.into_inner() as f64 * 1e-9

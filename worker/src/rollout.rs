@@ -6,6 +6,12 @@
 //! the batch. Initial states are drawn in episode order from one seeded [`Rng`], and each
 //! episode has its own monitor, so the report depends only on the seed (for a policy that
 //! treats rows independently), not on how the batch shrinks.
+//!
+//! A system with noise variables ([`System::noise_grids`]) is evaluated under its noise:
+//! each episode draws its noise from its own generator, seeded from the evaluation seed
+//! and the episode's number, so an episode's noise sequence does not depend on which
+//! other episodes are still running, and two policies evaluated with the same seed meet
+//! the same noise as long as their episodes last equally long.
 
 use std::collections::BTreeMap;
 
@@ -60,6 +66,11 @@ pub fn evaluate(
         monitors.push(sys.monitor(&s0));
         states.extend_from_slice(&s0);
     }
+    let noise_probs = sys.noise_probabilities();
+    let noise_values: Vec<Vec<f64>> = sys.noise_grids().iter().map(|g| g.nodes()).collect();
+    let dn = noise_values.len();
+    let mut noise_rngs: Vec<Rng> = (0..episodes as u64).map(|e| noise_rng(seed, e)).collect();
+    let mut noise = vec![0.0; episodes * dn];
     let mut actions = vec![0.0; episodes * ad];
     let mut next = vec![0.0; episodes * sd];
     let mut reward = vec![0.0; episodes];
@@ -73,12 +84,28 @@ pub fn evaluate(
             break;
         }
         policy(&states[..m * sd], &mut actions[..m * ad]);
-        sys.step(
-            &states[..m * sd],
-            &actions[..m * ad],
-            &mut next[..m * sd],
-            &mut reward[..m],
-        );
+        if dn == 0 {
+            sys.step(
+                &states[..m * sd],
+                &actions[..m * ad],
+                &mut next[..m * sd],
+                &mut reward[..m],
+            );
+        } else {
+            for (j, &e) in active.iter().enumerate() {
+                for k in 0..dn {
+                    let u = noise_rngs[e].uniform();
+                    noise[j * dn + k] = noise_values[k][pick(&noise_probs[k], u)];
+                }
+            }
+            sys.step_noisy(
+                &states[..m * sd],
+                &actions[..m * ad],
+                &noise[..m * dn],
+                &mut next[..m * sd],
+                &mut reward[..m],
+            );
+        }
         let mut kept = 0;
         for j in 0..m {
             let e = active[j];
@@ -106,6 +133,26 @@ pub fn evaluate(
         })
         .collect();
     summarize(outcomes)
+}
+
+/// The noise generator of episode `e` of an evaluation with `seed`. O(1).
+fn noise_rng(seed: u64, e: u64) -> Rng {
+    // A different stream from the initial states' (seeded with `seed` itself).
+    Rng::new(seed ^ 0x6E6F_6973_6500_0000 ^ e.wrapping_mul(0x9E37_79B9_7F4A_7C15))
+}
+
+/// The outcome index of a uniform draw `u` in [0, 1) for the probabilities `p`
+/// (inverse CDF; the last outcome takes any rounding remainder). O(len).
+fn pick(p: &[f64], u: f64) -> usize {
+    let mut c = 0.0;
+    for (i, &pi) in p.iter().enumerate() {
+        c += pi;
+        if u < c {
+            return i;
+        }
+    }
+    // Rounding left u above the total: the last outcome that can happen.
+    p.iter().rposition(|&pi| pi > 0.0).unwrap_or(p.len() - 1)
 }
 
 /// Aggregates episode outcomes into a report. O(episodes * extras).
@@ -146,7 +193,8 @@ pub fn summarize(outcomes: Vec<EpisodeOutcome>) -> EvalReport {
 }
 
 /// One trajectory of `steps` steps from `s0` under `policy` (batch of one), for plots:
-/// returns `steps + 1` states, `s0` first. The protocol's stopping rules are not applied.
+/// returns `steps + 1` states, `s0` first. The protocol's stopping rules are not applied,
+/// and the nominal model is used (no noise).
 /// Cost: `steps` policy and step calls.
 pub fn rollout(
     sys: &dyn System,

@@ -119,6 +119,44 @@ pub trait System: Send + Sync {
         Vec::new()
     }
 
+    /// Discrete noise variables of the stochastic model (paper 2.9), e.g. actuator
+    /// failures; empty (the default) for a deterministic system. The noise variables are
+    /// independent, so their joint distribution is a rank-1 TT and the expectation over
+    /// them is an exact TT contraction.
+    fn noise_grids(&self) -> Vec<Grid> {
+        Vec::new()
+    }
+    /// Per noise variable, the probability of each of its grid values (sums to 1), same
+    /// order as [`System::noise_grids`].
+    fn noise_probabilities(&self) -> Vec<Vec<f64>> {
+        Vec::new()
+    }
+    /// Per noise variable, how many action variables precede it in the TT order of a
+    /// function of (state, action, noise): a noise variable placed next to the actions it
+    /// acts on keeps the ranks low (a failure `w_i` next to actuator `i`). Non-decreasing.
+    /// Default: every noise variable after the actions.
+    fn noise_slots(&self) -> Vec<usize> {
+        vec![self.action_dim(); self.noise_grids().len()]
+    }
+    /// One step under given noise values (`noise` is `N x noise_dim`, row-major), writing
+    /// next states and rewards as [`System::step`]. `step` itself is the nominal model.
+    /// Default (no noise variables): `step`.
+    fn step_noisy(
+        &self,
+        states: &[f64],
+        actions: &[f64],
+        noise: &[f64],
+        next: &mut [f64],
+        reward: &mut [f64],
+    ) {
+        let _ = noise;
+        self.step(states, actions, next, reward)
+    }
+    /// Number of noise variables.
+    fn noise_dim(&self) -> usize {
+        self.noise_grids().len()
+    }
+
     /// Number of state variables.
     fn state_dim(&self) -> usize {
         self.state_grids().len()

@@ -16,6 +16,11 @@
 //!   (|p|^2 = 2 pos_max^2, a grid node since both ends are nodes) with every actuator on at
 //!   |acc| = acc_max (also a node): `r_max = 1e3 * 2 pos_max^2 / 0.01^2 + 1e4 * n * acc_max`.
 //!   This is the exact maximum over the grid nodes, independent of the node counts.
+//! - **(defined here)** Actuator noise for stochastic TTPI (`fail_prob` = p > 0): each
+//!   actuator independently fails for one step with probability p, i.e. gives no force
+//!   whatever it was commanded. Noise variable `w_i` in {0 (works), 1 (fails)} sits right
+//!   after `sw_i` in the TT order. The effort cost is charged on the command (the reward
+//!   does not depend on the noise). `step` is the nominal model (nothing fails).
 
 use std::collections::BTreeMap;
 use std::f64::consts::PI;
@@ -63,6 +68,11 @@ pub fn specs() -> Vec<ParamSpec> {
         int("pos_nodes", 0, "nodes for x and y (0: use state_nodes)"),
         int("vel_nodes", 0, "nodes for vx and vy (0: use state_nodes)"),
         int("acc_nodes", 100, "nodes per actuator acceleration"),
+        ParamSpec::float(
+            "fail_prob",
+            0.0,
+            "probability that an actuator fails (no force) in a step, in [0, 1); 0: deterministic",
+        ),
     ]
 }
 
@@ -94,6 +104,7 @@ pub struct HardMove {
     /// (cos theta_i, sin theta_i).
     dirs: Vec<(f64, f64)>,
     r_max: f64,
+    fail_prob: f64,
 }
 
 impl HardMove {
@@ -121,7 +132,19 @@ impl HardMove {
             acc_nodes,
             dirs,
             r_max,
+            fail_prob: 0.0,
         })
+    }
+
+    /// The same system with actuator failure probability `p` in [0, 1). O(1).
+    pub fn with_fail_prob(mut self, p: f64) -> Result<Self, SystemError> {
+        if !(0.0..1.0).contains(&p) {
+            return Err(SystemError(format!(
+                "parameter 'fail_prob' = {p} is out of range [0, 1)"
+            )));
+        }
+        self.fail_prob = p;
+        Ok(self)
     }
 
     /// From resolved [`specs`] parameters. Cost: O(n).
@@ -140,7 +163,8 @@ impl HardMove {
             or_state("pos_nodes")?,
             or_state("vel_nodes")?,
             nodes_param(p, "acc_nodes")?,
-        )
+        )?
+        .with_fail_prob(p.float("fail_prob"))
     }
 
     /// Number of actuators.
@@ -151,6 +175,49 @@ impl HardMove {
     /// The normalisation constant `max |r|` over the grid (see the module doc). O(1).
     pub fn reward_scale(&self) -> f64 {
         self.r_max
+    }
+
+    /// The batch step, nominal (`noise` None) or with failure switches (`N x n`). O(N n).
+    fn step_impl(
+        &self,
+        states: &[f64],
+        actions: &[f64],
+        noise: Option<&[f64]>,
+        next: &mut [f64],
+        reward: &mut [f64],
+    ) {
+        let na = 2 * self.n;
+        let count = reward.len();
+        assert!(
+            states.len() == 4 * count && next.len() == 4 * count && actions.len() == na * count,
+            "hard-move step: buffer sizes do not match a batch of {count}"
+        );
+        if let Some(w) = noise {
+            assert_eq!(w.len(), self.n * count, "hard-move step: noise buffer size");
+        }
+        let inv = DT / self.r_max;
+        for k in 0..count {
+            let s = &states[4 * k..4 * k + 4];
+            let a = &actions[na * k..na * k + na];
+            let (mut fx, mut fy, mut effort) = (0.0, 0.0, 0.0);
+            for (i, &(c, sn)) in self.dirs.iter().enumerate() {
+                let (acc, sw) = (a[2 * i], a[2 * i + 1]);
+                // A failed actuator (w_i = 1) gives no force; its command is still paid.
+                let works = noise.map_or(1.0, |w| 1.0 - w[self.n * k + i]);
+                fx += acc * sw * works * c;
+                fy += acc * sw * works * sn;
+                effort += acc.abs() * sw;
+            }
+            let vx = DAMPING * s[2] + DT * fx;
+            let vy = DAMPING * s[3] + DT * fy;
+            let o = &mut next[4 * k..4 * k + 4];
+            o[0] = s[0] + DT * vx;
+            o[1] = s[1] + DT * vy;
+            o[2] = vx;
+            o[3] = vy;
+            let p2 = s[0] * s[0] + s[1] * s[1];
+            reward[k] = (-W_POS * p2 / (POS_SCALE * POS_SCALE) - W_ACC * effort) * inv;
+        }
     }
 
     /// The raw (unnormalised, per-second) reward `r(s, a)` of one state. O(n).
@@ -201,33 +268,38 @@ impl System for HardMove {
 
     /// Semi-implicit Euler for the batch, O(N n), no allocation.
     fn step(&self, states: &[f64], actions: &[f64], next: &mut [f64], reward: &mut [f64]) {
-        let na = 2 * self.n;
-        let count = reward.len();
-        assert!(
-            states.len() == 4 * count && next.len() == 4 * count && actions.len() == na * count,
-            "hard-move step: buffer sizes do not match a batch of {count}"
-        );
-        let inv = DT / self.r_max;
-        for k in 0..count {
-            let s = &states[4 * k..4 * k + 4];
-            let a = &actions[na * k..na * k + na];
-            let (mut fx, mut fy, mut effort) = (0.0, 0.0, 0.0);
-            for (i, &(c, sn)) in self.dirs.iter().enumerate() {
-                let (acc, sw) = (a[2 * i], a[2 * i + 1]);
-                fx += acc * sw * c;
-                fy += acc * sw * sn;
-                effort += acc.abs() * sw;
-            }
-            let vx = DAMPING * s[2] + DT * fx;
-            let vy = DAMPING * s[3] + DT * fy;
-            let o = &mut next[4 * k..4 * k + 4];
-            o[0] = s[0] + DT * vx;
-            o[1] = s[1] + DT * vy;
-            o[2] = vx;
-            o[3] = vy;
-            let p2 = s[0] * s[0] + s[1] * s[1];
-            reward[k] = (-W_POS * p2 / (POS_SCALE * POS_SCALE) - W_ACC * effort) * inv;
+        self.step_impl(states, actions, None, next, reward)
+    }
+
+    /// One failure switch per actuator when `fail_prob > 0`; none otherwise.
+    fn noise_grids(&self) -> Vec<Grid> {
+        if self.fail_prob == 0.0 {
+            return Vec::new();
         }
+        vec![Grid::discrete(vec![0.0, 1.0]).expect("distinct values"); self.n]
+    }
+
+    fn noise_probabilities(&self) -> Vec<Vec<f64>> {
+        vec![vec![1.0 - self.fail_prob, self.fail_prob]; self.noise_grids().len()]
+    }
+
+    /// `w_i` right after `sw_i`.
+    fn noise_slots(&self) -> Vec<usize> {
+        (0..self.noise_grids().len()).map(|i| 2 * i + 2).collect()
+    }
+
+    fn step_noisy(
+        &self,
+        states: &[f64],
+        actions: &[f64],
+        noise: &[f64],
+        next: &mut [f64],
+        reward: &mut [f64],
+    ) {
+        if self.noise_dim() == 0 {
+            return self.step_impl(states, actions, None, next, reward);
+        }
+        self.step_impl(states, actions, Some(noise), next, reward)
     }
 
     fn horizon(&self) -> usize {

@@ -16,6 +16,12 @@
 //!
 //! Rewards are evaluated at the current state and action, `R = r * dt`, no
 //! normalisation (the spec asks for none here).
+//!
+//! **(defined here)** Gusts for stochastic TTPI (`point-mass` only, `gust_prob` = p > 0):
+//! in each step and on each axis independently, a gust adds `-gust_speed` or
+//! `+gust_speed` to the commanded velocity, each with probability p / 2. Noise variable
+//! `w_x` (`w_y`) in {-1, 0, 1} sits right after `vx` (`vy`) in the TT order. The reward is
+//! charged on the command; `step` is the nominal model (no gust).
 
 use std::collections::BTreeMap;
 
@@ -151,6 +157,12 @@ pub fn specs_vel() -> Vec<ParamSpec> {
     let mut v = vec![
         ParamSpec::int("state_nodes", 50, "nodes for x and y"),
         ParamSpec::int("action_nodes", 50, "nodes for vx and vy"),
+        ParamSpec::float(
+            "gust_prob",
+            0.0,
+            "probability of a gust per step and axis, in [0, 1); 0: deterministic",
+        ),
+        ParamSpec::float("gust_speed", 0.2, "speed a gust adds along its axis (> 0)"),
     ];
     v.extend(obstacle_specs());
     v
@@ -158,10 +170,18 @@ pub fn specs_vel() -> Vec<ParamSpec> {
 
 /// Builds `point-mass` (velocity control) from resolved parameters. Cost: O(k) + probe.
 pub fn build_vel(p: &Params) -> Result<Box<dyn System>, SystemError> {
+    let gust_prob = p.float("gust_prob");
+    if !(0.0..1.0).contains(&gust_prob) {
+        return Err(SystemError(format!(
+            "parameter 'gust_prob' = {gust_prob} is out of range [0, 1)"
+        )));
+    }
     Ok(Box::new(PointMassVel {
         n_state: nodes_param(p, "state_nodes")?,
         n_action: nodes_param(p, "action_nodes")?,
         obstacles: Obstacles::new(&p.list("obstacles"), p.float("margin"))?,
+        gust_prob,
+        gust_speed: super::positive_param(p, "gust_speed", 10.0)?,
     }))
 }
 
@@ -193,6 +213,40 @@ pub struct PointMassVel {
     n_state: usize,
     n_action: usize,
     obstacles: Obstacles,
+    gust_prob: f64,
+    gust_speed: f64,
+}
+
+impl PointMassVel {
+    /// The batch step, nominal (`noise` None) or with gusts (`N x 2`, values in
+    /// {-1, 0, 1}). O(N k) for k obstacles; allocates nothing.
+    fn step_impl(
+        &self,
+        states: &[f64],
+        actions: &[f64],
+        noise: Option<&[f64]>,
+        next: &mut [f64],
+        reward: &mut [f64],
+    ) {
+        debug_assert_eq!(states.len(), reward.len() * self.state_dim());
+        debug_assert_eq!(actions.len(), reward.len() * self.action_dim());
+        debug_assert_eq!(next.len(), states.len());
+        for (i, r) in reward.iter_mut().enumerate() {
+            let (x, y) = (states[2 * i], states[2 * i + 1]);
+            let (vx, vy) = (actions[2 * i], actions[2 * i + 1]);
+            let (gx, gy) = noise.map_or((0.0, 0.0), |w| {
+                (self.gust_speed * w[2 * i], self.gust_speed * w[2 * i + 1])
+            });
+            next[2 * i] = x + DT * (vx + gx);
+            next[2 * i + 1] = y + DT * (vy + gy);
+            let pen = self.obstacles.pen(x, y);
+            // sqrt of squares, not hypot: values are O(1), and hypot is several times slower.
+            let rr = -1e2 * (x * x + y * y).sqrt() / 0.1
+                - 1e2 * pen.abs() / 0.1
+                - 5e2 * (vx * vx + vy * vy).sqrt();
+            *r = rr * DT;
+        }
+    }
 }
 
 impl System for PointMassVel {
@@ -216,21 +270,33 @@ impl System for PointMassVel {
     }
     /// O(N k) for N rows and k obstacles; allocates nothing.
     fn step(&self, states: &[f64], actions: &[f64], next: &mut [f64], reward: &mut [f64]) {
-        debug_assert_eq!(states.len(), reward.len() * self.state_dim());
-        debug_assert_eq!(actions.len(), reward.len() * self.action_dim());
-        debug_assert_eq!(next.len(), states.len());
-        for (i, r) in reward.iter_mut().enumerate() {
-            let (x, y) = (states[2 * i], states[2 * i + 1]);
-            let (vx, vy) = (actions[2 * i], actions[2 * i + 1]);
-            next[2 * i] = x + DT * vx;
-            next[2 * i + 1] = y + DT * vy;
-            let pen = self.obstacles.pen(x, y);
-            // sqrt of squares, not hypot: values are O(1), and hypot is several times slower.
-            let rr = -1e2 * (x * x + y * y).sqrt() / 0.1
-                - 1e2 * pen.abs() / 0.1
-                - 5e2 * (vx * vx + vy * vy).sqrt();
-            *r = rr * DT;
+        self.step_impl(states, actions, None, next, reward)
+    }
+    /// One gust variable per axis when `gust_prob > 0`; none otherwise.
+    fn noise_grids(&self) -> Vec<Grid> {
+        if self.gust_prob == 0.0 {
+            return Vec::new();
         }
+        vec![Grid::discrete(vec![-1.0, 0.0, 1.0]).expect("distinct values"); 2]
+    }
+    fn noise_probabilities(&self) -> Vec<Vec<f64>> {
+        let p = self.gust_prob;
+        vec![vec![p / 2.0, 1.0 - p, p / 2.0]; self.noise_grids().len()]
+    }
+    /// `w_x` after `vx`, `w_y` after `vy`.
+    fn noise_slots(&self) -> Vec<usize> {
+        (0..self.noise_grids().len()).map(|i| i + 1).collect()
+    }
+    fn step_noisy(
+        &self,
+        states: &[f64],
+        actions: &[f64],
+        noise: &[f64],
+        next: &mut [f64],
+        reward: &mut [f64],
+    ) {
+        let noise = (self.noise_dim() > 0).then_some(noise);
+        self.step_impl(states, actions, noise, next, reward)
     }
     fn horizon(&self) -> usize {
         HORIZON
