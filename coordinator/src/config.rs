@@ -44,6 +44,10 @@ pub struct TtpiConfig {
     pub seed: u64,
     /// Worker threads for in-process evaluation (0 = all cores).
     pub threads: usize,
+    /// Train on the expectation over the system's noise (stochastic TTPI, paper 2.9,
+    /// [`crate::stochastic`]) instead of its nominal model. No effect on the result for
+    /// a system without noise variables other than the different algorithm.
+    pub stochastic: bool,
 }
 
 /// Defaults, measured on catch-point (30 state nodes, 40 headings; 2-core CPU): with
@@ -71,6 +75,7 @@ impl Default for TtpiConfig {
             holdout: 500,
             seed: 0,
             threads: 0,
+            stochastic: false,
         }
     }
 }
@@ -105,6 +110,10 @@ pub const CONFIG_KEYS: &[(&str, &str)] = &[
     ("holdout", "hold-out check points per cross"),
     ("seed", "seed of every randomised step"),
     ("threads", "in-process worker threads (0 = all cores)"),
+    (
+        "stochastic",
+        "train on the expectation over the system's noise (paper 2.9), not the nominal model",
+    ),
 ];
 
 impl TtpiConfig {

@@ -4,6 +4,7 @@
 //! `worker` kernels, with in-process dispatch (rayon), checkpoints and the `ttpi` CLI.
 //! - [`config`]: hyperparameters, each a documented key.
 //! - [`ttpi`]: the policy-iteration loop.
+//! - [`stochastic`]: the policy-iteration loop on the expectation over a noise model.
 //! - [`dispatch`]: where kernels run ([`dispatch::Evaluator`]; in process by default).
 //! - [`policy`]: the greedy policy (re-exported from `worker`, where the kernels live).
 //! - [`policy_file`]: the versioned policy / checkpoint file.
@@ -21,4 +22,5 @@ pub mod policy {
 }
 pub mod policy_file;
 pub mod run;
+pub mod stochastic;
 pub mod ttpi;

@@ -20,7 +20,32 @@ use worker::System;
 use crate::config::TtpiConfig;
 use crate::policy::GreedyPolicy;
 use crate::policy_file::{PolicyFile, POLICY_FORMAT, POLICY_VERSION};
-use crate::ttpi::{IterationRecord, StopReason, TrainState, Trainer};
+use crate::stochastic::StochasticTrainer;
+use crate::ttpi::{IterationRecord, StopReason, TrainError, TrainState, Trainer};
+
+/// The two trainers behind one interface (`stochastic` picks one).
+trait PolicyIteration {
+    fn initial_state(&self) -> Result<TrainState, TrainError>;
+    fn iterate(&self, st: &TrainState) -> Result<TrainState, TrainError>;
+}
+
+impl PolicyIteration for Trainer<'_> {
+    fn initial_state(&self) -> Result<TrainState, TrainError> {
+        Trainer::initial_state(self)
+    }
+    fn iterate(&self, st: &TrainState) -> Result<TrainState, TrainError> {
+        Trainer::iterate(self, st)
+    }
+}
+
+impl PolicyIteration for StochasticTrainer<'_> {
+    fn initial_state(&self) -> Result<TrainState, TrainError> {
+        StochasticTrainer::initial_state(self)
+    }
+    fn iterate(&self, st: &TrainState) -> Result<TrainState, TrainError> {
+        StochasticTrainer::iterate(self, st)
+    }
+}
 
 /// What a run measured: the wall-clock side of a policy file.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -171,7 +196,11 @@ impl Run {
         after: &mut dyn FnMut(&Run, &TrainState, f64) -> Result<(), String>,
     ) -> Result<(TrainState, f64), String> {
         let t0 = Instant::now();
-        let trainer = Trainer::new(self.sys.as_ref(), &self.cfg)?;
+        let trainer: Box<dyn PolicyIteration + '_> = if self.cfg.stochastic {
+            Box::new(StochasticTrainer::new(self.sys.as_ref(), &self.cfg)?)
+        } else {
+            Box::new(Trainer::new(self.sys.as_ref(), &self.cfg)?)
+        };
         let mut st = match self.start.take() {
             Some(s) => s,
             None => trainer.initial_state()?,

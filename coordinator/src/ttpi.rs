@@ -58,7 +58,7 @@ pub struct TrainState {
 pub type TrainError = String;
 
 /// Multi-indices (N x d, u32) to grid values (N x d, f64).
-fn index_to_points(idx: &[u32], grids: &[Grid], out: &mut Vec<f64>) {
+pub(crate) fn index_to_points(idx: &[u32], grids: &[Grid], out: &mut Vec<f64>) {
     out.clear();
     let d = grids.len();
     out.extend(
@@ -67,7 +67,7 @@ fn index_to_points(idx: &[u32], grids: &[Grid], out: &mut Vec<f64>) {
     );
 }
 
-fn cross_opts(cfg: &TtpiConfig, tol: f64, warm: Option<&Pivots>, seed: u64) -> CrossOptions {
+pub(crate) fn cross_opts(cfg: &TtpiConfig, tol: f64, warm: Option<&Pivots>, seed: u64) -> CrossOptions {
     CrossOptions {
         tol,
         max_rank: cfg.max_rank,

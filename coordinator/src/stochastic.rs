@@ -1,0 +1,423 @@
+//! Stochastic TTPI (paper 2.9): policy iteration on the expectation over a discrete noise
+//! model, `V^k = cross(U^k)`, `U^k(s) = R(s, pi(s)) + gamma W^k(s, pi(s))`,
+//! `W^k(s, a) = E_w V^k(f(s, a, w))`, `A = R + gamma (W - V)`, `pi = argmax_a A`.
+//!
+//! The transition model is a system's noise ([`worker::System::noise_grids`]):
+//! independent discrete noise variables with known probabilities, so the noise density is
+//! a rank-1 TT and the expectation over it is an exact TT contraction. What is a cross and
+//! what is TT algebra, per step:
+//! - `R(s, a)`: **one cross** at the start (static; recomputed identically on resume).
+//! - `D(s, a, w) = V(f(s, a, w)) - V(s)`: **one cross per value function** whose
+//!   expectation is needed, over (state, action, noise) variables with each noise variable
+//!   placed next to the actions it acts on ([`worker::System::noise_slots`]). This is the
+//!   one place the dynamics run: a next-state distribution that is not itself a TT (a
+//!   deterministic map of the noise) enters through it. The difference, not `V(f)`, is
+//!   crossed because an action changes V by O(dt): a relative tolerance on `V(f)` would
+//!   wipe that out, on `D` it does not.
+//! - `W - V = sum_w P(w) D(s, a, w)`: contraction with the probabilities
+//!   ([`tt::contract::sum_over_weighted`]), then rounding.
+//! - `A = R + gamma (W - V)`: TT algebra ([`tt::algebra::axpby`]) and rounding; the greedy
+//!   policy is TTGO on it, as in the deterministic trainer.
+//! - `V_j = cross(U)`, `U(s) = R(s, pi(s)) + gamma V_{j-1}(s) + gamma (W - V)_{j-1}(s, pi(s))`:
+//!   **the value crosses evaluate TTs only** (R, V and W - V at the state and its action),
+//!   no dynamics. The first update of an iteration reads `R + gamma (W - V)` off the
+//!   previous advantage itself, `U(s) = gamma V_0(s) + A(s, pi(s))`, so an iteration needs
+//!   `value_updates` crosses of D (one per later update plus the one for the new A), the
+//!   same count as the deterministic trainer's value crosses plus advantage cross.
+//!
+//! W - V is held instead of W (the paper's `A = R + gamma (W - V)` with `W - V` as one
+//! TT): `W = V (x) 1 + (W - V)` would add a large constant part back for nothing. The
+//! interpolation of V follows the deterministic trainer: `interp` inside the value
+//! updates, `advantage_interp` inside the D that builds A. The state, checkpoints and
+//! reports are the deterministic trainer's types; only the meaning of `advantage_pivots`
+//! differs (the last D cross's pivots, over the noisy variables).
+
+use std::collections::HashMap;
+use std::time::Instant;
+
+use rayon::prelude::*;
+use tt::contract::sum_over_weighted;
+use tt::cross::{cross, Pivots};
+use tt::function::EvalScratch;
+use tt::{Grid, TensorTrain, TtFunction};
+use worker::kernels;
+use worker::System;
+
+use crate::config::TtpiConfig;
+use crate::dispatch::{Evaluator, InProcess, Model};
+use crate::ttpi::{cross_opts, index_to_points, IterationRecord, StopReason, TrainError, TrainState};
+
+/// One variable of the noisy (state, action, noise) TT order.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Var {
+    State(usize),
+    Action(usize),
+    Noise(usize),
+}
+
+/// The (state, action, noise) order: states, then actions with each noise variable
+/// inserted after `slots[k]` actions. Errors unless the slots fit and do not decrease.
+fn noisy_layout(ds: usize, da: usize, slots: &[usize]) -> Result<Vec<Var>, TrainError> {
+    if slots.windows(2).any(|w| w[0] > w[1]) || slots.iter().any(|&s| s > da) {
+        return Err(format!(
+            "noise slots {slots:?} must be non-decreasing and at most {da}"
+        ));
+    }
+    let mut vars: Vec<Var> = (0..ds).map(Var::State).collect();
+    let mut k = 0;
+    for slot in 0..=da {
+        while k < slots.len() && slots[k] == slot {
+            vars.push(Var::Noise(k));
+            k += 1;
+        }
+        if slot < da {
+            vars.push(Var::Action(slot));
+        }
+    }
+    Ok(vars)
+}
+
+/// The stochastic trainer: a system with noise, its grids, a configuration and `R`.
+pub struct StochasticTrainer<'a> {
+    pub sys: &'a dyn System,
+    pub cfg: &'a TtpiConfig,
+    eval: InProcess<'a>,
+    state_grids: Vec<Grid>,
+    all_grids: Vec<Grid>,
+    noisy_grids: Vec<Grid>,
+    layout: Vec<Var>,
+    /// TT positions of the noise variables in the noisy order, and their probabilities.
+    noise_pos: Vec<usize>,
+    probs: Vec<Vec<f64>>,
+    reward: TtFunction,
+    interp: tt::Interp,
+    advantage_interp: tt::Interp,
+}
+
+impl<'a> StochasticTrainer<'a> {
+    /// Checks the noise model and builds `R(s, a)` by one cross (tolerance a hundredth of
+    /// the value tolerance: R enters every backup). Cost: that cross.
+    pub fn new(sys: &'a dyn System, cfg: &'a TtpiConfig) -> Result<Self, TrainError> {
+        cfg.validate()?;
+        let (ds, da) = (sys.state_dim(), sys.action_dim());
+        let noise_grids = sys.noise_grids();
+        let probs = sys.noise_probabilities();
+        if probs.len() != noise_grids.len() || probs.iter().zip(&noise_grids).any(|(p, g)| p.len() != g.len())
+        {
+            return Err(format!(
+                "system '{}': noise probabilities do not match its noise grids",
+                sys.name()
+            ));
+        }
+        for (k, p) in probs.iter().enumerate() {
+            let total: f64 = p.iter().sum();
+            if p.iter().any(|&x| !(x >= 0.0)) || (total - 1.0).abs() > 1e-9 {
+                return Err(format!(
+                    "system '{}': noise variable {k} has probabilities {p:?}",
+                    sys.name()
+                ));
+            }
+        }
+        let slots = sys.noise_slots();
+        if slots.len() != noise_grids.len() {
+            return Err(format!(
+                "system '{}': {} noise slots for {} noise variables",
+                sys.name(),
+                slots.len(),
+                noise_grids.len()
+            ));
+        }
+        let layout = noisy_layout(ds, da, &slots)?;
+        let state_grids = sys.state_grids();
+        let action_grids = sys.action_grids();
+        let mut all_grids = state_grids.clone();
+        all_grids.extend(action_grids.iter().cloned());
+        let noisy_grids = layout
+            .iter()
+            .map(|v| match *v {
+                Var::State(k) => state_grids[k].clone(),
+                Var::Action(k) => action_grids[k].clone(),
+                Var::Noise(k) => noise_grids[k].clone(),
+            })
+            .collect();
+        let noise_pos = (0..noise_grids.len())
+            .map(|k| {
+                layout
+                    .iter()
+                    .position(|v| *v == Var::Noise(k))
+                    .expect("every noise variable placed")
+            })
+            .collect();
+        let interp = cfg.interp_kind()?;
+        let mut t = StochasticTrainer {
+            sys,
+            cfg,
+            eval: InProcess::new(sys),
+            state_grids,
+            all_grids,
+            noisy_grids,
+            layout,
+            noise_pos,
+            probs,
+            reward: TtFunction::with_interp(
+                TensorTrain::constant(&[1], 0.0).map_err(|e| e.to_string())?,
+                vec![Grid::discrete(vec![0.0]).map_err(|e| e.to_string())?],
+                interp,
+            )
+            .map_err(|e| e.to_string())?,
+            interp,
+            advantage_interp: cfg.advantage_interp_kind()?,
+        };
+        t.reward = t.reward_cross()?;
+        Ok(t)
+    }
+
+    /// The reward TT `R(s, a)`, as built by [`StochasticTrainer::new`].
+    pub fn reward(&self) -> &TtFunction {
+        &self.reward
+    }
+
+    fn function(&self, tt: TensorTrain, grids: &[Grid]) -> Result<TtFunction, TrainError> {
+        TtFunction::with_interp(tt, grids.to_vec(), self.interp).map_err(|e| e.to_string())
+    }
+
+    fn reward_cross(&self) -> Result<TtFunction, TrainError> {
+        let ds = self.sys.state_dim();
+        let d = self.all_grids.len();
+        let sizes: Vec<usize> = self.all_grids.iter().map(Grid::len).collect();
+        let mut pts = Vec::new();
+        let f = |idx: &[u32], out: &mut [f64]| -> tt::Result<()> {
+            index_to_points(idx, &self.all_grids, &mut pts);
+            let (mut s, mut a) = (
+                Vec::with_capacity(out.len() * ds),
+                Vec::with_capacity(out.len() * (d - ds)),
+            );
+            for p in pts.chunks_exact(d) {
+                s.extend_from_slice(&p[..ds]);
+                a.extend_from_slice(&p[ds..]);
+            }
+            kernels::reward(self.sys, &s, &a, out);
+            Ok(())
+        };
+        let tol = 1e-2 * self.cfg.value_tol.min(self.cfg.advantage_tol);
+        let res = cross(
+            &sizes,
+            f,
+            &cross_opts(self.cfg, tol, None, self.cfg.seed.wrapping_add(17)),
+        )
+        .map_err(|e| format!("reward cross: {e}"))?;
+        tracing::debug!(ranks = ?res.tt.ranks(), evals = res.evals, "reward cross");
+        self.function(res.tt, &self.all_grids)
+    }
+
+    /// V = 0 and A_0 = R (the paper's initial advantage). No cross beyond R's.
+    pub fn initial_state(&self) -> Result<TrainState, TrainError> {
+        let sizes: Vec<usize> = self.state_grids.iter().map(Grid::len).collect();
+        let value = self.function(
+            TensorTrain::constant(&sizes, 0.0).map_err(|e| e.to_string())?,
+            &self.state_grids,
+        )?;
+        Ok(TrainState {
+            value,
+            advantage: self.reward.clone(),
+            value_pivots: None,
+            advantage_pivots: None,
+            history: vec![],
+            stop: None,
+        })
+    }
+
+    /// `W - V = E_w [V(f(s, a, w)) - V(s)]` over (state, action) by one cross of D over the
+    /// noisy variables (V read with `interp`) and the contraction with the probabilities,
+    /// rounded with `round_tol`. Returns it with the cross's pivots.
+    fn expected_change(
+        &self,
+        value: &TtFunction,
+        interp: tt::Interp,
+        warm: Option<&Pivots>,
+        seed: u64,
+        rec: &mut IterationRecord,
+    ) -> Result<(TtFunction, Pivots), TrainError> {
+        let (ds, da, dn) = (self.sys.state_dim(), self.sys.action_dim(), self.sys.noise_dim());
+        let mut value = value.clone();
+        value.interp = vec![interp; value.interp.len()];
+        let sizes: Vec<usize> = self.noisy_grids.iter().map(Grid::len).collect();
+        let d = sizes.len();
+        let mut dynamics = 0.0;
+        let mut pts = Vec::new();
+        let f = |idx: &[u32], out: &mut [f64]| -> tt::Result<()> {
+            index_to_points(idx, &self.noisy_grids, &mut pts);
+            let n = out.len();
+            let (mut s, mut a, mut w) = (vec![0.0; n * ds], vec![0.0; n * da], vec![0.0; n * dn]);
+            for (p, x) in pts.chunks_exact(d).enumerate() {
+                for (v, &xv) in self.layout.iter().zip(x) {
+                    match *v {
+                        Var::State(k) => s[p * ds + k] = xv,
+                        Var::Action(k) => a[p * da + k] = xv,
+                        Var::Noise(k) => w[p * dn + k] = xv,
+                    }
+                }
+            }
+            dynamics += kernels::value_change(self.sys, &value, &s, &a, &w, out);
+            Ok(())
+        };
+        // Warm pivots from another layout (a deterministic checkpoint) do not fit: start cold.
+        let warm = warm.filter(|p| p.validate(&sizes).is_ok());
+        let res = cross(
+            &sizes,
+            f,
+            &cross_opts(self.cfg, self.cfg.advantage_tol, warm, seed),
+        )
+        .map_err(|e| format!("expected value change cross (iteration {}): {e}", rec.iteration))?;
+        tracing::debug!(
+            ranks = ?res.tt.ranks(), evals = res.evals, termination = ?res.termination,
+            sweeps = res.sweeps, holdout = ?res.holdout_error, "value change cross"
+        );
+        rec.advantage_evals += res.evals;
+        rec.seconds_dynamics += dynamics;
+        let probs: Vec<&[f64]> = self.probs.iter().map(Vec::as_slice).collect();
+        let w = sum_over_weighted(&res.tt, &self.noise_pos, &probs).map_err(|e| e.to_string())?;
+        let w = tt::round::round(&w, self.cfg.round_tol, self.cfg.max_rank).map_err(|e| e.to_string())?;
+        Ok((self.function(w, &self.all_grids)?, res.pivots))
+    }
+
+    /// `A = R + gamma (W - V)`, rounded to `advantage_tol`. O(d n r^3).
+    fn advantage_of(&self, change: &TtFunction) -> Result<TtFunction, TrainError> {
+        let a = tt::algebra::axpby(1.0, &self.reward.tt, self.sys.gamma(), &change.tt)
+            .map_err(|e| e.to_string())?;
+        let a = tt::round::round(&a, self.cfg.advantage_tol, self.cfg.max_rank).map_err(|e| e.to_string())?;
+        self.function(a, &self.all_grids)
+    }
+
+    /// One policy iteration: the policy from the current advantage, `value_updates` value
+    /// crosses of TT evaluations, the new advantage by contraction and algebra.
+    pub fn iterate(&self, st: &TrainState) -> Result<TrainState, TrainError> {
+        let k = st.history.len() + 1;
+        let mut rec = IterationRecord {
+            iteration: k,
+            ..Default::default()
+        };
+        let (ds, da) = (self.sys.state_dim(), self.sys.action_dim());
+        let gamma = self.sys.gamma();
+        let policy = Model::new(st.advantage.clone());
+        let mut cache: HashMap<Vec<u32>, usize> = HashMap::new();
+        let mut actions: Vec<f64> = Vec::new();
+        let sizes: Vec<usize> = self.state_grids.iter().map(Grid::len).collect();
+        let mut value = st.value.clone();
+        let mut pivots = st.value_pivots.clone();
+        let mut dpiv = st.advantage_pivots.clone();
+        let mut t_policy = 0.0;
+        let mut t_change = 0.0;
+        let t_value = Instant::now();
+        for j in 0..self.cfg.value_updates {
+            // R + gamma (W - V) of the current V: the previous advantage for the first update.
+            let excess = if j == 0 {
+                st.advantage.clone()
+            } else {
+                let tc = Instant::now();
+                let seed = self.cfg.seed.wrapping_add(104_729 * (k as u64 * 64 + j as u64));
+                let (change, p) = self.expected_change(&value, self.interp, dpiv.as_ref(), seed, &mut rec)?;
+                dpiv = Some(p);
+                let sum =
+                    tt::algebra::axpby(1.0, &self.reward.tt, gamma, &change.tt).map_err(|e| e.to_string())?;
+                t_change += tc.elapsed().as_secs_f64();
+                self.function(sum, &self.all_grids)?
+            };
+            let v_prev = value.clone();
+            let mut pts = Vec::new();
+            let f = |idx: &[u32], out: &mut [f64]| -> tt::Result<()> {
+                index_to_points(idx, &self.state_grids, &mut pts);
+                let mut todo: Vec<usize> = Vec::new();
+                for (p, key) in idx.chunks_exact(ds).enumerate() {
+                    if !cache.contains_key(key) {
+                        cache.insert(key.to_vec(), usize::MAX);
+                        todo.push(p);
+                    }
+                }
+                if !todo.is_empty() {
+                    let tp = Instant::now();
+                    let s: Vec<f64> = todo
+                        .iter()
+                        .flat_map(|&p| pts[p * ds..(p + 1) * ds].iter().copied())
+                        .collect();
+                    let mut a = vec![0.0; todo.len() * da];
+                    self.eval
+                        .policy(&policy, self.cfg.beam, &s, &mut a)
+                        .map_err(tt::TtError::Function)?;
+                    for (q, &p) in todo.iter().enumerate() {
+                        let slot = actions.len() / da;
+                        actions.extend_from_slice(&a[q * da..(q + 1) * da]);
+                        *cache.get_mut(&idx[p * ds..(p + 1) * ds]).expect("inserted above") = slot;
+                    }
+                    rec.policy_queries += todo.len();
+                    t_policy += tp.elapsed().as_secs_f64();
+                }
+                let (cache, actions) = (&cache, &actions);
+                out.par_chunks_mut(kernels::CHUNK).enumerate().for_each(|(c, o)| {
+                    let mut scratch = EvalScratch::default();
+                    let mut sa = vec![0.0; ds + da];
+                    for (q, op) in o.iter_mut().enumerate() {
+                        let p = c * kernels::CHUNK + q;
+                        let slot = cache[&idx[p * ds..(p + 1) * ds]];
+                        sa[..ds].copy_from_slice(&pts[p * ds..(p + 1) * ds]);
+                        sa[ds..].copy_from_slice(&actions[slot * da..(slot + 1) * da]);
+                        *op = gamma * v_prev.eval_with(&sa[..ds], &mut scratch)
+                            + excess.eval_with(&sa, &mut scratch);
+                    }
+                });
+                Ok(())
+            };
+            let seed = self.cfg.seed.wrapping_add(7919 * (k as u64 * 64 + j as u64));
+            let res = cross(
+                &sizes,
+                f,
+                &cross_opts(self.cfg, self.cfg.value_tol, pivots.as_ref(), seed),
+            )
+            .map_err(|e| format!("value cross (iteration {k}, update {}): {e}", j + 1))?;
+            tracing::debug!(
+                update = j + 1, ranks = ?res.tt.ranks(), evals = res.evals, termination = ?res.termination,
+                sweeps = res.sweeps, holdout = ?res.holdout_error, "stochastic value cross"
+            );
+            rec.value_evals += res.evals;
+            pivots = Some(res.pivots);
+            let rounded = tt::round::round(&res.tt, self.cfg.round_tol, self.cfg.max_rank)
+                .map_err(|e| e.to_string())?;
+            value = self.function(rounded, &self.state_grids)?;
+        }
+        rec.value_ranks = value.tt.ranks();
+        rec.seconds_value = t_value.elapsed().as_secs_f64() - t_policy - t_change;
+        rec.seconds_policy = t_policy;
+        let diff = tt::algebra::sub(&value.tt, &st.value.tt).map_err(|e| e.to_string())?;
+        let prev_norm = tt::contract::norm(&st.value.tt);
+        rec.residual = if prev_norm > 0.0 {
+            tt::contract::norm(&diff) / prev_norm
+        } else {
+            1.0
+        };
+        let ta = Instant::now();
+        let seed = self.cfg.seed.wrapping_add(1_000_003 * (k as u64 + 1));
+        let (change, p) =
+            self.expected_change(&value, self.advantage_interp, dpiv.as_ref(), seed, &mut rec)?;
+        let advantage = self.advantage_of(&change)?;
+        rec.advantage_ranks = advantage.tt.ranks();
+        rec.seconds_advantage = ta.elapsed().as_secs_f64() + t_change;
+        let mut history = st.history.clone();
+        let converged = rec.residual < self.cfg.convergence_tol;
+        history.push(rec);
+        let stop = if converged {
+            Some(StopReason::Converged)
+        } else if history.len() >= self.cfg.max_iterations {
+            Some(StopReason::MaxIterations)
+        } else {
+            None
+        };
+        Ok(TrainState {
+            value,
+            advantage,
+            value_pivots: pivots,
+            advantage_pivots: Some(p),
+            history,
+            stop,
+        })
+    }
+}
