@@ -421,3 +421,112 @@ impl<'a> StochasticTrainer<'a> {
         })
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use std::collections::BTreeMap;
+
+    use tt::cross::CrossOptions;
+    use tt::rng::Rng;
+    use worker::systems::build_system;
+
+    use super::*;
+
+    #[test]
+    fn layout_puts_noise_after_its_actions() {
+        use Var::*;
+        assert_eq!(
+            noisy_layout(1, 2, &[1, 2]).unwrap(),
+            vec![State(0), Action(0), Noise(0), Action(1), Noise(1)]
+        );
+        assert_eq!(
+            noisy_layout(1, 1, &[0]).unwrap(),
+            vec![State(0), Noise(0), Action(0)]
+        );
+        assert!(noisy_layout(1, 2, &[2, 1]).is_err());
+        assert!(noisy_layout(1, 2, &[3]).is_err());
+    }
+
+    /// The expectation by cross and contraction, and A by algebra, against the brute-force
+    /// sum over all 2^3 failure outcomes, at random (state, action) grid points.
+    #[test]
+    fn expectation_and_advantage_match_the_sum_over_all_noise_outcomes() {
+        let params: BTreeMap<String, String> = [
+            ("actuators", "3"),
+            ("state_nodes", "7"),
+            ("acc_nodes", "5"),
+            ("fail_prob", "0.3"),
+        ]
+        .iter()
+        .map(|(k, v)| (k.to_string(), v.to_string()))
+        .collect();
+        let sys = build_system("hard-move", &params).unwrap();
+        let cfg = TtpiConfig {
+            value_tol: 1e-6,
+            advantage_tol: 1e-8,
+            round_tol: 1e-9,
+            holdout: 50,
+            stochastic: true,
+            ..TtpiConfig::default()
+        };
+        let tr = StochasticTrainer::new(sys.as_ref(), &cfg).unwrap();
+        // A V with coupled position and velocity, as a TT over the state grids.
+        let sg = sys.state_grids();
+        let sizes: Vec<usize> = sg.iter().map(Grid::len).collect();
+        let vfun = |x: &[f64]| -((x[0] + 2.0 * x[2]).powi(2) + (x[1] - x[3]).powi(2)) + 0.3 * x[0] * x[1];
+        let res = cross(
+            &sizes,
+            |idx: &[u32], out: &mut [f64]| {
+                for (o, p) in out.iter_mut().zip(idx.chunks_exact(4)) {
+                    let x: Vec<f64> = p.iter().zip(&sg).map(|(&i, g)| g.node(i as usize)).collect();
+                    *o = vfun(&x);
+                }
+                Ok(())
+            },
+            &CrossOptions {
+                tol: 1e-10,
+                ..CrossOptions::default()
+            },
+        )
+        .unwrap();
+        let value = TtFunction::with_interp(res.tt, sg.clone(), tt::Interp::Linear).unwrap();
+        let mut rec = IterationRecord::default();
+        let (change, _) = tr
+            .expected_change(&value, tt::Interp::Linear, None, 3, &mut rec)
+            .unwrap();
+        let adv = tr.advantage_of(&change).unwrap();
+        let grids = &tr.all_grids;
+        let (ds, dn) = (4, 3);
+        let mut rng = Rng::new(9);
+        let mut worst: f64 = 0.0;
+        let mut scale: f64 = 0.0;
+        for _ in 0..200 {
+            let x: Vec<f64> = grids.iter().map(|g| g.node(rng.below(g.len()))).collect();
+            let (s, a) = (&x[..ds], &x[ds..]);
+            let (mut want, mut reward) = (0.0, [0.0]);
+            for code in 0..1usize << dn {
+                let w: Vec<f64> = (0..dn).map(|i| ((code >> i) & 1) as f64).collect();
+                let pw: f64 = w.iter().map(|&wi| if wi == 1.0 { 0.3 } else { 0.7 }).product();
+                let mut next = [0.0; 4];
+                sys.step_noisy(s, a, &w, &mut next, &mut reward);
+                want += pw * (value.eval(&next).unwrap() - value.eval(s).unwrap());
+            }
+            let got = change.eval(&x).unwrap();
+            worst = worst.max((got - want).abs());
+            scale = scale.max(want.abs());
+            let want_a = reward[0] + sys.gamma() * want;
+            let got_a = adv.eval(&x).unwrap();
+            assert!(
+                (got_a - want_a).abs() < 1e-6 * (1.0 + want_a.abs()),
+                "A {got_a} vs {want_a}"
+            );
+        }
+        assert!(scale > 1e-4, "the test function must change under the dynamics");
+        assert!(worst < 1e-6 * scale, "worst error {worst} against scale {scale}");
+        // The reward TT is R at the grid points.
+        let x: Vec<f64> = grids.iter().map(|g| g.node(g.len() / 3)).collect();
+        let (mut next, mut r) = ([0.0; 4], [0.0]);
+        sys.step(&x[..ds], &x[ds..], &mut next, &mut r);
+        assert!((tr.reward().eval(&x).unwrap() - r[0]).abs() < 1e-8 * (1.0 + r[0].abs()));
+    }
+}

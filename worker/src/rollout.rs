@@ -215,3 +215,20 @@ pub fn rollout(
     }
     traj
 }
+
+#[cfg(test)]
+mod tests {
+    use super::pick;
+
+    #[test]
+    fn pick_inverts_the_cumulative_probabilities() {
+        let p = [0.25, 0.5, 0.25];
+        assert_eq!(pick(&p, 0.0), 0);
+        assert_eq!(pick(&p, 0.2499), 0);
+        assert_eq!(pick(&p, 0.25), 1);
+        assert_eq!(pick(&p, 0.7499), 1);
+        assert_eq!(pick(&p, 0.9999), 2);
+        // A total a rounding short of 1 never yields an outcome of probability 0.
+        assert_eq!(pick(&[0.3, 0.7 - 1e-12, 0.0], 0.999_999_999_999_9), 1);
+    }
+}

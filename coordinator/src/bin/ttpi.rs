@@ -64,6 +64,11 @@ enum Cmd {
         /// Evaluate the system's trivial baseline action instead of the policy.
         #[arg(long)]
         baseline: bool,
+        /// Override a system parameter for the evaluation only, key=value (repeatable),
+        /// e.g. `fail_prob=0.2` to evaluate under noise the policy was not trained for.
+        /// Hyperparameters and parameters that change the grids are refused.
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        set: Vec<String>,
     },
     /// Read states (one JSON array per line) on stdin, write actions on stdout. A bad line
     /// is reported on stderr with its number and skipped; the exit status is then 1.
@@ -126,7 +131,8 @@ fn main() -> ExitCode {
             seed,
             json,
             baseline,
-        } => ok(eval(&policy, episodes, seed, json, baseline)),
+            set,
+        } => ok(eval(&policy, episodes, seed, json, baseline, &set)),
         Cmd::Act { policy } => act(&policy),
         Cmd::Inspect { policy } => ok(inspect(&policy)),
         Cmd::Plot {
@@ -244,9 +250,39 @@ fn print_table(name: &str, r: &EvalReport) {
     }
 }
 
-fn eval(path: &Path, episodes: Option<usize>, seed: u64, json: bool, baseline: bool) -> Result<(), String> {
+/// The policy's system with `set` (system parameters only) over the policy's parameters.
+/// Errors (one line) on a hyperparameter, an unknown parameter or changed grids.
+fn eval_system(f: &PolicyFile, set: &[String]) -> Result<Box<dyn System>, String> {
+    let sets = parse_sets(set)?;
+    if let Some(k) = sets.keys().find(|k| TtpiConfig::is_key(k)) {
+        return Err(format!(
+            "eval --set takes system parameters only; '{k}' is a hyperparameter"
+        ));
+    }
+    let mut params = f.params.clone();
+    params.extend(sets);
+    let sys = build_system(&f.system, &params).map_err(|e| e.to_string())?;
+    let mut grids = sys.state_grids();
+    grids.extend(sys.action_grids());
+    if grids != f.state.advantage.grids {
+        return Err(format!(
+            "eval --set {}: the parameters change the policy's grids",
+            set.join(" ")
+        ));
+    }
+    Ok(sys)
+}
+
+fn eval(
+    path: &Path,
+    episodes: Option<usize>,
+    seed: u64,
+    json: bool,
+    baseline: bool,
+    set: &[String],
+) -> Result<(), String> {
     let f = PolicyFile::load(path)?;
-    let sys = load_system(&f)?;
+    let sys = eval_system(&f, set)?;
     init_threads(f.config.threads);
     let policy = if baseline {
         None
@@ -266,6 +302,7 @@ fn eval(path: &Path, episodes: Option<usize>, seed: u64, json: bool, baseline: b
         let v = serde_json::json!({
             "system": f.system, "episodes": rep.episodes, "success_rate": rep.success_rate,
             "mu": rep.mu, "extras": rep.extras, "baseline": baseline,
+            "noise_dim": sys.noise_dim(),
         });
         println!("{v}");
     } else {
