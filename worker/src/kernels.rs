@@ -38,12 +38,11 @@ pub fn advantage(
     q_value(sys, value, states, actions, None, Kind::Advantage, out)
 }
 
-/// The value change under given noise, `out[p] = V(f(s_p, a_p, w_p)) - V(s_p)`, with
-/// `noise` `N x noise_dim` (stochastic TTPI: its expectation over w is `W(s, a) - V(s)`).
-/// The difference, not `V(f)` itself, is what a cross approximates well: the action's
-/// effect is O(dt) of V and would drown in a relative tolerance on V. Cost as [`backup`].
-/// Returns the seconds spent in the system's `step_noisy`, summed over threads.
-pub fn value_change(
+/// The advantage under given noise, `out[p] = R(s_p, a_p) + gamma (V(f(s_p, a_p, w_p)) - V(s_p))`,
+/// with `noise` `N x noise_dim` (stochastic TTPI: its expectation over w is the advantage
+/// `R + gamma (W - V)`). Cost as [`backup`]. Returns the seconds spent in the system's
+/// `step_noisy`, summed over threads.
+pub fn advantage_noisy(
     sys: &dyn System,
     value: &TtFunction,
     states: &[f64],
@@ -56,21 +55,7 @@ pub fn value_change(
         out.len() * sys.noise_dim(),
         "noise buffer does not match the output length"
     );
-    q_value(sys, value, states, actions, Some(noise), Kind::Change, out)
-}
-
-/// The reward alone, `out[p] = R(s_p, a_p)` (the nominal step's). O(N step).
-/// Returns the seconds spent in the system's `step`, summed over threads.
-pub fn reward(sys: &dyn System, states: &[f64], actions: &[f64], out: &mut [f64]) -> f64 {
-    // V is not read for a reward; a constant stands in for it.
-    let sizes: Vec<usize> = sys.state_grids().iter().map(|g| g.len()).collect();
-    let zero = TtFunction::with_interp(
-        tt::TensorTrain::constant(&sizes, 0.0).expect("valid grids"),
-        sys.state_grids(),
-        tt::Interp::Linear,
-    )
-    .expect("grids match");
-    q_value(sys, &zero, states, actions, None, Kind::Reward, out)
+    q_value(sys, value, states, actions, Some(noise), Kind::Advantage, out)
 }
 
 /// What [`q_value`] computes from the reward and the values at the next and current state.
@@ -78,8 +63,6 @@ pub fn reward(sys: &dyn System, states: &[f64], actions: &[f64], out: &mut [f64]
 enum Kind {
     Backup,
     Advantage,
-    Change,
-    Reward,
 }
 
 fn q_value(
@@ -116,10 +99,6 @@ fn q_value(
             None => sys.step(s, a, &mut next, &mut reward),
         }
         step_nanos.fetch_add(t0.elapsed().as_nanos() as u64, Ordering::Relaxed);
-        if kind == Kind::Reward {
-            o.copy_from_slice(&reward);
-            return;
-        }
         let mut scratch = EvalScratch::default();
         for p in 0..o.len() {
             let v_next = value.eval_with(&next[p * ds..(p + 1) * ds], &mut scratch);
@@ -128,10 +107,7 @@ fn q_value(
             } else {
                 value.eval_with(&s[p * ds..(p + 1) * ds], &mut scratch)
             };
-            o[p] = match kind {
-                Kind::Change => v_next - v_here,
-                _ => reward[p] + gamma * (v_next - v_here),
-            };
+            o[p] = reward[p] + gamma * (v_next - v_here);
         }
     });
     step_nanos.into_inner() as f64 * 1e-9
