@@ -110,7 +110,7 @@ impl<'a> StochasticTrainer<'a> {
         }
         for (k, p) in probs.iter().enumerate() {
             let total: f64 = p.iter().sum();
-            if p.iter().any(|&x| !(x >= 0.0)) || (total - 1.0).abs() > 1e-9 {
+            if p.iter().any(|x| x.is_nan() || *x < 0.0) || (total - 1.0).abs() > 1e-9 {
                 return Err(format!(
                     "system '{}': noise variable {k} has probabilities {p:?}",
                     sys.name()
