@@ -32,6 +32,14 @@
 //! first update also reads). The state, checkpoints and reports are the deterministic
 //! trainer's types; only the meaning of `advantage_pivots` differs (the last G cross's
 //! pivots, over the noisy variables).
+//!
+//! Cost: every value update after the first needs a cross of G, where the deterministic
+//! trainer's value cross calls the dynamics directly, so with many value updates the
+//! stochastic trainer is slower (point-mass, 10 updates: 6.5 s against 1.7 s). A caveat on
+//! what the expectation can see: with linear interpolation, a noise that moves the next
+//! state by much less than a grid cell averages V linearly inside the cell, so
+//! `E_w V(f(s, a, w)) ~ V(f(s, a, E w))` away from the cell boundaries; zero-mean noise
+//! then changes little, and a failure noise acts mostly as its mean (weaker actuators).
 
 use std::collections::HashMap;
 use std::time::Instant;
