@@ -41,11 +41,6 @@ pub struct TtpiConfig {
     /// Interpolation of V inside the advantage A = R + gamma (V(f(s, a)) - V(s)):
     /// "linear" or "cubic".
     pub advantage_interp: String,
-    /// Weight of the advantage cross: A(s, a) is divided by |V(s)| + floor * max|V|
-    /// (floor = this key; 0 = no weighting). The argmax over actions is unchanged, and
-    /// the cross's relative accuracy then reaches states where little is at stake (near a
-    /// goal), where an unweighted A is below the tolerance.
-    pub advantage_weight_floor: f64,
     /// Warm-start every cross from the previous one's pivots.
     pub warm_start: bool,
     /// Budget of unique evaluations per cross.
@@ -58,6 +53,10 @@ pub struct TtpiConfig {
     pub seed: u64,
     /// Worker threads for in-process evaluation (0 = all cores).
     pub threads: usize,
+    /// Train on the expectation over the system's noise (stochastic TTPI, paper 2.9,
+    /// [`crate::stochastic`]) instead of its nominal model. No effect on the result for
+    /// a system without noise variables other than the different algorithm.
+    pub stochastic: bool,
 }
 
 /// Defaults, measured on catch-point (30 state nodes, 40 headings; 2-core CPU): with
@@ -81,13 +80,13 @@ impl Default for TtpiConfig {
             ttgo_refine: 3,
             interp: "linear".into(),
             advantage_interp: "cubic".into(),
-            advantage_weight_floor: 0.0,
             warm_start: true,
             max_evals: 2_000_000,
             max_sweeps: 8,
             holdout: 500,
             seed: 0,
             threads: 0,
+            stochastic: false,
         }
     }
 }
@@ -121,16 +120,16 @@ pub const CONFIG_KEYS: &[(&str, &str)] = &[
         "advantage_interp",
         "interpolation of V inside the advantage: linear or cubic",
     ),
-    (
-        "advantage_weight_floor",
-        "divide A(s, a) by |V(s)| + this * max|V| before its cross (0 = off)",
-    ),
     ("warm_start", "warm-start each cross from the previous pivots"),
     ("max_evals", "unique evaluations per cross at most"),
     ("max_sweeps", "sweeps per cross at most"),
     ("holdout", "hold-out check points per cross"),
     ("seed", "seed of every randomised step"),
     ("threads", "in-process worker threads (0 = all cores)"),
+    (
+        "stochastic",
+        "train on the expectation over the system's noise (paper 2.9), not the nominal model",
+    ),
 ];
 
 impl TtpiConfig {
@@ -228,12 +227,6 @@ impl TtpiConfig {
         pos("advantage_tol", self.advantage_tol)?;
         pos("convergence_tol", self.convergence_tol)?;
         pos("round_tol", self.round_tol)?;
-        if !(self.advantage_weight_floor.is_finite() && self.advantage_weight_floor >= 0.0) {
-            return Err(format!(
-                "config key 'advantage_weight_floor' = {} must be a non-negative number",
-                self.advantage_weight_floor
-            ));
-        }
         for (k, v, lo) in [
             ("max_rank", self.max_rank, 1),
             ("value_updates", self.value_updates, 1),

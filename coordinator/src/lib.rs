@@ -4,8 +4,10 @@
 //! `worker` kernels, with in-process dispatch (rayon), checkpoints and the `ttpi` CLI.
 //! - [`config`]: hyperparameters, each a documented key.
 //! - [`ttpi`]: the policy-iteration loop.
+//! - [`stochastic`]: the policy-iteration loop on the expectation over a noise model.
 //! - [`dispatch`]: where kernels run ([`dispatch::Evaluator`]; in process by default).
 //! - [`policy`]: the greedy policy (re-exported from `worker`, where the kernels live).
+//! - [`policy_cache`]: grid-state actions of a fixed policy, computed once per iteration.
 //! - [`policy_file`]: the versioned policy / checkpoint file.
 //! - [`run`]: one training run (fresh or resumed) with its report, and evaluation.
 //! - [`bench`]: the benchmark cases of `ttpi bench`.
@@ -19,6 +21,8 @@ pub mod plot_cmd;
 pub mod policy {
     pub use worker::policy::*;
 }
+pub mod policy_cache;
 pub mod policy_file;
 pub mod run;
+pub mod stochastic;
 pub mod ttpi;

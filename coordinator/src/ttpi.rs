@@ -6,7 +6,6 @@
 //! convergence. Within an iteration the policy is fixed, and the value crosses only ask
 //! for grid states, so each state's action is computed once per iteration and cached.
 
-use std::collections::HashMap;
 use std::time::Instant;
 
 use serde::{Deserialize, Serialize};
@@ -17,6 +16,7 @@ use worker::System;
 
 use crate::config::TtpiConfig;
 use crate::dispatch::{Evaluator, InProcess, Model};
+use crate::policy_cache::PolicyCache;
 
 /// What one policy iteration did, for the report and the plots.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
@@ -59,7 +59,7 @@ pub struct TrainState {
 pub type TrainError = String;
 
 /// Multi-indices (N x d, u32) to grid values (N x d, f64).
-fn index_to_points(idx: &[u32], grids: &[Grid], out: &mut Vec<f64>) {
+pub(crate) fn index_to_points(idx: &[u32], grids: &[Grid], out: &mut Vec<f64>) {
     out.clear();
     let d = grids.len();
     out.extend(
@@ -68,7 +68,7 @@ fn index_to_points(idx: &[u32], grids: &[Grid], out: &mut Vec<f64>) {
     );
 }
 
-fn cross_opts(cfg: &TtpiConfig, tol: f64, warm: Option<&Pivots>, seed: u64) -> CrossOptions {
+pub(crate) fn cross_opts(cfg: &TtpiConfig, tol: f64, warm: Option<&Pivots>, seed: u64) -> CrossOptions {
     CrossOptions {
         tol,
         max_rank: cfg.max_rank,
@@ -158,14 +158,11 @@ impl<'a> Trainer<'a> {
         // linearly interpolated V puts a kink into A wherever the next state crosses a
         // cell boundary; across a chain of actuators those kinks cost rank (hard-move(8):
         // advantage ranks grew from 12 to 57 over 13 iterations with V at rank 3).
-        let weight_floor = self.advantage_weight_floor(value)?;
-        let plain_value = value;
         let mut value = value.clone();
         value.interp = vec![self.advantage_interp; value.interp.len()];
         let value = Model::new(value);
         let mut dynamics = 0.0;
         let mut pts = Vec::new();
-        let mut scratch = tt::function::EvalScratch::default();
         let f = |idx: &[u32], out: &mut [f64]| -> tt::Result<()> {
             index_to_points(idx, &self.all_grids, &mut pts);
             let n = out.len();
@@ -179,11 +176,6 @@ impl<'a> Trainer<'a> {
                 .eval
                 .advantage(&value, &s, &a, out)
                 .map_err(tt::TtError::Function)?;
-            if let Some(floor) = weight_floor {
-                for (o, sp) in out.iter_mut().zip(s.chunks_exact(ds)) {
-                    *o /= plain_value.eval_with(sp, &mut scratch).abs() + floor;
-                }
-            }
             Ok(())
         };
         let seed = self.cfg.seed.wrapping_add(1_000_003 * (rec.iteration as u64 + 1));
@@ -204,32 +196,6 @@ impl<'a> Trainer<'a> {
         Ok((self.function(res.tt, &self.all_grids)?, res.pivots))
     }
 
-    /// The floor `eps max|V|` of the advantage's state weight `1 / (|V(s)| + floor)`, or
-    /// None when weighting is off or V is zero (the first iteration).
-    ///
-    /// Why: the policy only needs `argmax_a A(s, a)`, which a positive factor per state
-    /// does not change, but the cross fits A to a tolerance relative to its largest value.
-    /// Near a goal the action differences of A shrink with the cost still to come (on
-    /// hard-move(16) to ~1e-3 of max|A|, the tolerance) and the policy parked on a ring
-    /// 0.04 from the goal. Dividing by |V(s)| evens the scale across states; it changes no
-    /// rank across the state/action bond (a factor of the state alone). Cost: one TTGO of
-    /// V for max|V| per cross, one V evaluation per point.
-    fn advantage_weight_floor(&self, value: &TtFunction) -> Result<Option<f64>, TrainError> {
-        let eps = self.cfg.advantage_weight_floor;
-        if eps <= 0.0 {
-            return Ok(None);
-        }
-        let opts = tt::ttgo::TtgoOptions::default();
-        let hi = tt::ttgo::maximize(&value.tt, &opts)
-            .map_err(|e| e.to_string())?
-            .value;
-        let lo = tt::ttgo::minimize(&value.tt, &opts)
-            .map_err(|e| e.to_string())?
-            .value;
-        let vmax = hi.abs().max(lo.abs());
-        Ok((vmax > 0.0).then_some(eps * vmax))
-    }
-
     /// One policy iteration (Alg. 2, lines 2-11). Returns the new state.
     pub fn iterate(&self, st: &TrainState) -> Result<TrainState, TrainError> {
         let k = st.history.len() + 1;
@@ -246,51 +212,19 @@ impl<'a> Trainer<'a> {
             box_guard: false,
             ..self.cfg.policy_options()
         };
-        // Actions of grid states, computed once per iteration (the policy is fixed).
-        let mut cache: HashMap<Vec<u32>, usize> = HashMap::new();
-        let mut actions: Vec<f64> = Vec::new();
+        let mut cache = PolicyCache::new(self.eval.as_ref(), policy, policy_opts, ds, da);
         let sizes: Vec<usize> = self.state_grids.iter().map(Grid::len).collect();
         let mut value = st.value.clone();
         let mut pivots = st.value_pivots.clone();
         let t_value = Instant::now();
-        let mut t_policy = 0.0;
         for j in 0..self.cfg.value_updates {
             let v_prev = Model::new(value.clone());
             let mut dynamics = 0.0;
             let mut pts = Vec::new();
             let f = |idx: &[u32], out: &mut [f64]| -> tt::Result<()> {
                 index_to_points(idx, &self.state_grids, &mut pts);
-                // New states for the policy, in batch order.
-                let mut todo: Vec<usize> = Vec::new();
-                for (p, key) in idx.chunks_exact(ds).enumerate() {
-                    if !cache.contains_key(key) {
-                        cache.insert(key.to_vec(), usize::MAX);
-                        todo.push(p);
-                    }
-                }
-                if !todo.is_empty() {
-                    let tp = Instant::now();
-                    let s: Vec<f64> = todo
-                        .iter()
-                        .flat_map(|&p| pts[p * ds..(p + 1) * ds].iter().copied())
-                        .collect();
-                    let mut a = vec![0.0; todo.len() * da];
-                    self.eval
-                        .policy(&policy, &policy_opts, &s, &mut a)
-                        .map_err(tt::TtError::Function)?;
-                    for (q, &p) in todo.iter().enumerate() {
-                        let slot = actions.len() / da;
-                        actions.extend_from_slice(&a[q * da..(q + 1) * da]);
-                        *cache.get_mut(&idx[p * ds..(p + 1) * ds]).expect("inserted above") = slot;
-                    }
-                    rec.policy_queries += todo.len();
-                    t_policy += tp.elapsed().as_secs_f64();
-                }
-                let mut a = Vec::with_capacity(out.len() * da);
-                for key in idx.chunks_exact(ds) {
-                    let slot = cache[key];
-                    a.extend_from_slice(&actions[slot * da..(slot + 1) * da]);
-                }
+                let mut a = Vec::new();
+                cache.actions(idx, &pts, &mut a).map_err(tt::TtError::Function)?;
                 dynamics += self
                     .eval
                     .backup(&v_prev, &pts, &a, out)
@@ -319,8 +253,9 @@ impl<'a> Trainer<'a> {
             value = self.function(rounded, &self.state_grids)?;
         }
         rec.value_ranks = value.tt.ranks();
-        rec.seconds_value = t_value.elapsed().as_secs_f64() - t_policy;
-        rec.seconds_policy = t_policy;
+        rec.seconds_value = t_value.elapsed().as_secs_f64() - cache.seconds;
+        rec.seconds_policy = cache.seconds;
+        rec.policy_queries = cache.queries;
         let diff = tt::algebra::sub(&value.tt, &st.value.tt).map_err(|e| e.to_string())?;
         let prev_norm = tt::contract::norm(&st.value.tt);
         let diff_norm = tt::contract::norm(&diff);

@@ -23,7 +23,7 @@ pub const CHUNK: usize = 256;
 /// `states` is `N x ds`, `actions` is `N x da`, row-major. O(N (step + d r^2)).
 /// Returns the seconds spent in the system's `step`, summed over threads.
 pub fn backup(sys: &dyn System, value: &TtFunction, states: &[f64], actions: &[f64], out: &mut [f64]) -> f64 {
-    q_value(sys, value, states, actions, false, out)
+    q_value(sys, value, states, actions, None, Kind::Backup, out)
 }
 
 /// Advantage `out[p] = R(s_p, a_p) + gamma * (V(f(s_p, a_p)) - V(s_p))` (paper Alg. 2, line 9).
@@ -35,7 +35,34 @@ pub fn advantage(
     actions: &[f64],
     out: &mut [f64],
 ) -> f64 {
-    q_value(sys, value, states, actions, true, out)
+    q_value(sys, value, states, actions, None, Kind::Advantage, out)
+}
+
+/// The advantage under given noise, `out[p] = R(s_p, a_p) + gamma (V(f(s_p, a_p, w_p)) - V(s_p))`,
+/// with `noise` `N x noise_dim` (stochastic TTPI: its expectation over w is the advantage
+/// `R + gamma (W - V)`). Cost as [`backup`]. Returns the seconds spent in the system's
+/// `step_noisy`, summed over threads.
+pub fn advantage_noisy(
+    sys: &dyn System,
+    value: &TtFunction,
+    states: &[f64],
+    actions: &[f64],
+    noise: &[f64],
+    out: &mut [f64],
+) -> f64 {
+    assert_eq!(
+        noise.len(),
+        out.len() * sys.noise_dim(),
+        "noise buffer does not match the output length"
+    );
+    q_value(sys, value, states, actions, Some(noise), Kind::Advantage, out)
+}
+
+/// What [`q_value`] computes from the reward and the values at the next and current state.
+#[derive(Clone, Copy, PartialEq)]
+enum Kind {
+    Backup,
+    Advantage,
 }
 
 fn q_value(
@@ -43,10 +70,11 @@ fn q_value(
     value: &TtFunction,
     states: &[f64],
     actions: &[f64],
-    subtract_v: bool,
+    noise: Option<&[f64]>,
+    kind: Kind,
     out: &mut [f64],
 ) -> f64 {
-    let (ds, da) = (sys.state_dim(), sys.action_dim());
+    let (ds, da, dn) = (sys.state_dim(), sys.action_dim(), sys.noise_dim());
     let step_nanos = AtomicU64::new(0);
     assert_eq!(
         states.len(),
@@ -66,15 +94,18 @@ fn q_value(
         let mut next = vec![0.0; s.len()];
         let mut reward = vec![0.0; o.len()];
         let t0 = Instant::now();
-        sys.step(s, a, &mut next, &mut reward);
+        match noise {
+            Some(w) => sys.step_noisy(s, a, &w[p0 * dn..(p0 + o.len()) * dn], &mut next, &mut reward),
+            None => sys.step(s, a, &mut next, &mut reward),
+        }
         step_nanos.fetch_add(t0.elapsed().as_nanos() as u64, Ordering::Relaxed);
         let mut scratch = EvalScratch::default();
         for p in 0..o.len() {
             let v_next = value.eval_with(&next[p * ds..(p + 1) * ds], &mut scratch);
-            let v_here = if subtract_v {
-                value.eval_with(&s[p * ds..(p + 1) * ds], &mut scratch)
-            } else {
+            let v_here = if kind == Kind::Backup {
                 0.0
+            } else {
+                value.eval_with(&s[p * ds..(p + 1) * ds], &mut scratch)
             };
             o[p] = reward[p] + gamma * (v_next - v_here);
         }
