@@ -144,6 +144,18 @@ impl System for Pendulum {
     fn baseline_action(&self, _state: &[f64], action: &mut [f64]) {
         action.fill(0.0);
     }
+    /// gamma = 0.999 and a swing-up of several pumps need V to look hundreds of steps
+    /// ahead: 40 value updates per iteration, 10 iterations. Measured (release, 2 cores):
+    /// 100 % success (also on 1000 episodes, seeds 1 and 2), V rank 17, A rank 60, ~4 s.
+    fn training_defaults(&self) -> Vec<(&'static str, &'static str)> {
+        vec![
+            ("value_tol", "1e-3"),
+            ("round_tol", "1e-3"),
+            ("advantage_tol", "1e-3"),
+            ("value_updates", "40"),
+            ("max_iterations", "10"),
+        ]
+    }
 }
 
 #[cfg(test)]

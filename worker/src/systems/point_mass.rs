@@ -245,6 +245,19 @@ impl System for PointMassVel {
     fn baseline_action(&self, _state: &[f64], action: &mut [f64]) {
         action.fill(0.0);
     }
+    /// Measured (release, 2 cores): with the generic 2 value updates per iteration V saw
+    /// only ~50 steps ahead after 25 iterations, its slope stayed below the speed cost
+    /// (5e2 |v| against 1e3 |p|) and the policy crept at the smallest speed (0 % success).
+    /// 40 updates x 10 iterations: 100 % success, no collision, V rank 4, A rank 16, < 1 s.
+    fn training_defaults(&self) -> Vec<(&'static str, &'static str)> {
+        vec![
+            ("value_tol", "1e-3"),
+            ("round_tol", "1e-3"),
+            ("advantage_tol", "1e-3"),
+            ("value_updates", "40"),
+            ("max_iterations", "10"),
+        ]
+    }
 }
 
 /// `point-mass-acc`: state (x, y, vx, vy), action (ax, ay); `v' = v + dt a`,
