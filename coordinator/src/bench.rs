@@ -20,7 +20,8 @@ pub struct BenchCase {
 }
 
 /// The benchmark cases, in report order: the table of the single-machine issue (paper
-/// Table 1 sizes). Hyperparameters come from each system's training defaults.
+/// Table 1 sizes), then the other six systems. Hyperparameters come from each system's
+/// training defaults.
 pub const CASES: &[BenchCase] = &[
     BenchCase {
         system: "catch-point",
@@ -41,6 +42,32 @@ pub const CASES: &[BenchCase] = &[
     BenchCase {
         system: "hard-move",
         sets: &["actuators=16"],
+    },
+    // The six systems of the systems issue, at SYSTEMS.md's grids; each is evaluated on
+    // its protocol's episode count (`System::episodes`: 1000 for pushing, else 100).
+    BenchCase {
+        system: "point-mass",
+        sets: &[],
+    },
+    BenchCase {
+        system: "point-mass-acc",
+        sets: &[],
+    },
+    BenchCase {
+        system: "pendulum",
+        sets: &[],
+    },
+    BenchCase {
+        system: "cart-pole",
+        sets: &[],
+    },
+    BenchCase {
+        system: "pivoting",
+        sets: &[],
+    },
+    BenchCase {
+        system: "pushing",
+        sets: &[],
     },
 ];
 
@@ -166,7 +193,7 @@ pub fn run_case(case: &BenchCase, runs: usize, extra: &[String]) -> Result<Bench
 /// The table header line.
 pub fn header() -> String {
     format!(
-        "{:<12} {:>8} {:>7} {:>5} {:>9} {:>8} {:>8} {:>8} {:>6} {:>6} {:>6}  params",
+        "{:<14} {:>8} {:>7} {:>5} {:>9} {:>8} {:>8} {:>8} {:>6} {:>6} {:>6}  params",
         "system",
         "success",
         "mu",
@@ -184,7 +211,7 @@ pub fn header() -> String {
 /// One table line for a row (the parameters last: their width varies).
 pub fn table_line(r: &BenchRow) -> String {
     format!(
-        "{:<12} {:>7.1}% {:>7.3} {:>5} {:>9.2} {:>8.2} {:>8.2} {:>8.2} {:>6} {:>6} {:>6}  {}",
+        "{:<14} {:>7.1}% {:>7.3} {:>5} {:>9.2} {:>8.2} {:>8.2} {:>8.2} {:>6} {:>6} {:>6}  {}",
         r.system,
         100.0 * r.success_rate,
         r.mu,
@@ -214,6 +241,19 @@ mod tests {
             worker::systems::build_system(c.system, &rest).unwrap();
         }
         assert_eq!(select(Some(&["hard-move".to_string()])).unwrap().len(), 4);
+        for sys in [
+            "point-mass",
+            "point-mass-acc",
+            "pendulum",
+            "cart-pole",
+            "pivoting",
+            "pushing",
+        ] {
+            assert_eq!(select(Some(&[sys.to_string()])).unwrap().len(), 1, "{sys}");
+        }
+        // The pushing protocol runs the paper's 1000 episodes.
+        let pushing = worker::systems::build_system("pushing", &Default::default()).unwrap();
+        assert_eq!(pushing.episodes(), 1000);
         assert!(select(Some(&["nope".to_string()])).unwrap_err().contains("nope"));
         assert_eq!(select(None).unwrap().len(), CASES.len());
     }

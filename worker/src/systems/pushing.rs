@@ -294,6 +294,19 @@ impl System for Pushing {
         action[1] = 0.0;
         action[2] = 0.0;
     }
+    /// Measured (release, 2 cores, 1000 episodes): 94.5 % success in 8 s of training, V
+    /// rank 3, A rank 33. Within an iteration the value crosses' ranks grow with every
+    /// update under the fixed (discontinuous) greedy policy: past ~25 updates they jumped
+    /// from 10 to the cap of 40 and an iteration took minutes, hence 20 updates. Tolerances
+    /// 3e-3 or an advantage tolerance of 1e-3 drove A to the rank cap of 40 and TTGO made
+    /// an iteration last over 10 s; the paper's rank 40 for A is the cap here.
+    fn training_defaults(&self) -> Vec<(&'static str, &'static str)> {
+        vec![
+            ("max_rank", "40"),
+            ("value_updates", "20"),
+            ("max_iterations", "10"),
+        ]
+    }
 }
 
 #[cfg(test)]

@@ -1,0 +1,133 @@
+//! Each of the six systems of the systems issue (point-mass, point-mass-acc, pendulum,
+//! cart-pole, pivoting, pushing) trains, on a small grid, a policy that beats the system's
+//! trivial baseline (`System::baseline_action`, e.g. zero input) on its own evaluation
+//! protocol: a higher success rate by a margin and a higher discounted return.
+//!
+//! Training runs in process through [`Run`], exactly as `ttpi train` does (the system's
+//! training defaults, then the `--set` pairs of the case). Grids are small so that each
+//! case takes a few seconds in a debug build; the margins are the ones these grids reach
+//! with room to spare (measured success on the given episodes in the comments).
+
+use coordinator::policy::GreedyPolicy;
+use coordinator::run::{evaluate_policy, parse_sets, Run};
+use worker::rollout::EvalReport;
+
+/// Trains `system` with the `key=value` strings `sets` and evaluates the policy and the
+/// baseline on `episodes` episodes of the protocol (seed 0).
+fn train_and_compare(system: &str, sets: &[&str], episodes: usize) -> (EvalReport, EvalReport) {
+    let pairs = parse_sets(sets).unwrap();
+    let mut run = Run::prepare(system, &pairs, None, None).unwrap();
+    let (st, _) = run.train(&mut |_, _, _| Ok(())).unwrap();
+    let sys = run.sys.as_ref();
+    let policy = GreedyPolicy::new(&st.advantage, sys.state_dim(), run.cfg.beam).unwrap();
+    let trained = evaluate_policy(sys, Some(&policy), episodes, 0).unwrap();
+    let baseline = evaluate_policy(sys, None, episodes, 0).unwrap();
+    (trained, baseline)
+}
+
+/// Asserts that `trained` beats `baseline` by `margin` in success rate and in return.
+fn assert_beats(system: &str, trained: &EvalReport, baseline: &EvalReport, margin: f64) {
+    assert!(
+        trained.success_rate >= baseline.success_rate + margin,
+        "{system}: success {} vs baseline {} (margin {margin})",
+        trained.success_rate,
+        baseline.success_rate
+    );
+    let (tr, br) = (trained.extras["return"], baseline.extras["return"]);
+    assert!(tr > br, "{system}: return {tr} <= baseline {br}");
+}
+
+#[test]
+fn point_mass_reaches_the_goal_around_the_obstacle() {
+    // 41 x 41 states, 11 x 11 velocities: 100 % reached, no collision (coarser state grids
+    // stop short of the 0.05 goal radius: the speed cost wins over the last cell).
+    let sets = [
+        "state_nodes=41",
+        "action_nodes=11",
+        "value_tol=1e-3",
+        "round_tol=1e-3",
+        "advantage_tol=1e-3",
+        "value_updates=40",
+        "max_iterations=10",
+    ];
+    let (t, b) = train_and_compare("point-mass", &sets, 30);
+    assert_beats("point-mass", &t, &b, 0.9);
+    assert_eq!(
+        t.extras["collisions"], 0.0,
+        "a trained rollout entered the obstacle"
+    );
+}
+
+#[test]
+fn point_mass_acc_beats_standing_still() {
+    // 15 x 15 x 9 x 9 states, 5 x 5 accelerations, 5 iterations: 65 % reached.
+    let sets = [
+        "pos_nodes=15",
+        "vel_nodes=9",
+        "acc_nodes=5",
+        "value_tol=1e-3",
+        "round_tol=1e-3",
+        "advantage_tol=1e-3",
+        "value_updates=40",
+        "max_iterations=5",
+    ];
+    let (t, b) = train_and_compare("point-mass-acc", &sets, 20);
+    assert_beats("point-mass-acc", &t, &b, 0.3);
+}
+
+#[test]
+fn pendulum_swings_up() {
+    // 40 x 40 states, 11 torques: 57 % hold upright for the last second (baseline 0 %).
+    let sets = [
+        "theta_nodes=40",
+        "omega_nodes=40",
+        "torque_nodes=11",
+        "value_tol=1e-3",
+        "round_tol=1e-3",
+        "advantage_tol=1e-3",
+        "value_updates=40",
+        "max_iterations=10",
+    ];
+    let (t, b) = train_and_compare("pendulum", &sets, 30);
+    assert_beats("pendulum", &t, &b, 0.3);
+}
+
+#[test]
+fn cart_pole_swings_up() {
+    let sets = ["state_nodes=15", "force_nodes=11", "max_iterations=5"];
+    let (t, b) = train_and_compare("cart-pole", &sets, 20);
+    assert_beats("cart-pole", &t, &b, 0.0);
+}
+
+#[test]
+fn pivoting_reaches_the_desired_angle() {
+    // 12 nodes per state, 7 per action, 3 iterations: 42 % within 0.05 rad at 2 s.
+    let sets = [
+        "state_nodes=12",
+        "action_nodes=7",
+        "max_iterations=3",
+        "value_updates=20",
+        "value_tol=1e-3",
+        "round_tol=1e-3",
+        "advantage_tol=1e-2",
+    ];
+    let (t, b) = train_and_compare("pivoting", &sets, 30);
+    assert_beats("pivoting", &t, &b, 0.2);
+}
+
+#[test]
+fn pushing_brings_the_slider_home() {
+    // 10 nodes per continuous state, 5 velocities, 3 iterations: 85 % of 1000 episodes.
+    let sets = [
+        "state_nodes=10",
+        "vel_nodes=5",
+        "max_iterations=3",
+        "value_updates=20",
+        "max_rank=20",
+        "value_tol=1e-2",
+        "round_tol=1e-2",
+        "advantage_tol=1e-2",
+    ];
+    let (t, b) = train_and_compare("pushing", &sets, 50);
+    assert_beats("pushing", &t, &b, 0.5);
+}
