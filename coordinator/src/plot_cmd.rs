@@ -5,9 +5,11 @@
 //!   state variables at the middle of their grids;
 //! - `rollouts.png`: rollouts from the protocol's first initial states (seed given), in
 //!   the plane of the first two state variables, with the system's `obstacles` parameter
-//!   drawn when it has one and the origin marked as the goal when it lies in that plane's
-//!   box; each rollout stops when the protocol's monitor ends its episode;
-//! - `poses.png` (pushing only): the slider outlines along the first rollout;
+//!   drawn (radius plus `margin`: the collision region) when it has one and the origin
+//!   marked as the goal when it lies in that plane's box; each rollout stops when the
+//!   protocol's monitor ends its episode;
+//! - `poses.png`, `poses_2.png` .. `poses_4.png` (pushing only): the slider outlines
+//!   along each of the first four rollouts;
 //! - `ranks.png` and `residual.png`: max TT ranks of V and A, and the relative value
 //!   change (log scale), per iteration of the training history.
 
@@ -23,6 +25,9 @@ use crate::policy_file::PolicyFile;
 
 /// Points per axis of the value slice.
 pub const SLICE_POINTS: usize = 100;
+
+/// Pushing: rollouts drawn as slider poses, one figure each.
+pub const POSE_FIGURES: usize = 4;
 
 /// `n` increasing sample points covering a grid: its nodes if discrete, else `n` points
 /// evenly over the interval (a periodic one without its wrap point). O(n).
@@ -51,16 +56,24 @@ fn middle(g: &Grid) -> f64 {
     }
 }
 
-/// The system's `obstacles` parameter as `(cx, cy, r)` circles, when it has one.
+/// The system's `obstacles` parameter as `(cx, cy, r)` circles, when it has one, each
+/// radius grown by the `margin` parameter when there is one: the drawn disc is the region
+/// the protocol counts as a collision.
 fn obstacles(f: &PolicyFile) -> Vec<(f64, f64, f64)> {
     let Some(info) = registry().into_iter().find(|i| i.name == f.system) else {
         return vec![];
     };
     match Params::resolve(&(info.specs)(), &f.params) {
-        Ok(p) => match p.values.get("obstacles") {
-            Some(ParamValue::List(v)) => v.chunks_exact(3).map(|c| (c[0], c[1], c[2])).collect(),
-            _ => vec![],
-        },
+        Ok(p) => {
+            let margin = match p.values.get("margin") {
+                Some(ParamValue::Float(m)) => *m,
+                _ => 0.0,
+            };
+            match p.values.get("obstacles") {
+                Some(ParamValue::List(v)) => v.chunks_exact(3).map(|c| (c[0], c[1], c[2] + margin)).collect(),
+                _ => vec![],
+            }
+        }
         Err(_) => vec![],
     }
 }
@@ -177,18 +190,26 @@ pub fn plot_policy(f: &PolicyFile, dir: &Path, count: usize, seed: u64) -> Resul
             .map_err(perr)?;
         written.push(p);
         if f.system == "pushing" {
-            let poses: Vec<(f64, f64, f64)> = paths[0].iter().map(|s| (s[0], s[1], s[2])).collect();
-            let p = dir.join("poses.png");
-            let title = "pushing: slider poses along rollout 1";
-            plot::poses(
-                &p,
-                title,
-                &poses,
-                worker::systems::pushing::R_S,
-                Some((0.0, 0.0, 0.0)),
-            )
-            .map_err(perr)?;
-            written.push(p);
+            // One figure per rollout (the first POSE_FIGURES): outlines of several rollouts
+            // in one frame would overlap into a blot.
+            for (k, path) in paths.iter().take(POSE_FIGURES).enumerate() {
+                let poses: Vec<(f64, f64, f64)> = path.iter().map(|s| (s[0], s[1], s[2])).collect();
+                let p = if k == 0 {
+                    dir.join("poses.png")
+                } else {
+                    dir.join(format!("poses_{}.png", k + 1))
+                };
+                let title = format!("pushing: slider poses along rollout {}", k + 1);
+                plot::poses(
+                    &p,
+                    &title,
+                    &poses,
+                    worker::systems::pushing::R_S,
+                    Some((0.0, 0.0, 0.0)),
+                )
+                .map_err(perr)?;
+                written.push(p);
+            }
         }
     }
 
