@@ -151,4 +151,21 @@ impl System for CartPole {
     fn baseline_action(&self, _state: &[f64], action: &mut [f64]) {
         action.fill(0.0);
     }
+    /// Not yet trainable to the target (90 %): measured (release, 2 cores, shared) 0 %
+    /// after 5 iterations in 146 s with these settings. Under the greedy policy the value
+    /// crosses' ranks climb within each iteration (1e-3: to the cap of 100, every cross
+    /// stopping at the 2e6-evaluation budget; capped at 30: 4.8e6 evaluations and 3.3e6
+    /// TTGO queries in iteration 5, and by iteration 8 the advantage's hold-out error was
+    /// 1.9 and the value change 2.5, i.e. diverging). These settings at least stop within
+    /// the 300 s budget.
+    fn training_defaults(&self) -> Vec<(&'static str, &'static str)> {
+        vec![
+            ("value_tol", "1e-3"),
+            ("round_tol", "1e-3"),
+            ("advantage_tol", "1e-3"),
+            ("value_updates", "10"),
+            ("max_iterations", "5"),
+            ("max_rank", "30"),
+        ]
+    }
 }

@@ -183,4 +183,22 @@ impl System for Pivoting {
     fn baseline_action(&self, _state: &[f64], action: &mut [f64]) {
         action.fill(0.0);
     }
+    /// Measured (release, 2 cores, shared): 29 % success in 0.7 s after one iteration of
+    /// 40 value updates (target 95 %). The first iteration's policy (from A_0 = R) keeps
+    /// the value crosses at rank <= 5; from the second iteration on, the greedy policy is
+    /// bang-bang in (f1, f2) with the friction-cone switch, B^pi V jumps along its switching
+    /// surfaces, and the value crosses reached rank 77-100 (1e6 evaluations each): 40
+    /// updates x 2 iterations did not finish in 100 s even with max_rank 40; 10 updates x
+    /// 4 iterations took 124 s for 26 % (A at the cap of 40, 2e6 TTGO queries in the
+    /// 4th iteration). 80 or 200 updates in one iteration gave 21 % and 25 %.
+    fn training_defaults(&self) -> Vec<(&'static str, &'static str)> {
+        vec![
+            ("value_tol", "1e-3"),
+            ("round_tol", "1e-3"),
+            ("advantage_tol", "1e-2"),
+            ("value_updates", "40"),
+            ("max_iterations", "1"),
+            ("max_rank", "40"),
+        ]
+    }
 }

@@ -323,6 +323,24 @@ impl System for PointMassAcc {
     fn baseline_action(&self, _state: &[f64], action: &mut [f64]) {
         action.fill(0.0);
     }
+    /// Measured (release, 2 cores, shared): 52 % success, no collision, in 38 s (V rank 8,
+    /// A rank 34); the target is 95 %. The failures stop 0.05-0.07 from the origin, just
+    /// outside the 0.05 goal: there the advantage's action effect (dt a = 0.0025 in v) is
+    /// below the TT error, which is relative to max |V| at the far corners. 20 iterations
+    /// gave 54 % (133 s); tolerances 3e-4 drove A to the rank cap of 40 and the policy
+    /// phase (TTGO for each state a value cross asks for, 3e5-4e5 per iteration) made it
+    /// 26 s an iteration. More than ~15 value updates per iteration make the value
+    /// crosses' ranks climb (19 -> 34 within one iteration at 20 updates).
+    fn training_defaults(&self) -> Vec<(&'static str, &'static str)> {
+        vec![
+            ("value_tol", "1e-3"),
+            ("round_tol", "1e-3"),
+            ("advantage_tol", "1e-3"),
+            ("value_updates", "10"),
+            ("max_iterations", "10"),
+            ("max_rank", "40"),
+        ]
+    }
 }
 
 /// Reach-the-goal monitor for both variants (the position is the first two state
