@@ -83,6 +83,8 @@ pub struct BenchRow {
     pub episodes: usize,
     pub success_rate: f64,
     pub mu: f64,
+    /// The evaluation's per-episode extras, averaged (e.g. `collisions`, `return`).
+    pub extras: std::collections::BTreeMap<String, f64>,
     pub iterations: usize,
     /// Median over runs of the training wall time (s).
     pub train_seconds: f64,
@@ -178,6 +180,7 @@ pub fn run_case(case: &BenchCase, runs: usize, extra: &[String]) -> Result<Bench
         episodes: rep.episodes,
         success_rate: rep.success_rate,
         mu: rep.mu,
+        extras: rep.extras.clone(),
         iterations: first.history.len(),
         train_seconds: median.0,
         train_seconds_runs: timed.iter().map(|t| t.0).collect(),
