@@ -294,17 +294,21 @@ impl System for Pushing {
         action[1] = 0.0;
         action[2] = 0.0;
     }
-    /// Measured (release, 2 cores, 1000 episodes): 94.5 % success in 8 s of training, V
-    /// rank 3, A rank 33. Within an iteration the value crosses' ranks grow with every
-    /// update under the fixed (discontinuous) greedy policy: past ~25 updates they jumped
-    /// from 10 to the cap of 40 and an iteration took minutes, hence 20 updates. Tolerances
-    /// 3e-3 or an advantage tolerance of 1e-3 drove A to the rank cap of 40 and TTGO made
-    /// an iteration last over 10 s; the paper's rank 40 for A is the cap here.
+    /// Measured (release, 2 cores, shared; 1000 episodes): 99.3 % success in 21 s of
+    /// training, V rank 3, A rank 38 (target 100 %). Within an iteration the value crosses'
+    /// ranks grow with every update under the fixed (discontinuous) greedy policy: past
+    /// ~25 updates they jumped from 10 to the cap of 40 and an iteration took minutes, hence
+    /// 10 updates and more iterations. Tried: tolerances 1e-2 with 20 updates x 10
+    /// iterations: 94.5 % (20 iterations: 93.9 %, beam 30: 94.0 %); a linear V in the
+    /// advantage: 89.3 % (300 episodes); value tolerance 3e-3 or advantage tolerance 1e-3:
+    /// A at the rank cap and over 150 s. The paper's A rank 40 is the cap here.
     fn training_defaults(&self) -> Vec<(&'static str, &'static str)> {
         vec![
+            ("value_tol", "5e-3"),
+            ("round_tol", "5e-3"),
             ("max_rank", "40"),
-            ("value_updates", "20"),
-            ("max_iterations", "10"),
+            ("value_updates", "10"),
+            ("max_iterations", "20"),
         ]
     }
 }
