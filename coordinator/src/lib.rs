@@ -10,8 +10,12 @@
 //! - [`run`]: one training run (fresh or resumed) with its report, and evaluation.
 //! - [`bench`]: the benchmark cases of `ttpi bench`.
 //! - [`plot_cmd`]: the figures of `ttpi plot`.
+//! - [`cluster`] (feature `cluster`, default): remote `ttpi-worker`s over zenoh;
+//!   [`sweep`]: parameter sweeps; [`serve`]: serving a policy over zenoh.
 
 pub mod bench;
+#[cfg(feature = "cluster")]
+pub mod cluster;
 pub mod config;
 pub mod dispatch;
 pub mod plot_cmd;
@@ -21,4 +25,5 @@ pub mod policy {
 }
 pub mod policy_file;
 pub mod run;
+pub mod sweep;
 pub mod ttpi;

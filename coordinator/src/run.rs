@@ -18,6 +18,7 @@ use worker::systems::build_system;
 use worker::System;
 
 use crate::config::TtpiConfig;
+use crate::dispatch::Evaluator;
 use crate::policy::GreedyPolicy;
 use crate::policy_file::{PolicyFile, POLICY_FORMAT, POLICY_VERSION};
 use crate::ttpi::{IterationRecord, StopReason, TrainState, Trainer};
@@ -170,8 +171,21 @@ impl Run {
         &mut self,
         after: &mut dyn FnMut(&Run, &TrainState, f64) -> Result<(), String>,
     ) -> Result<(TrainState, f64), String> {
+        self.train_with(None, after)
+    }
+
+    /// [`Run::train`] with the kernels on `eval` (None: in process), e.g. a
+    /// `cluster::RemoteEvaluator` for the same system and parameters.
+    pub fn train_with(
+        &mut self,
+        eval: Option<Box<dyn Evaluator>>,
+        after: &mut dyn FnMut(&Run, &TrainState, f64) -> Result<(), String>,
+    ) -> Result<(TrainState, f64), String> {
         let t0 = Instant::now();
-        let trainer = Trainer::new(self.sys.as_ref(), &self.cfg)?;
+        let trainer = match eval {
+            Some(e) => Trainer::with_evaluator(self.sys.as_ref(), &self.cfg, e)?,
+            None => Trainer::new(self.sys.as_ref(), &self.cfg)?,
+        };
         let mut st = match self.start.take() {
             Some(s) => s,
             None => trainer.initial_state()?,

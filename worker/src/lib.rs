@@ -9,10 +9,18 @@
 //! - [`kernels`]: the batched Bellman backup and advantage evaluated by cross.
 //! - [`policy`]: the greedy policy, by batched TTGO on the advantage TT.
 //! - [`rollout`]: running a policy through a system's evaluation protocol.
+//! - [`service`], [`serve`], [`net`] (feature `serve`, on by default): the `ttpi-worker`
+//!   request handling, its zenoh loop, and the session configuration shared with `ttpi`.
 
 pub mod kernels;
+#[cfg(feature = "serve")]
+pub mod net;
 pub mod policy;
 pub mod rollout;
+#[cfg(feature = "serve")]
+pub mod serve;
+#[cfg(feature = "serve")]
+pub mod service;
 pub mod system;
 pub mod systems;
 

@@ -6,6 +6,8 @@ use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
 use coordinator::bench;
+use coordinator::cluster::cli as cli_cluster;
+use coordinator::cluster::ClusterArgs;
 use coordinator::config::{TtpiConfig, CONFIG_KEYS};
 use coordinator::plot_cmd::plot_policy;
 use coordinator::policy::GreedyPolicy;
@@ -50,6 +52,8 @@ enum Cmd {
         /// Episodes of the evaluation run after training (0 = skip; default: the system's).
         #[arg(long)]
         eval_episodes: Option<usize>,
+        #[command(flatten)]
+        cluster: ClusterArgs,
     },
     /// Run a policy through its system's evaluation protocol.
     Eval {
@@ -100,6 +104,18 @@ enum Cmd {
     },
     /// List the systems with their parameters and the hyperparameters.
     Systems,
+    /// Train one policy per point of a parameter grid, concurrently (over the shared
+    /// worker pool with `--workers zenoh`), and print a summary table.
+    Sweep(cli_cluster::SweepCmd),
+    /// Serve a policy on a zenoh key: JSON `{"state":[..]}` / `{"states":[[..],..]}` or a
+    /// binary PolicyQuery frame in, the action(s) out.
+    Serve(cli_cluster::ServeCmd),
+    /// Ask a served policy for actions (JSON query given as an argument).
+    Query(cli_cluster::QueryCmd),
+    /// Measure policy latency: per state in process, and per query over zenoh loopback.
+    PolicyBench(cli_cluster::PolicyBenchCmd),
+    /// Run a worker (the same as the `ttpi-worker` binary).
+    Worker(cli_cluster::WorkerCmd),
 }
 
 fn main() -> ExitCode {
@@ -119,7 +135,8 @@ fn main() -> ExitCode {
             out,
             resume,
             eval_episodes,
-        } => ok(train(&system, &set, config, &out, resume, eval_episodes)),
+            cluster,
+        } => ok(train(&system, &set, config, &out, resume, eval_episodes, &cluster)),
         Cmd::Eval {
             policy,
             episodes,
@@ -145,6 +162,11 @@ fn main() -> ExitCode {
             systems();
             Ok(ExitCode::SUCCESS)
         }
+        Cmd::Sweep(c) => ok(c.run()),
+        Cmd::Serve(c) => ok(c.run()),
+        Cmd::Query(c) => ok(c.run()),
+        Cmd::PolicyBench(c) => ok(c.run()),
+        Cmd::Worker(c) => ok(c.run()),
     };
     match res {
         Ok(code) => code,
@@ -166,6 +188,7 @@ fn train(
     out: &Path,
     resume: Option<PathBuf>,
     eval_episodes: Option<usize>,
+    cluster: &ClusterArgs,
 ) -> Result<(), String> {
     let pairs = parse_sets(set)?;
     let file = match &config {
@@ -193,7 +216,11 @@ fn train(
         ProgressStyle::with_template("{spinner} iter {pos}/{len} [{elapsed_precise}] {msg}")
             .map_err(|e| e.to_string())?,
     );
-    let (st, secs) = run.train(&mut |run, st, secs| {
+    let remote = cli_cluster::remote_evaluator(cluster, &run)?;
+    let counters = remote.as_ref().map(|r| r.counters());
+    let eval = remote.map(|r| Box::new(r) as Box<dyn coordinator::dispatch::Evaluator>);
+    let mut dispatch_log = cli_cluster::DispatchLog::default();
+    let (st, secs) = run.train_with(eval, &mut |run, st, secs| {
         let r = st.history.last().expect("one iteration done");
         bar.set_position(st.history.len() as u64);
         bar.set_message(format!(
@@ -209,6 +236,9 @@ fn train(
             residual = r.residual,
             "policy iteration done"
         );
+        if let Some(c) = &counters {
+            dispatch_log.iteration(r.iteration, c);
+        }
         run.save(out, st, secs)
     })?;
     bar.finish();
@@ -219,6 +249,9 @@ fn train(
         st.stop.expect("loop ended"),
         out.display()
     );
+    if let Some(c) = &counters {
+        println!("{}", dispatch_log.summary(c, st.history.len()));
+    }
     let sys = run.sys.as_ref();
     let episodes = eval_episodes.unwrap_or(sys.episodes());
     if episodes > 0 {

@@ -1,0 +1,310 @@
+//! [`RemoteEvaluator`]: the [`Evaluator`] of one job over a [`Pool`] of `ttpi-worker`s.
+//!
+//! A request (one cross block) becomes batches of `batch_size` points; the pool sends
+//! them, re-dispatches failures and falls back to in process. Each point's value comes
+//! from the same kernel functions whichever way it went, so the result is bit-identical
+//! to [`crate::dispatch::InProcess`] whatever the split, the workers or the faults.
+//!
+//! The job id is the FNV-1a 64 of the job's canonical spec (system, sorted parameters,
+//! beam): two coordinators sharing workers and running the same job agree on it, and
+//! different jobs differ.
+
+use std::collections::BTreeMap;
+use std::sync::{Arc, Mutex};
+
+use proto::{Array2, Batch, JobSpec, KernelKind, Message, ModelHash, ModelPut, ModelRef, ModelRole};
+use worker::kernels;
+use worker::policy::GreedyPolicy;
+use worker::service::{BEAM_PARAM, DEFAULT_BEAM};
+use worker::systems::build_system;
+use worker::System;
+
+use super::pool::{Counters, JobWire, ModelWire, Pool};
+use crate::dispatch::{Evaluator, Model};
+
+/// Models kept encoded for sending (the current V, its cubic copy, the policy).
+const BLOB_CACHE: usize = 4;
+
+/// The evaluator of one job (a system with its parameters) on the pool's workers.
+pub struct RemoteEvaluator {
+    pool: Arc<Pool>,
+    system: String,
+    params: BTreeMap<String, String>,
+    /// The same system, for in-process fallback and shape checks.
+    sys: Box<dyn System>,
+    jobs: Mutex<BTreeMap<usize, Arc<JobWire>>>,
+    blobs: Mutex<Vec<(u64, Arc<ModelWire>)>>,
+    policy: Mutex<Option<(u64, usize, Arc<GreedyPolicy>)>>,
+    /// This job's traffic and faults.
+    pub counters: Arc<Counters>,
+}
+
+impl RemoteEvaluator {
+    /// An evaluator of `system` with `params` (system parameters only) on `pool`.
+    /// Errors when the system cannot be built here (the workers would refuse it too).
+    pub fn new(pool: Arc<Pool>, system: &str, params: &BTreeMap<String, String>) -> Result<Self, String> {
+        let sys = build_system(system, params).map_err(|e| e.to_string())?;
+        Ok(RemoteEvaluator {
+            pool,
+            system: system.to_string(),
+            params: params.clone(),
+            sys,
+            jobs: Mutex::new(BTreeMap::new()),
+            blobs: Mutex::new(Vec::new()),
+            policy: Mutex::new(None),
+            counters: Arc::new(Counters::default()),
+        })
+    }
+
+    /// The shared counters of this job (keep a clone to read them after training).
+    pub fn counters(&self) -> Arc<Counters> {
+        self.counters.clone()
+    }
+
+    /// The job for TTGO beam `beam`; `None` (kernels that take no beam): any job
+    /// already made, else one with the default beam.
+    fn job(&self, beam: Option<usize>) -> Result<Arc<JobWire>, String> {
+        let mut jobs = self.jobs.lock().map_err(|_| "job cache poisoned".to_string())?;
+        let beam = match beam {
+            Some(b) => b,
+            None => match jobs.values().next() {
+                Some(j) => return Ok(j.clone()),
+                None => DEFAULT_BEAM,
+            },
+        };
+        if let Some(j) = jobs.get(&beam) {
+            return Ok(j.clone());
+        }
+        let mut params = self.params.clone();
+        params.insert(BEAM_PARAM.into(), beam.to_string());
+        let mut canon = self.system.clone().into_bytes();
+        for (k, v) in &params {
+            canon.push(0);
+            canon.extend_from_slice(k.as_bytes());
+            canon.push(b'=');
+            canon.extend_from_slice(v.as_bytes());
+        }
+        let job_id = proto::fnv1a64(&canon);
+        let frame = proto::encode(&Message::JobPut(JobSpec {
+            job_id,
+            system: self.system.clone(),
+            params,
+            models: vec![],
+        }))
+        .map_err(|e| format!("job spec: {e}"))?;
+        let j = Arc::new(JobWire { job_id, frame });
+        jobs.insert(beam, j.clone());
+        Ok(j)
+    }
+
+    fn blob(&self, m: &Model) -> Result<Arc<ModelWire>, String> {
+        let mut blobs = self.blobs.lock().map_err(|_| "model cache poisoned".to_string())?;
+        if let Some((_, w)) = blobs.iter().find(|(s, _)| *s == m.serial()) {
+            return Ok(w.clone());
+        }
+        let blob = proto::encode_model(&m.function).map_err(|e| format!("model: {e}"))?;
+        let put = ModelPut::new(blob);
+        let hash = put.hash.0;
+        // The wire hash is the Model's content hash: remember it there too.
+        let _ = m.hash_with(|_| hash);
+        let frame = proto::encode(&Message::ModelPut(put)).map_err(|e| format!("model frame: {e}"))?;
+        let w = Arc::new(ModelWire { hash, frame });
+        if blobs.len() >= BLOB_CACHE {
+            blobs.remove(0);
+        }
+        blobs.push((m.serial(), w.clone()));
+        Ok(w)
+    }
+
+    fn greedy(&self, advantage: &Model, beam: usize) -> Result<Arc<GreedyPolicy>, String> {
+        let mut slot = self.policy.lock().map_err(|_| "policy cache poisoned".to_string())?;
+        if let Some((serial, b, p)) = slot.as_ref() {
+            if *serial == advantage.serial() && *b == beam {
+                return Ok(p.clone());
+            }
+        }
+        let p = Arc::new(
+            GreedyPolicy::new(&advantage.function, self.sys.state_dim(), beam)
+                .map_err(|e| format!("policy: {e}"))?,
+        );
+        *slot = Some((advantage.serial(), beam, p.clone()));
+        Ok(p)
+    }
+
+    fn q_request(
+        &self,
+        kernel: KernelKind,
+        value: &Model,
+        states: &[f64],
+        actions: &[f64],
+        out: &mut [f64],
+    ) -> Result<f64, String> {
+        let (ds, da) = (self.sys.state_dim(), self.sys.action_dim());
+        if states.len() != out.len() * ds || actions.len() != out.len() * da {
+            return Err(format!(
+                "{} states and {} actions for {} points",
+                states.len(),
+                actions.len(),
+                out.len()
+            ));
+        }
+        if out.is_empty() {
+            return Ok(0.0);
+        }
+        let job = self.job(None)?;
+        let model = self.blob(value)?;
+        let src = Source {
+            job_id: job.job_id,
+            kernel,
+            model: ModelRef {
+                role: ModelRole::Value,
+                hash: ModelHash(model.hash),
+            },
+            states,
+            ds,
+            actions: Some((actions, da)),
+            out: Mutex::new(out),
+            cols: 1,
+            local: &|s, n, o: &mut [f64]| {
+                let (st, ac) = (&states[s * ds..(s + n) * ds], &actions[s * da..(s + n) * da]);
+                if kernel == KernelKind::Backup {
+                    kernels::backup(self.sys.as_ref(), &value.function, st, ac, o);
+                } else {
+                    kernels::advantage(self.sys.as_ref(), &value.function, st, ac, o);
+                }
+                Ok(())
+            },
+        };
+        self.pool.run(&job, &model, &src, &self.counters)?;
+        // Thread-seconds in `step` are the workers' and not reported back.
+        Ok(0.0)
+    }
+}
+
+type LocalFn<'a> = &'a (dyn Fn(usize, usize, &mut [f64]) -> Result<(), String> + Sync);
+
+/// One request as the pool sees it.
+struct Source<'a> {
+    job_id: u64,
+    kernel: KernelKind,
+    model: ModelRef,
+    states: &'a [f64],
+    ds: usize,
+    actions: Option<(&'a [f64], usize)>,
+    out: Mutex<&'a mut [f64]>,
+    /// Values per point.
+    cols: usize,
+    local: LocalFn<'a>,
+}
+
+impl super::pool::BatchSource for Source<'_> {
+    fn points(&self) -> usize {
+        self.states.len() / self.ds
+    }
+
+    fn frame(&self, batch_id: u64, start: usize, n: usize) -> Result<Vec<u8>, String> {
+        let pts = self.states[start * self.ds..(start + n) * self.ds].to_vec();
+        let points = Array2::new(n, self.ds, pts).map_err(|e| e.to_string())?;
+        let actions = match self.actions {
+            Some((a, da)) if da > 0 => {
+                Some(Array2::new(n, da, a[start * da..(start + n) * da].to_vec()).map_err(|e| e.to_string())?)
+            }
+            _ => None,
+        };
+        proto::encode(&Message::Batch(Batch {
+            job_id: self.job_id,
+            batch_id,
+            kernel: self.kernel,
+            models: vec![self.model],
+            points,
+            actions,
+        }))
+        .map_err(|e| format!("batch frame: {e}"))
+    }
+
+    fn accept(&self, reply: &Message, batch_id: u64, start: usize, n: usize) -> Result<(), String> {
+        match reply {
+            Message::Values(v) => {
+                if v.job_id != self.job_id || v.batch_id != batch_id {
+                    return Err(format!(
+                        "values for job {} batch {}, expected job {} batch {batch_id}",
+                        v.job_id, v.batch_id, self.job_id
+                    ));
+                }
+                if v.values.rows() != n || v.values.cols() != self.cols {
+                    return Err(format!(
+                        "values of shape ({}, {}), expected ({n}, {})",
+                        v.values.rows(),
+                        v.values.cols(),
+                        self.cols
+                    ));
+                }
+                let mut out = self.out.lock().map_err(|_| "output poisoned".to_string())?;
+                out[start * self.cols..(start + n) * self.cols].copy_from_slice(v.values.data());
+                Ok(())
+            }
+            Message::Error(e) => Err(format!("error reply ({:?}): {}", e.code, e.message)),
+            other => Err(format!("unexpected {} reply", proto::codec::kind_name(other))),
+        }
+    }
+
+    fn local(&self, start: usize, n: usize) -> Result<(), String> {
+        let mut out = self.out.lock().map_err(|_| "output poisoned".to_string())?;
+        (self.local)(start, n, &mut out[start * self.cols..(start + n) * self.cols])
+    }
+}
+
+impl Evaluator for RemoteEvaluator {
+    fn backup(&self, value: &Model, states: &[f64], actions: &[f64], out: &mut [f64]) -> Result<f64, String> {
+        self.q_request(KernelKind::Backup, value, states, actions, out)
+    }
+
+    fn advantage(
+        &self,
+        value: &Model,
+        states: &[f64],
+        actions: &[f64],
+        out: &mut [f64],
+    ) -> Result<f64, String> {
+        self.q_request(KernelKind::Advantage, value, states, actions, out)
+    }
+
+    fn policy(
+        &self,
+        advantage: &Model,
+        beam: usize,
+        states: &[f64],
+        actions: &mut [f64],
+    ) -> Result<(), String> {
+        let (ds, da) = (self.sys.state_dim(), self.sys.action_dim());
+        let n = states.len() / ds;
+        if states.len() != n * ds || actions.len() != n * da {
+            return Err(format!("{} states for {} action values", states.len(), actions.len()));
+        }
+        if n == 0 {
+            return Ok(());
+        }
+        let job = self.job(Some(beam))?;
+        let model = self.blob(advantage)?;
+        let local = |s: usize, m: usize, o: &mut [f64]| -> Result<(), String> {
+            self.greedy(advantage, beam)?
+                .act(&states[s * ds..(s + m) * ds], o)
+                .map_err(|e| format!("policy: {e}"))
+        };
+        let src = Source {
+            job_id: job.job_id,
+            kernel: KernelKind::Policy,
+            model: ModelRef {
+                role: ModelRole::Advantage,
+                hash: ModelHash(model.hash),
+            },
+            states,
+            ds,
+            actions: None,
+            out: Mutex::new(actions),
+            cols: da,
+            local: &local,
+        };
+        self.pool.run(&job, &model, &src, &self.counters)
+    }
+}

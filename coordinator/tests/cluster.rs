@@ -1,0 +1,299 @@
+//! Multi-process tests of the cluster on loopback: `ttpi train --workers zenoh` with
+//! worker processes gives the in-process policy byte for byte, also when a worker is
+//! SIGKILLed mid-training or joins late; a sweep over two workers gives the policies of
+//! single runs; `ttpi serve` answers a query from another process.
+//!
+//! Workers are `ttpi worker` processes (the `ttpi-worker` binary's code, in the binary
+//! this package builds, so the test never runs a stale executable); `worker/tests/`
+//! drives the real `ttpi-worker` binary with malformed messages. Every process gets its
+//! own free port and multicast scouting is off, so tests in parallel do not meet.
+
+use std::io::{BufRead, BufReader};
+use std::net::TcpListener;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Output, Stdio};
+use std::sync::OnceLock;
+use std::time::{Duration, Instant};
+
+/// hard-move, 3 actuators, 16 state nodes: a small training that still takes several
+/// hundred batches of the size used below.
+const HARD_MOVE: &[&str] = &[
+    "--set",
+    "state_nodes=16",
+    "--set",
+    "acc_nodes=9",
+    "--set",
+    "holdout=50",
+    "--set",
+    "value_updates=3",
+    "--set",
+    "value_tol=1e-3",
+    "--set",
+    "round_tol=1e-3",
+    "--set",
+    "advantage_tol=1e-3",
+    "--set",
+    "max_iterations=4",
+];
+
+fn ttpi() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_ttpi"))
+}
+
+fn dir(name: &str) -> PathBuf {
+    let d = Path::new(env!("CARGO_TARGET_TMPDIR")).join("cluster").join(name);
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+fn free_endpoint() -> String {
+    let port = TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
+    format!("tcp/127.0.0.1:{port}")
+}
+
+/// A child process killed when dropped (a failing test leaves nothing running).
+struct Proc {
+    child: Child,
+    log: PathBuf,
+}
+
+impl Proc {
+    fn log(&self) -> String {
+        std::fs::read_to_string(&self.log).unwrap_or_default()
+    }
+    fn kill(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        self.kill();
+    }
+}
+
+/// Starts `ttpi worker --id ID --connect EP`, logging each batch (debug) to `d/ID.log`.
+fn worker(d: &Path, id: &str, ep: &str) -> Proc {
+    let log = d.join(format!("{id}.log"));
+    let child = ttpi()
+        .args(["worker", "--id", id, "--connect", ep, "--threads", "1"])
+        .env("RUST_LOG", "warn,worker=debug")
+        .stdout(Stdio::null())
+        .stderr(std::fs::File::create(&log).unwrap())
+        .spawn()
+        .expect("ttpi worker starts");
+    Proc { child, log }
+}
+
+/// Batches a worker's log shows it evaluated.
+fn batches_in(log: &str) -> usize {
+    log.lines().filter(|l| l.contains(" on ") && l.contains("batch ")).count()
+}
+
+fn wait_until(what: &str, timeout: Duration, mut f: impl FnMut() -> bool) {
+    let t0 = Instant::now();
+    while !f() {
+        assert!(t0.elapsed() < timeout, "timed out waiting for {what}");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+fn train_args(system_extra: &[&str], out: &Path) -> Vec<String> {
+    let mut a: Vec<String> = vec!["train".into(), "hard-move".into()];
+    a.extend(HARD_MOVE.iter().map(|s| s.to_string()));
+    a.extend(system_extra.iter().map(|s| s.to_string()));
+    a.extend(["--eval-episodes", "0", "--out"].map(String::from));
+    a.push(out.to_str().unwrap().into());
+    a
+}
+
+fn finish(child: Child, timeout: Duration) -> Output {
+    let t0 = Instant::now();
+    let mut child = child;
+    loop {
+        if child.try_wait().unwrap().is_some() {
+            return child.wait_with_output().unwrap();
+        }
+        if t0.elapsed() > timeout {
+            let _ = child.kill();
+            let o = child.wait_with_output().unwrap();
+            panic!("timed out; stderr: {}", String::from_utf8_lossy(&o.stderr));
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+fn ok(o: Output) -> Output {
+    assert!(o.status.success(), "ttpi failed: {}", String::from_utf8_lossy(&o.stderr));
+    o
+}
+
+/// The in-process policy of hard-move with `actuators`, trained once per test binary.
+fn reference(actuators: u32) -> Vec<u8> {
+    static REFS: OnceLock<std::sync::Mutex<std::collections::BTreeMap<u32, Vec<u8>>>> = OnceLock::new();
+    let refs = REFS.get_or_init(Default::default);
+    if let Some(b) = refs.lock().unwrap().get(&actuators) {
+        return b.clone();
+    }
+    let d = dir(&format!("ref-{actuators}"));
+    let out = d.join("p.json");
+    let set = format!("actuators={actuators}");
+    ok(ttpi().args(train_args(&["--set", &set], &out)).output().unwrap());
+    let b = std::fs::read(&out).unwrap();
+    refs.lock().unwrap().insert(actuators, b.clone());
+    b
+}
+
+/// Starts a remote training with `extra` flags on a free endpoint; its stderr is piped.
+fn remote_train(out: &Path, ep: &str, extra: &[&str]) -> Child {
+    let mut args = train_args(&["--set", "actuators=3"], out);
+    args.extend(
+        ["--workers", "zenoh", "--listen", ep, "--batch-size", "64"]
+            .iter()
+            .map(|s| s.to_string()),
+    );
+    args.extend(extra.iter().map(|s| s.to_string()));
+    ttpi()
+        .args(args)
+        .env("RUST_LOG", "warn,coordinator=info")
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap()
+}
+
+#[test]
+fn two_workers_give_the_in_process_policy() {
+    let want = reference(3);
+    let d = dir("two");
+    let ep = free_endpoint();
+    let out = d.join("p.json");
+    let coord = remote_train(&out, &ep, &["--min-workers", "2"]);
+    let a = worker(&d, "wa", &ep);
+    let b = worker(&d, "wb", &ep);
+    let o = ok(finish(coord, Duration::from_secs(120)));
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(stdout.contains("dispatch: "), "{stdout}");
+    assert_eq!(std::fs::read(&out).unwrap(), want, "remote policy differs from in-process");
+    let (na, nb) = (batches_in(&a.log()), batches_in(&b.log()));
+    assert!(na > 0 && nb > 0, "both workers evaluate: {na} and {nb} batches");
+}
+
+#[test]
+fn a_killed_worker_is_survived() {
+    let want = reference(3);
+    let d = dir("kill");
+    let ep = free_endpoint();
+    let out = d.join("p.json");
+    let coord = remote_train(&out, &ep, &["--min-workers", "2", "--batch-size", "16"]);
+    let _a = worker(&d, "ka", &ep);
+    let mut b = worker(&d, "kb", &ep);
+    wait_until("the victim to evaluate", Duration::from_secs(60), || batches_in(&b.log()) >= 20);
+    b.kill(); // SIGKILL
+    let o = ok(finish(coord, Duration::from_secs(120)));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("worker lost"), "{err}");
+    assert!(err.contains("re-dispatching batch"), "{err}");
+    assert_eq!(std::fs::read(&out).unwrap(), want, "policy differs after a worker was killed");
+}
+
+#[test]
+fn a_late_worker_joins_and_gets_work() {
+    let want = reference(3);
+    let d = dir("late");
+    let ep = free_endpoint();
+    let out = d.join("p.json");
+    let coord = remote_train(&out, &ep, &["--min-workers", "1", "--batch-size", "16"]);
+    let a = worker(&d, "la", &ep);
+    wait_until("the first worker to evaluate", Duration::from_secs(60), || batches_in(&a.log()) >= 10);
+    let b = worker(&d, "lb", &ep);
+    let o = ok(finish(coord, Duration::from_secs(120)));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("worker joined") && err.contains("lb"), "{err}");
+    assert!(batches_in(&b.log()) > 0, "the late worker got no batch: {}", b.log());
+    assert_eq!(std::fs::read(&out).unwrap(), want);
+}
+
+#[test]
+fn a_sweep_over_two_workers_gives_the_single_runs() {
+    let d = dir("sweep");
+    let ep = free_endpoint();
+    let mut args: Vec<String> = vec!["sweep".into(), "hard-move".into(), "--grid".into(), "actuators=2,3,4".into()];
+    args.extend(HARD_MOVE.iter().map(|s| s.to_string()));
+    args.extend(
+        ["--eval-episodes", "0", "--workers", "zenoh", "--listen", &ep, "--min-workers", "2", "--json"]
+            .iter()
+            .map(|s| s.to_string()),
+    );
+    args.push("--out-dir".into());
+    args.push(d.to_str().unwrap().into());
+    let sweep = ttpi().args(&args).stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().unwrap();
+    let a = worker(&d, "sa", &ep);
+    let b = worker(&d, "sb", &ep);
+    let o = ok(finish(sweep, Duration::from_secs(170)));
+    let summary: serde_json::Value = serde_json::from_slice(&o.stdout).expect("JSON summary");
+    assert_eq!(summary["jobs"].as_array().unwrap().len(), 3, "{summary}");
+    for n in [2, 3, 4] {
+        let got = std::fs::read(d.join(format!("hard-move_actuators-{n}.json"))).unwrap();
+        assert!(got == reference(n), "sweep policy for actuators={n} differs from its single run");
+    }
+    assert!(batches_in(&a.log()) > 0 && batches_in(&b.log()) > 0);
+    assert!(d.join("summary.json").exists());
+}
+
+#[test]
+fn serve_answers_a_query_from_another_process() {
+    let d = dir("serve");
+    let policy = d.join("p.json");
+    std::fs::write(&policy, reference(3)).unwrap();
+    let ep = free_endpoint();
+    let mut srv = ttpi()
+        .args(["serve", policy.to_str().unwrap(), "--key", "ttpi/policy/test", "--listen", &ep])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut line = String::new();
+    BufReader::new(srv.stdout.take().unwrap()).read_line(&mut line).unwrap();
+    assert!(line.starts_with("serving ttpi/policy/test"), "{line}");
+    let _guard = Proc {
+        child: srv,
+        log: d.join("none"),
+    };
+    let q = |req: &str| {
+        ttpi()
+            .args(["query", req, "--key", "ttpi/policy/test", "--connect", &ep])
+            .output()
+            .unwrap()
+    };
+    let state = [0.3, -0.2, 0.1, 0.0];
+    let o = ok(q(&serde_json::json!({ "state": state }).to_string()));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let action: Vec<f64> = serde_json::from_value(v["action"].clone()).unwrap();
+    // The same action as `ttpi act` on the same policy.
+    let mut act = ttpi()
+        .args(["act", policy.to_str().unwrap()])
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .spawn()
+        .unwrap();
+    {
+        use std::io::Write;
+        let mut i = act.stdin.take().unwrap();
+        writeln!(i, "{}", serde_json::to_string(&state).unwrap()).unwrap();
+    }
+    let want: Vec<f64> = serde_json::from_slice(&act.wait_with_output().unwrap().stdout).unwrap();
+    assert_eq!(action, want);
+    // Many states in one query.
+    let o = ok(q(&serde_json::json!({ "states": [state, [0.0, 0.0, 0.0, 0.0]] }).to_string()));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(v["actions"].as_array().unwrap().len(), 2, "{v}");
+    assert_eq!(serde_json::from_value::<Vec<f64>>(v["actions"][0].clone()).unwrap(), want);
+    // A bad query gets an error, and the server goes on.
+    let o = q(r#"{"state":[1,2]}"#);
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stdout).contains("\"error\""));
+    ok(q(&serde_json::json!({ "state": state }).to_string()));
+}

@@ -1,0 +1,186 @@
+//! The `ttpi-worker` serve loop: a zenoh queryable on `ttpi/work/<id>` answering request
+//! frames with [`Service::handle`], a liveliness token `ttpi/workers/<id>` declared once
+//! the queryable is up (alive means ready), and a load report ([`proto::WorkerHello`]) put
+//! on `ttpi/load/<id>` every second.
+//!
+//! Requests run on tokio's blocking pool, at most `2 * capacity` at once (beyond that a
+//! request is answered `Overloaded` at once); kernels run on the rayon pool of
+//! `--threads` threads. The coordinator keeps `capacity` batches in flight per worker, so
+//! the bound is only hit by a misbehaving client.
+
+use std::path::PathBuf;
+use std::sync::atomic::Ordering;
+use std::sync::Arc;
+use std::time::Duration;
+
+use proto::{keys, ErrorCode, ErrorReply, Message};
+use tokio::sync::Semaphore;
+
+use crate::net::NetArgs;
+use crate::service::Service;
+
+/// Command-line arguments of `ttpi-worker` (and `ttpi worker`).
+#[derive(clap::Args, Clone, Debug)]
+pub struct WorkerArgs {
+    #[command(flatten)]
+    pub net: NetArgs,
+    /// Zenoh configuration file (JSON5); the endpoint flags override it.
+    #[arg(long, value_name = "FILE")]
+    pub config: Option<PathBuf>,
+    /// Kernel threads (0 = all cores).
+    #[arg(long, default_value_t = 0)]
+    pub threads: usize,
+    /// Worker id, the last chunk of its keys (default: `<hostname>-<pid>`).
+    #[arg(long)]
+    pub id: Option<String>,
+    /// Batches accepted at once (announced to the coordinator in the hello).
+    #[arg(long, default_value_t = 4)]
+    pub capacity: u32,
+}
+
+/// The default worker id: host name and process id, with characters that cannot stand in
+/// a key replaced by `_`.
+pub fn default_id() -> String {
+    let host = std::fs::read_to_string("/etc/hostname")
+        .ok()
+        .or_else(|| std::env::var("HOSTNAME").ok())
+        .unwrap_or_else(|| "worker".into());
+    let host: String = host
+        .trim()
+        .chars()
+        .map(|c| {
+            if c.is_ascii_alphanumeric() || c == '-' || c == '.' || c == '_' {
+                c
+            } else {
+                '_'
+            }
+        })
+        .take(100)
+        .collect();
+    let host = if host.is_empty() { "worker".into() } else { host };
+    format!("{host}-{}", std::process::id())
+}
+
+/// Runs a worker until SIGINT / SIGTERM: builds the rayon pool and a tokio runtime,
+/// opens the session and serves. Errors (bad id, bad config, no session) are one line.
+pub fn run_worker(args: &WorkerArgs) -> Result<(), String> {
+    let id = args.id.clone().unwrap_or_else(default_id);
+    keys::validate_id(&id).map_err(|e| format!("--id: {e}"))?;
+    let _ = rayon::ThreadPoolBuilder::new()
+        .num_threads(args.threads)
+        .build_global();
+    let threads = rayon::current_num_threads() as u32;
+    let capacity = args.capacity.max(1);
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .map_err(|e| format!("tokio runtime: {e}"))?;
+    let cfg = args
+        .net
+        .config(args.config.as_deref(), &[], &["tcp/127.0.0.1:7447"])?;
+    rt.block_on(async move {
+        let session = crate::net::open(cfg, Duration::from_secs(30)).await?;
+        let svc = Arc::new(Service::new(&id, threads, capacity));
+        let res = tokio::select! {
+            r = serve(&session, svc, capacity) => r,
+            _ = shutdown_signal() => {
+                tracing::info!(worker = %id, "shutting down");
+                Ok(())
+            }
+        };
+        let _ = tokio::time::timeout(Duration::from_secs(3), session.close()).await;
+        res
+    })
+}
+
+async fn shutdown_signal() {
+    #[cfg(unix)]
+    {
+        use tokio::signal::unix::{signal, SignalKind};
+        if let Ok(mut term) = signal(SignalKind::terminate()) {
+            tokio::select! {
+                _ = term.recv() => {}
+                _ = tokio::signal::ctrl_c() => {}
+            }
+            return;
+        }
+    }
+    let _ = tokio::signal::ctrl_c().await;
+}
+
+/// Serves `svc` on `session` until the session fails: declares the queryable, then the
+/// liveliness token, then answers queries and puts a load report every second.
+pub async fn serve(session: &zenoh::Session, svc: Arc<Service>, capacity: u32) -> Result<(), String> {
+    let id = svc.hello().worker_id;
+    let work = keys::work(&id).map_err(|e| e.to_string())?;
+    let queryable = session
+        .declare_queryable(&work)
+        .await
+        .map_err(|e| format!("declaring {work}: {e}"))?;
+    let token_key = keys::worker_token(&id).map_err(|e| e.to_string())?;
+    let _token = session
+        .liveliness()
+        .declare_token(&token_key)
+        .await
+        .map_err(|e| format!("declaring {token_key}: {e}"))?;
+    tracing::info!(worker = %id, threads = svc.hello().threads, capacity, key = %work, "worker ready");
+    let load_key = keys::load(&id).map_err(|e| e.to_string())?;
+    let reporter = {
+        let (session, svc) = (session.clone(), svc.clone());
+        tokio::spawn(async move {
+            let mut tick = tokio::time::interval(Duration::from_secs(1));
+            loop {
+                tick.tick().await;
+                if let Ok(b) = proto::encode(&Message::Hello(svc.hello())) {
+                    let _ = session.put(&load_key, b).await;
+                }
+            }
+        })
+    };
+    let permits = Arc::new(Semaphore::new(2 * capacity as usize));
+    let res = loop {
+        let query = match queryable.recv_async().await {
+            Ok(q) => q,
+            Err(e) => break Err(format!("queryable closed: {e}")),
+        };
+        let Ok(permit) = permits.clone().try_acquire_owned() else {
+            let e = ErrorReply::new(0, 0, ErrorCode::Overloaded, "worker overloaded, try later");
+            let b = proto::encode(&Message::Error(e)).unwrap_or_default();
+            let _ = query.reply(query.key_expr().clone(), b).await;
+            continue;
+        };
+        let svc = svc.clone();
+        tokio::spawn(async move {
+            let payload = query.payload().map(|p| p.to_bytes().into_owned()).unwrap_or_default();
+            let svc2 = svc.clone();
+            let handled = tokio::task::spawn_blocking(move || svc2.handle(&payload)).await;
+            drop(permit);
+            let reply = match handled {
+                Ok(h) => {
+                    if h.error {
+                        tracing::warn!("request refused: {}", h.summary);
+                    } else {
+                        tracing::debug!("{}", h.summary);
+                    }
+                    h.reply
+                }
+                Err(e) => {
+                    let e = ErrorReply::new(0, 0, ErrorCode::Internal, &format!("request task failed: {e}"));
+                    proto::encode(&Message::Error(e)).unwrap_or_default()
+                }
+            };
+            if let Err(e) = query.reply(query.key_expr().clone(), reply).await {
+                tracing::warn!("reply failed: {e}");
+            }
+            let s = &svc.stats;
+            tracing::trace!(
+                batches = s.batches.load(Ordering::Relaxed),
+                points = s.points.load(Ordering::Relaxed),
+                "served"
+            );
+        });
+    };
+    reporter.abort();
+    res
+}

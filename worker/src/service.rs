@@ -1,0 +1,387 @@
+//! The worker's request handling, without the network: one request frame in, one reply
+//! frame out ([`Service::handle`]). The zenoh loop in [`crate::serve`] only moves bytes.
+//!
+//! Jobs (a system built by [`build_system`] from its name and parameters) and models
+//! (decoded TT functions) are cached by id and content hash, in bounded caches that drop
+//! the least recently used entry; a batch that names what the worker does not hold gets a
+//! [`Missing`] reply, and the coordinator sends it. Batches are evaluated by the very
+//! functions of the in-process path ([`kernels::backup`], [`kernels::advantage`],
+//! [`GreedyPolicy::act`]), so values are bit-identical. Every input is untrusted: a frame
+//! that is malformed, oversized, of another version or inconsistent with the job (shapes,
+//! model dimensions) gets an [`ErrorReply`], and a panic inside a kernel is caught and
+//! reported the same way.
+
+use std::collections::BTreeMap;
+use std::panic::{catch_unwind, AssertUnwindSafe};
+use std::sync::atomic::{AtomicU32, AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
+
+use proto::{
+    Ack, Array2, Batch, ErrorCode, ErrorReply, JobSpec, KernelKind, Limits, Message, Missing,
+    ModelRole, ProtoError, Values, WorkerHello,
+};
+use tt::TtFunction;
+
+use crate::kernels;
+use crate::policy::GreedyPolicy;
+use crate::systems::build_system;
+use crate::System;
+
+/// Job parameter carrying the TTGO beam width of the Policy kernel. Keys with the
+/// `ttpi.` prefix are settings of the job, not of the system, and are not passed to
+/// [`build_system`].
+pub const BEAM_PARAM: &str = "ttpi.beam";
+/// Prefix of job parameters that are not system parameters.
+pub const RESERVED_PREFIX: &str = "ttpi.";
+/// Beam width used when a job does not set [`BEAM_PARAM`] (the trainer's default).
+pub const DEFAULT_BEAM: usize = 10;
+/// Widest beam a job may ask for (TTGO's cost grows linearly with it).
+pub const MAX_BEAM: usize = 1024;
+
+/// A job as the worker holds it.
+struct Job {
+    sys: Box<dyn System>,
+    beam: usize,
+}
+
+/// A small least-recently-used map; `cap` entries at most. O(cap) per operation, which is
+/// fine for the handful of jobs and models a worker holds.
+struct Lru<K, V> {
+    cap: usize,
+    entries: Vec<(K, V)>,
+}
+
+impl<K: PartialEq + Copy, V: Clone> Lru<K, V> {
+    fn new(cap: usize) -> Self {
+        Lru {
+            cap: cap.max(1),
+            entries: Vec::new(),
+        }
+    }
+    fn get(&mut self, k: K) -> Option<V> {
+        let i = self.entries.iter().position(|(q, _)| *q == k)?;
+        let e = self.entries.remove(i);
+        let v = e.1.clone();
+        self.entries.push(e);
+        Some(v)
+    }
+    fn put(&mut self, k: K, v: V) {
+        self.entries.retain(|(q, _)| *q != k);
+        if self.entries.len() >= self.cap {
+            self.entries.remove(0);
+        }
+        self.entries.push((k, v));
+    }
+    fn remove(&mut self, k: K) {
+        self.entries.retain(|(q, _)| *q != k);
+    }
+}
+
+/// Counters of a service, for load reports and logs.
+#[derive(Default)]
+pub struct ServiceStats {
+    /// Batches being evaluated now.
+    pub in_flight: AtomicU32,
+    /// Batches answered with values.
+    pub batches: AtomicU64,
+    /// Points evaluated.
+    pub points: AtomicU64,
+    /// Requests answered with an error.
+    pub errors: AtomicU64,
+}
+
+/// Request handling of one worker: caches and counters. `Sync`: many requests may be
+/// handled at once from different threads.
+pub struct Service {
+    id: String,
+    threads: u32,
+    capacity: u32,
+    limits: Limits,
+    jobs: Mutex<Lru<u64, Arc<Job>>>,
+    models: Mutex<Lru<u64, Arc<TtFunction>>>,
+    /// TTGO set-ups by (advantage hash, beam): building one costs a pass over the TT.
+    policies: Mutex<Lru<(u64, usize), Arc<GreedyPolicy>>>,
+    /// Public counters.
+    pub stats: ServiceStats,
+}
+
+/// What a handled request was, for the log line of the serve loop.
+pub struct Handled {
+    /// The reply frame.
+    pub reply: Vec<u8>,
+    /// A short description: "batch 3 of job 1: 512 points", "error: ...".
+    pub summary: String,
+    /// True when the reply is an error reply.
+    pub error: bool,
+}
+
+fn error_frame(job: u64, batch: u64, code: ErrorCode, msg: &str) -> Vec<u8> {
+    let e = ErrorReply::new(job, batch, code, msg);
+    // An error reply made by ErrorReply::new always encodes (its message is bounded and
+    // one line); fall back to an empty reply rather than panic if it ever did not.
+    proto::encode(&Message::Error(e)).unwrap_or_default()
+}
+
+impl Service {
+    /// A service named `id` (its key chunk) that evaluates with `threads` threads and
+    /// accepts `capacity` batches at once. Caches: 64 jobs, 16 models, 8 policies.
+    pub fn new(id: &str, threads: u32, capacity: u32) -> Self {
+        Service {
+            id: id.to_string(),
+            threads,
+            capacity,
+            limits: Limits::default(),
+            jobs: Mutex::new(Lru::new(64)),
+            models: Mutex::new(Lru::new(16)),
+            policies: Mutex::new(Lru::new(8)),
+            stats: ServiceStats::default(),
+        }
+    }
+
+    /// The worker's hello / load report as it stands now.
+    pub fn hello(&self) -> WorkerHello {
+        WorkerHello {
+            worker_id: self.id.clone(),
+            protocol: proto::PROTOCOL_VERSION,
+            threads: self.threads,
+            in_flight: self.stats.in_flight.load(Ordering::Relaxed),
+            capacity: self.capacity,
+        }
+    }
+
+    /// Answers one request frame. Never panics; every failure is an error reply frame.
+    /// Cost: that of the request (a batch: its kernel over its points).
+    pub fn handle(&self, request: &[u8]) -> Handled {
+        let out = match proto::decode_with(request, &self.limits) {
+            Err(e) => {
+                let code = match e {
+                    ProtoError::Version { .. } => ErrorCode::Version,
+                    _ => ErrorCode::Malformed,
+                };
+                Err((0, 0, code, e.to_string()))
+            }
+            Ok(msg) => self.dispatch(msg),
+        };
+        match out {
+            Ok((msg, summary)) => match proto::encode_with(&msg, &self.limits) {
+                Ok(reply) => Handled {
+                    reply,
+                    summary,
+                    error: false,
+                },
+                Err(e) => self.failed(0, 0, ErrorCode::Internal, &format!("cannot encode the reply: {e}")),
+            },
+            Err((job, batch, code, msg)) => self.failed(job, batch, code, &msg),
+        }
+    }
+
+    fn failed(&self, job: u64, batch: u64, code: ErrorCode, msg: &str) -> Handled {
+        self.stats.errors.fetch_add(1, Ordering::Relaxed);
+        Handled {
+            reply: error_frame(job, batch, code, msg),
+            summary: format!("error ({code:?}): {msg}"),
+            error: true,
+        }
+    }
+
+    fn dispatch(&self, msg: Message) -> Result<(Message, String), Failure> {
+        match msg {
+            Message::Hello(h) => Ok((Message::Hello(self.hello()), format!("hello from {}", h.worker_id))),
+            Message::JobPut(j) => {
+                let id = j.job_id;
+                let summary = format!("job {id}: {} {:?}", j.system, j.params);
+                let job = build_job(&j).map_err(|(c, m)| (id, 0, c, m))?;
+                self.jobs.lock().map_err(poisoned(id))?.put(id, Arc::new(job));
+                Ok((Message::Ack(Ack { id }), summary))
+            }
+            Message::ModelPut(m) => {
+                let f = proto::decode_model_with(&m.blob, &self.limits)
+                    .map_err(|e| (0, 0, ErrorCode::Malformed, format!("model {}: {e}", m.hash)))?;
+                let summary = format!("model {} ({} bytes)", m.hash, m.blob.len());
+                self.models.lock().map_err(poisoned(0))?.put(m.hash.0, Arc::new(f));
+                Ok((Message::Ack(Ack { id: m.hash.0 }), summary))
+            }
+            Message::Batch(b) => self.batch(b),
+            Message::Cancel(c) => {
+                if c.batch_id.is_none() {
+                    self.jobs.lock().map_err(poisoned(c.job_id))?.remove(c.job_id);
+                }
+                Ok((Message::Ack(Ack { id: c.job_id }), format!("cancel job {}", c.job_id)))
+            }
+            other => Err((
+                0,
+                0,
+                ErrorCode::Malformed,
+                format!("a worker does not accept {} frames", proto::codec::kind_name(&other)),
+            )),
+        }
+    }
+
+    fn batch(&self, b: Batch) -> Result<(Message, String), Failure> {
+        let (jid, bid) = (b.job_id, b.batch_id);
+        let err = |c: ErrorCode, m: String| (jid, bid, c, m);
+        let job = self.jobs.lock().map_err(poisoned(jid))?.get(jid);
+        let mut missing = Vec::new();
+        let mut model = |role: ModelRole| -> Result<Option<Arc<TtFunction>>, _> {
+            let Some(r) = b.models.iter().find(|m| m.role == role) else {
+                return Err(err(
+                    ErrorCode::Malformed,
+                    format!("a {:?} batch needs a {role:?} model", b.kernel),
+                ));
+            };
+            let got = self.models.lock().map_err(poisoned(jid))?.get(r.hash.0);
+            if got.is_none() {
+                missing.push(r.hash);
+            }
+            Ok(got)
+        };
+        let role = match b.kernel {
+            KernelKind::Backup | KernelKind::Advantage => ModelRole::Value,
+            KernelKind::Policy => ModelRole::Advantage,
+            KernelKind::Dynamics => {
+                return Err(err(
+                    ErrorCode::Malformed,
+                    "this worker does not serve the Dynamics kernel".into(),
+                ))
+            }
+        };
+        let f = model(role)?;
+        let hash = b.models.iter().find(|m| m.role == role).map_or(0, |m| m.hash.0);
+        let (Some(job), Some(f)) = (job.clone(), f) else {
+            let m = Missing {
+                job_id: jid,
+                job: job.is_none(),
+                models: missing,
+            };
+            let summary = format!("batch {bid} of job {jid}: missing job {} models {:?}", m.job, m.models);
+            return Ok((Message::Missing(m), summary));
+        };
+        let (ds, da) = (job.sys.state_dim(), job.sys.action_dim());
+        let n = b.points.rows();
+        if b.points.cols() != ds {
+            return Err(err(
+                ErrorCode::Malformed,
+                format!("points have {} columns, the system has {ds} states", b.points.cols()),
+            ));
+        }
+        let expect_dim = if role == ModelRole::Value { ds } else { ds + da };
+        if f.dim() != expect_dim {
+            return Err(err(
+                ErrorCode::Malformed,
+                format!("the {role:?} model has {} variables, {expect_dim} expected", f.dim()),
+            ));
+        }
+        let mut out;
+        let _busy = Busy::new(&self.stats.in_flight);
+        let res = match b.kernel {
+            KernelKind::Backup | KernelKind::Advantage => {
+                let actions = match &b.actions {
+                    Some(a) if a.cols() == da => a.data(),
+                    Some(a) => {
+                        return Err(err(
+                            ErrorCode::Malformed,
+                            format!("actions have {} columns, the system has {da} actions", a.cols()),
+                        ));
+                    }
+                    None if da == 0 => &[][..],
+                    None => return Err(err(ErrorCode::Malformed, "the batch has no actions".into())),
+                };
+                out = vec![0.0; n];
+                let sys = job.sys.as_ref();
+                let pts = b.points.data();
+                let backup = b.kernel == KernelKind::Backup;
+                catch_unwind(AssertUnwindSafe(|| {
+                    if backup {
+                        kernels::backup(sys, &f, pts, actions, &mut out);
+                    } else {
+                        kernels::advantage(sys, &f, pts, actions, &mut out);
+                    }
+                }))
+                .map_err(|_| "the kernel panicked".to_string())
+                .map(|()| 1)
+            }
+            KernelKind::Policy => {
+                out = vec![0.0; n * da];
+                self.policy(&f, hash, ds, job.beam).and_then(|p| {
+                    catch_unwind(AssertUnwindSafe(|| p.act(b.points.data(), &mut out)))
+                        .map_err(|_| "the policy panicked".to_string())?
+                        .map_err(|e| format!("policy: {e}"))
+                        .map(|()| da)
+                })
+            }
+            KernelKind::Dynamics => unreachable!("refused above"),
+        };
+        let cols = res.map_err(|m| err(ErrorCode::KernelFailed, m))?;
+        self.stats.batches.fetch_add(1, Ordering::Relaxed);
+        self.stats.points.fetch_add(n as u64, Ordering::Relaxed);
+        let values = Array2::new(n, cols, out).map_err(|e| err(ErrorCode::Internal, e.to_string()))?;
+        Ok((
+            Message::Values(Values {
+                job_id: jid,
+                batch_id: bid,
+                values,
+            }),
+            format!("batch {bid} of job {jid}: {:?} on {n} points", b.kernel),
+        ))
+    }
+
+    fn policy(&self, f: &TtFunction, hash: u64, ds: usize, beam: usize) -> Result<Arc<GreedyPolicy>, String> {
+        let key = (hash, beam);
+        let mut cache = self.policies.lock().map_err(|_| "policy cache poisoned".to_string())?;
+        if let Some(p) = cache.get(key) {
+            return Ok(p);
+        }
+        let p = Arc::new(GreedyPolicy::new(f, ds, beam).map_err(|e| format!("policy: {e}"))?);
+        cache.put(key, p.clone());
+        Ok(p)
+    }
+}
+
+type Failure = (u64, u64, ErrorCode, String);
+
+fn poisoned<T>(job: u64) -> impl Fn(std::sync::PoisonError<T>) -> Failure {
+    move |_| (job, 0, ErrorCode::Internal, "worker cache poisoned".into())
+}
+
+fn build_job(j: &JobSpec) -> Result<Job, (ErrorCode, String)> {
+    let mut params = BTreeMap::new();
+    let mut beam = DEFAULT_BEAM;
+    for (k, v) in &j.params {
+        if k == BEAM_PARAM {
+            beam = v
+                .parse::<usize>()
+                .ok()
+                .filter(|b| (1..=MAX_BEAM).contains(b))
+                .ok_or_else(|| (ErrorCode::BadParams, format!("{BEAM_PARAM} = {v:?} is not in 1..={MAX_BEAM}")))?;
+        } else if k.starts_with(RESERVED_PREFIX) {
+            return Err((ErrorCode::BadParams, format!("unknown job setting {k:?}")));
+        } else {
+            params.insert(k.clone(), v.clone());
+        }
+    }
+    let sys = build_system(&j.system, &params).map_err(|e| {
+        let code = if e.0.starts_with("unknown system") {
+            ErrorCode::UnknownSystem
+        } else {
+            ErrorCode::BadParams
+        };
+        (code, e.0)
+    })?;
+    Ok(Job { sys, beam })
+}
+
+/// Counts a batch in flight while alive, so that every early return uncounts it.
+struct Busy<'a>(&'a AtomicU32);
+
+impl<'a> Busy<'a> {
+    fn new(c: &'a AtomicU32) -> Self {
+        c.fetch_add(1, Ordering::Relaxed);
+        Busy(c)
+    }
+}
+
+impl Drop for Busy<'_> {
+    fn drop(&mut self) {
+        self.0.fetch_sub(1, Ordering::Relaxed);
+    }
+}
