@@ -59,7 +59,13 @@ pub fn job_name(system: &str, point: &BTreeMap<String, String>) -> String {
         s.push_str(v);
     }
     s.chars()
-        .map(|c| if c.is_ascii_alphanumeric() || "-_.".contains(c) { c } else { '_' })
+        .map(|c| {
+            if c.is_ascii_alphanumeric() || "-_.".contains(c) {
+                c
+            } else {
+                '_'
+            }
+        })
         .collect()
 }
 
@@ -160,7 +166,8 @@ fn one_job(
     let sys = run.sys.as_ref();
     let n = episodes.unwrap_or(sys.episodes());
     if n > 0 {
-        let policy = GreedyPolicy::new(&st.advantage, sys.state_dim(), run.cfg.beam).map_err(|e| e.to_string())?;
+        let policy =
+            GreedyPolicy::new(&st.advantage, sys.state_dim(), run.cfg.beam).map_err(|e| e.to_string())?;
         let rep = evaluate_policy(sys, Some(&policy), n, 0)?;
         row.success_rate = Some(rep.success_rate);
         row.mu = Some(rep.mu);
@@ -205,13 +212,18 @@ mod tests {
     #[test]
     fn grid_is_the_product_in_order() {
         let g = grid_points(&["actuators=2,4".into(), "state_nodes=8, 16".into()]).unwrap();
-        let pts: Vec<(String, String)> =
-            g.iter().map(|p| (p["actuators"].clone(), p["state_nodes"].clone())).collect();
+        let pts: Vec<(String, String)> = g
+            .iter()
+            .map(|p| (p["actuators"].clone(), p["state_nodes"].clone()))
+            .collect();
         assert_eq!(
             pts,
             [("2", "8"), ("2", "16"), ("4", "8"), ("4", "16")].map(|(a, b)| (a.to_string(), b.to_string()))
         );
-        assert_eq!(job_name("hard-move", &g[1]), "hard-move_actuators-2_state_nodes-16");
+        assert_eq!(
+            job_name("hard-move", &g[1]),
+            "hard-move_actuators-2_state_nodes-16"
+        );
         assert!(grid_points(&["actuators".into()]).is_err());
         assert!(grid_points(&["actuators=".into()]).is_err());
         assert!(grid_points(&["a=1".into(), "a=2".into()]).is_err());

@@ -48,7 +48,11 @@ fn dir(name: &str) -> PathBuf {
 }
 
 fn free_endpoint() -> String {
-    let port = TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
+    let port = TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port();
     format!("tcp/127.0.0.1:{port}")
 }
 
@@ -76,9 +80,26 @@ impl Drop for Proc {
 
 /// Starts `ttpi worker --id ID --connect EP`, logging each batch (debug) to `d/ID.log`.
 fn worker(d: &Path, id: &str, ep: &str) -> Proc {
+    slow_worker(d, id, ep, 0)
+}
+
+/// A worker that waits `delay_ms` before each reply, so that it always has batches in
+/// flight while the training runs.
+fn slow_worker(d: &Path, id: &str, ep: &str, delay_ms: u32) -> Proc {
     let log = d.join(format!("{id}.log"));
+    let delay = delay_ms.to_string();
     let child = ttpi()
-        .args(["worker", "--id", id, "--connect", ep, "--threads", "1"])
+        .args([
+            "worker",
+            "--id",
+            id,
+            "--connect",
+            ep,
+            "--threads",
+            "1",
+            "--debug-delay-ms",
+            &delay,
+        ])
         .env("RUST_LOG", "warn,worker=debug")
         .stdout(Stdio::null())
         .stderr(std::fs::File::create(&log).unwrap())
@@ -89,7 +110,9 @@ fn worker(d: &Path, id: &str, ep: &str) -> Proc {
 
 /// Batches a worker's log shows it evaluated.
 fn batches_in(log: &str) -> usize {
-    log.lines().filter(|l| l.contains(" on ") && l.contains("batch ")).count()
+    log.lines()
+        .filter(|l| l.contains(" on ") && l.contains("batch "))
+        .count()
 }
 
 fn wait_until(what: &str, timeout: Duration, mut f: impl FnMut() -> bool) {
@@ -126,7 +149,11 @@ fn finish(child: Child, timeout: Duration) -> Output {
 }
 
 fn ok(o: Output) -> Output {
-    assert!(o.status.success(), "ttpi failed: {}", String::from_utf8_lossy(&o.stderr));
+    assert!(
+        o.status.success(),
+        "ttpi failed: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
     o
 }
 
@@ -147,10 +174,10 @@ fn reference(actuators: u32) -> Vec<u8> {
 }
 
 /// Starts a remote training with `extra` flags on a free endpoint; its stderr is piped.
-fn remote_train(out: &Path, ep: &str, extra: &[&str]) -> Child {
+fn remote_train(out: &Path, ep: &str, batch: &str, extra: &[&str]) -> Child {
     let mut args = train_args(&["--set", "actuators=3"], out);
     args.extend(
-        ["--workers", "zenoh", "--listen", ep, "--batch-size", "64"]
+        ["--workers", "zenoh", "--listen", ep, "--batch-size", batch]
             .iter()
             .map(|s| s.to_string()),
     );
@@ -170,13 +197,17 @@ fn two_workers_give_the_in_process_policy() {
     let d = dir("two");
     let ep = free_endpoint();
     let out = d.join("p.json");
-    let coord = remote_train(&out, &ep, &["--min-workers", "2"]);
+    let coord = remote_train(&out, &ep, "64", &["--min-workers", "2"]);
     let a = worker(&d, "wa", &ep);
     let b = worker(&d, "wb", &ep);
     let o = ok(finish(coord, Duration::from_secs(120)));
     let stdout = String::from_utf8_lossy(&o.stdout);
     assert!(stdout.contains("dispatch: "), "{stdout}");
-    assert_eq!(std::fs::read(&out).unwrap(), want, "remote policy differs from in-process");
+    assert_eq!(
+        std::fs::read(&out).unwrap(),
+        want,
+        "remote policy differs from in-process"
+    );
     let (na, nb) = (batches_in(&a.log()), batches_in(&b.log()));
     assert!(na > 0 && nb > 0, "both workers evaluate: {na} and {nb} batches");
 }
@@ -187,16 +218,22 @@ fn a_killed_worker_is_survived() {
     let d = dir("kill");
     let ep = free_endpoint();
     let out = d.join("p.json");
-    let coord = remote_train(&out, &ep, &["--min-workers", "2", "--batch-size", "16"]);
+    let coord = remote_train(&out, &ep, "8", &["--min-workers", "2"]);
     let _a = worker(&d, "ka", &ep);
-    let mut b = worker(&d, "kb", &ep);
-    wait_until("the victim to evaluate", Duration::from_secs(60), || batches_in(&b.log()) >= 20);
+    let mut b = slow_worker(&d, "kb", &ep, 30);
+    wait_until("the victim to evaluate", Duration::from_secs(60), || {
+        batches_in(&b.log()) >= 5
+    });
     b.kill(); // SIGKILL
     let o = ok(finish(coord, Duration::from_secs(120)));
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(err.contains("worker lost"), "{err}");
     assert!(err.contains("re-dispatching batch"), "{err}");
-    assert_eq!(std::fs::read(&out).unwrap(), want, "policy differs after a worker was killed");
+    assert_eq!(
+        std::fs::read(&out).unwrap(),
+        want,
+        "policy differs after a worker was killed"
+    );
 }
 
 #[test]
@@ -205,14 +242,21 @@ fn a_late_worker_joins_and_gets_work() {
     let d = dir("late");
     let ep = free_endpoint();
     let out = d.join("p.json");
-    let coord = remote_train(&out, &ep, &["--min-workers", "1", "--batch-size", "16"]);
-    let a = worker(&d, "la", &ep);
-    wait_until("the first worker to evaluate", Duration::from_secs(60), || batches_in(&a.log()) >= 10);
+    let coord = remote_train(&out, &ep, "8", &["--min-workers", "1"]);
+    // Slowed down so that the training is still running when the second one is up.
+    let a = slow_worker(&d, "la", &ep, 5);
+    wait_until("the first worker to evaluate", Duration::from_secs(60), || {
+        batches_in(&a.log()) >= 10
+    });
     let b = worker(&d, "lb", &ep);
     let o = ok(finish(coord, Duration::from_secs(120)));
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(err.contains("worker joined") && err.contains("lb"), "{err}");
-    assert!(batches_in(&b.log()) > 0, "the late worker got no batch: {}", b.log());
+    assert!(
+        batches_in(&b.log()) > 0,
+        "the late worker got no batch: {}",
+        b.log()
+    );
     assert_eq!(std::fs::read(&out).unwrap(), want);
 }
 
@@ -220,24 +264,47 @@ fn a_late_worker_joins_and_gets_work() {
 fn a_sweep_over_two_workers_gives_the_single_runs() {
     let d = dir("sweep");
     let ep = free_endpoint();
-    let mut args: Vec<String> = vec!["sweep".into(), "hard-move".into(), "--grid".into(), "actuators=2,3,4".into()];
+    let mut args: Vec<String> = vec![
+        "sweep".into(),
+        "hard-move".into(),
+        "--grid".into(),
+        "actuators=3,4,5".into(),
+    ];
     args.extend(HARD_MOVE.iter().map(|s| s.to_string()));
     args.extend(
-        ["--eval-episodes", "0", "--workers", "zenoh", "--listen", &ep, "--min-workers", "2", "--json"]
-            .iter()
-            .map(|s| s.to_string()),
+        [
+            "--eval-episodes",
+            "0",
+            "--workers",
+            "zenoh",
+            "--listen",
+            &ep,
+            "--min-workers",
+            "2",
+            "--json",
+        ]
+        .iter()
+        .map(|s| s.to_string()),
     );
     args.push("--out-dir".into());
     args.push(d.to_str().unwrap().into());
-    let sweep = ttpi().args(&args).stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().unwrap();
+    let sweep = ttpi()
+        .args(&args)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
     let a = worker(&d, "sa", &ep);
     let b = worker(&d, "sb", &ep);
     let o = ok(finish(sweep, Duration::from_secs(170)));
     let summary: serde_json::Value = serde_json::from_slice(&o.stdout).expect("JSON summary");
     assert_eq!(summary["jobs"].as_array().unwrap().len(), 3, "{summary}");
-    for n in [2, 3, 4] {
+    for n in [3, 4, 5] {
         let got = std::fs::read(d.join(format!("hard-move_actuators-{n}.json"))).unwrap();
-        assert!(got == reference(n), "sweep policy for actuators={n} differs from its single run");
+        assert!(
+            got == reference(n),
+            "sweep policy for actuators={n} differs from its single run"
+        );
     }
     assert!(batches_in(&a.log()) > 0 && batches_in(&b.log()) > 0);
     assert!(d.join("summary.json").exists());
@@ -250,13 +317,22 @@ fn serve_answers_a_query_from_another_process() {
     std::fs::write(&policy, reference(3)).unwrap();
     let ep = free_endpoint();
     let mut srv = ttpi()
-        .args(["serve", policy.to_str().unwrap(), "--key", "ttpi/policy/test", "--listen", &ep])
+        .args([
+            "serve",
+            policy.to_str().unwrap(),
+            "--key",
+            "ttpi/policy/test",
+            "--listen",
+            &ep,
+        ])
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()
         .unwrap();
     let mut line = String::new();
-    BufReader::new(srv.stdout.take().unwrap()).read_line(&mut line).unwrap();
+    BufReader::new(srv.stdout.take().unwrap())
+        .read_line(&mut line)
+        .unwrap();
     assert!(line.starts_with("serving ttpi/policy/test"), "{line}");
     let _guard = Proc {
         child: srv,
@@ -287,10 +363,15 @@ fn serve_answers_a_query_from_another_process() {
     let want: Vec<f64> = serde_json::from_slice(&act.wait_with_output().unwrap().stdout).unwrap();
     assert_eq!(action, want);
     // Many states in one query.
-    let o = ok(q(&serde_json::json!({ "states": [state, [0.0, 0.0, 0.0, 0.0]] }).to_string()));
+    let o = ok(q(
+        &serde_json::json!({ "states": [state, [0.0, 0.0, 0.0, 0.0]] }).to_string()
+    ));
     let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
     assert_eq!(v["actions"].as_array().unwrap().len(), 2, "{v}");
-    assert_eq!(serde_json::from_value::<Vec<f64>>(v["actions"][0].clone()).unwrap(), want);
+    assert_eq!(
+        serde_json::from_value::<Vec<f64>>(v["actions"][0].clone()).unwrap(),
+        want
+    );
     // A bad query gets an error, and the server goes on.
     let o = q(r#"{"state":[1,2]}"#);
     assert!(!o.status.success());

@@ -44,7 +44,9 @@ impl NetArgs {
         default_connect: &[&str],
     ) -> Result<zenoh::Config, String> {
         let mut c = match file {
-            Some(p) => zenoh::Config::from_file(p).map_err(|e| format!("zenoh config {}: {e}", p.display()))?,
+            Some(p) => {
+                zenoh::Config::from_file(p).map_err(|e| format!("zenoh config {}: {e}", p.display()))?
+            }
             None => zenoh::Config::default(),
         };
         let set = |c: &mut zenoh::Config, k: &str, v: &str| {

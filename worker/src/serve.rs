@@ -36,6 +36,10 @@ pub struct WorkerArgs {
     /// Batches accepted at once (announced to the coordinator in the hello).
     #[arg(long, default_value_t = 4)]
     pub capacity: u32,
+    /// Testing aid: wait this many milliseconds before answering each batch (a slow
+    /// worker, to exercise timeouts and faults in flight).
+    #[arg(long, default_value_t = 0, hide = true)]
+    pub debug_delay_ms: u64,
 }
 
 /// The default worker id: host name and process id, with characters that cannot stand in
@@ -83,7 +87,7 @@ pub fn run_worker(args: &WorkerArgs) -> Result<(), String> {
         let session = crate::net::open(cfg, Duration::from_secs(30)).await?;
         let svc = Arc::new(Service::new(&id, threads, capacity));
         let res = tokio::select! {
-            r = serve(&session, svc, capacity) => r,
+            r = serve(&session, svc, capacity, Duration::from_millis(args.debug_delay_ms)) => r,
             _ = shutdown_signal() => {
                 tracing::info!(worker = %id, "shutting down");
                 Ok(())
@@ -110,8 +114,14 @@ async fn shutdown_signal() {
 }
 
 /// Serves `svc` on `session` until the session fails: declares the queryable, then the
-/// liveliness token, then answers queries and puts a load report every second.
-pub async fn serve(session: &zenoh::Session, svc: Arc<Service>, capacity: u32) -> Result<(), String> {
+/// liveliness token, then answers queries and puts a load report every second. `delay`
+/// (testing only; normally zero) is waited before each reply.
+pub async fn serve(
+    session: &zenoh::Session,
+    svc: Arc<Service>,
+    capacity: u32,
+    delay: Duration,
+) -> Result<(), String> {
     let id = svc.hello().worker_id;
     let work = keys::work(&id).map_err(|e| e.to_string())?;
     let queryable = session
@@ -152,9 +162,15 @@ pub async fn serve(session: &zenoh::Session, svc: Arc<Service>, capacity: u32) -
         };
         let svc = svc.clone();
         tokio::spawn(async move {
-            let payload = query.payload().map(|p| p.to_bytes().into_owned()).unwrap_or_default();
+            let payload = query
+                .payload()
+                .map(|p| p.to_bytes().into_owned())
+                .unwrap_or_default();
             let svc2 = svc.clone();
             let handled = tokio::task::spawn_blocking(move || svc2.handle(&payload)).await;
+            if !delay.is_zero() {
+                tokio::time::sleep(delay).await;
+            }
             drop(permit);
             let reply = match handled {
                 Ok(h) => {

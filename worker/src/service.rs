@@ -17,8 +17,8 @@ use std::sync::atomic::{AtomicU32, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 
 use proto::{
-    Ack, Array2, Batch, ErrorCode, ErrorReply, JobSpec, KernelKind, Limits, Message, Missing,
-    ModelRole, ProtoError, Values, WorkerHello,
+    Ack, Array2, Batch, ErrorCode, ErrorReply, JobSpec, KernelKind, Limits, Message, Missing, ModelRole,
+    ProtoError, Values, WorkerHello,
 };
 use tt::TtFunction;
 
@@ -169,7 +169,12 @@ impl Service {
                     summary,
                     error: false,
                 },
-                Err(e) => self.failed(0, 0, ErrorCode::Internal, &format!("cannot encode the reply: {e}")),
+                Err(e) => self.failed(
+                    0,
+                    0,
+                    ErrorCode::Internal,
+                    &format!("cannot encode the reply: {e}"),
+                ),
             },
             Err((job, batch, code, msg)) => self.failed(job, batch, code, &msg),
         }
@@ -186,7 +191,10 @@ impl Service {
 
     fn dispatch(&self, msg: Message) -> Result<(Message, String), Failure> {
         match msg {
-            Message::Hello(h) => Ok((Message::Hello(self.hello()), format!("hello from {}", h.worker_id))),
+            Message::Hello(h) => Ok((
+                Message::Hello(self.hello()),
+                format!("hello from {}", h.worker_id),
+            )),
             Message::JobPut(j) => {
                 let id = j.job_id;
                 let summary = format!("job {id}: {} {:?}", j.system, j.params);
@@ -198,7 +206,10 @@ impl Service {
                 let f = proto::decode_model_with(&m.blob, &self.limits)
                     .map_err(|e| (0, 0, ErrorCode::Malformed, format!("model {}: {e}", m.hash)))?;
                 let summary = format!("model {} ({} bytes)", m.hash, m.blob.len());
-                self.models.lock().map_err(poisoned(0))?.put(m.hash.0, Arc::new(f));
+                self.models
+                    .lock()
+                    .map_err(poisoned(0))?
+                    .put(m.hash.0, Arc::new(f));
                 Ok((Message::Ack(Ack { id: m.hash.0 }), summary))
             }
             Message::Batch(b) => self.batch(b),
@@ -206,13 +217,19 @@ impl Service {
                 if c.batch_id.is_none() {
                     self.jobs.lock().map_err(poisoned(c.job_id))?.remove(c.job_id);
                 }
-                Ok((Message::Ack(Ack { id: c.job_id }), format!("cancel job {}", c.job_id)))
+                Ok((
+                    Message::Ack(Ack { id: c.job_id }),
+                    format!("cancel job {}", c.job_id),
+                ))
             }
             other => Err((
                 0,
                 0,
                 ErrorCode::Malformed,
-                format!("a worker does not accept {} frames", proto::codec::kind_name(&other)),
+                format!(
+                    "a worker does not accept {} frames",
+                    proto::codec::kind_name(&other)
+                ),
             )),
         }
     }
@@ -253,7 +270,10 @@ impl Service {
                 job: job.is_none(),
                 models: missing,
             };
-            let summary = format!("batch {bid} of job {jid}: missing job {} models {:?}", m.job, m.models);
+            let summary = format!(
+                "batch {bid} of job {jid}: missing job {} models {:?}",
+                m.job, m.models
+            );
             return Ok((Message::Missing(m), summary));
         };
         let (ds, da) = (job.sys.state_dim(), job.sys.action_dim());
@@ -261,14 +281,20 @@ impl Service {
         if b.points.cols() != ds {
             return Err(err(
                 ErrorCode::Malformed,
-                format!("points have {} columns, the system has {ds} states", b.points.cols()),
+                format!(
+                    "points have {} columns, the system has {ds} states",
+                    b.points.cols()
+                ),
             ));
         }
         let expect_dim = if role == ModelRole::Value { ds } else { ds + da };
         if f.dim() != expect_dim {
             return Err(err(
                 ErrorCode::Malformed,
-                format!("the {role:?} model has {} variables, {expect_dim} expected", f.dim()),
+                format!(
+                    "the {role:?} model has {} variables, {expect_dim} expected",
+                    f.dim()
+                ),
             ));
         }
         let mut out;
@@ -327,7 +353,10 @@ impl Service {
 
     fn policy(&self, f: &TtFunction, hash: u64, ds: usize, beam: usize) -> Result<Arc<GreedyPolicy>, String> {
         let key = (hash, beam);
-        let mut cache = self.policies.lock().map_err(|_| "policy cache poisoned".to_string())?;
+        let mut cache = self
+            .policies
+            .lock()
+            .map_err(|_| "policy cache poisoned".to_string())?;
         if let Some(p) = cache.get(key) {
             return Ok(p);
         }
@@ -352,7 +381,12 @@ fn build_job(j: &JobSpec) -> Result<Job, (ErrorCode, String)> {
                 .parse::<usize>()
                 .ok()
                 .filter(|b| (1..=MAX_BEAM).contains(b))
-                .ok_or_else(|| (ErrorCode::BadParams, format!("{BEAM_PARAM} = {v:?} is not in 1..={MAX_BEAM}")))?;
+                .ok_or_else(|| {
+                    (
+                        ErrorCode::BadParams,
+                        format!("{BEAM_PARAM} = {v:?} is not in 1..={MAX_BEAM}"),
+                    )
+                })?;
         } else if k.starts_with(RESERVED_PREFIX) {
             return Err((ErrorCode::BadParams, format!("unknown job setting {k:?}")));
         } else {

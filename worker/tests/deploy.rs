@@ -53,13 +53,22 @@ fn every_deploy_config_loads() {
 fn the_tls_example_has_certificates_and_credentials() {
     let c = zenoh::Config::from_file(deploy().join("tls/router-tls.json5")).unwrap();
     assert!(c.get_json("listen/endpoints").unwrap().contains("tls/"));
-    assert!(c.get_json("transport/link/tls/listen_certificate").unwrap().contains(".pem"));
-    assert!(c.get_json("transport/auth/usrpwd/dictionary_file").unwrap().contains("credentials"));
+    assert!(c
+        .get_json("transport/link/tls/listen_certificate")
+        .unwrap()
+        .contains(".pem"));
+    assert!(c
+        .get_json("transport/auth/usrpwd/dictionary_file")
+        .unwrap()
+        .contains("credentials"));
     let c = zenoh::Config::from_file(deploy().join("tls/client-tls.json5")).unwrap();
     assert!(c.get_json("connect/endpoints").unwrap().contains("tls/"));
     assert_eq!(c.get_json("transport/auth/usrpwd/user").unwrap(), "\"worker\"");
     let creds = std::fs::read_to_string(deploy().join("tls/credentials.txt")).unwrap();
-    assert!(creds.lines().any(|l| l == "worker:change-me-worker"), "the client's account is listed");
+    assert!(
+        creds.lines().any(|l| l == "worker:change-me-worker"),
+        "the client's account is listed"
+    );
 }
 
 #[test]
@@ -72,8 +81,11 @@ fn compose_and_units_name_existing_configs() {
     let mut named = 0;
     for t in &texts {
         for word in t.split(|c: char| c.is_whitespace() || "\"',:[]".contains(c)) {
-            if let Some(name) = word.strip_prefix("/etc/ttpi/zenoh/") {
-                assert!(d.join("zenoh").join(name).exists(), "{word} is not in deploy/zenoh");
+            if let Some(name) = word.trim_end_matches('.').strip_prefix("/etc/ttpi/zenoh/") {
+                assert!(
+                    d.join("zenoh").join(name).exists(),
+                    "{word} is not in deploy/zenoh"
+                );
                 named += 1;
             }
         }

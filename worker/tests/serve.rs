@@ -64,7 +64,11 @@ fn hello() -> Vec<u8> {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn bad_requests_get_error_replies_and_the_worker_keeps_serving() {
-    let port = TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
+    let port = TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port();
     let ep = format!("tcp/127.0.0.1:{port}");
     let cfg = NetArgs {
         listen: vec![ep.clone()],
@@ -95,14 +99,21 @@ async fn bad_requests_get_error_replies_and_the_worker_keeps_serving() {
                 other => panic!("hello answered with {other:?}"),
             }
         }
-        assert!(t0.elapsed() < Duration::from_secs(30), "the worker never answered");
+        assert!(
+            t0.elapsed() < Duration::from_secs(30),
+            "the worker never answered"
+        );
         tokio::time::sleep(Duration::from_millis(50)).await;
     }
 
     // Garbage, an empty payload, a truncated frame, a wrong version, an oversized claim.
-    expect_error(&ask_msg(&s, key, b"hello there".to_vec()).await, ErrorCode::Malformed, "garbage");
+    expect_error(
+        &ask_msg(&s, key, b"hello there".to_vec()).await,
+        ErrorCode::Malformed,
+        "garbage",
+    );
     expect_error(&ask_msg(&s, key, vec![]).await, ErrorCode::Malformed, "empty");
-    let sys = build_system("hard-move", &BTreeMap::from([("actuators".into(), "2".into())])).unwrap();
+    let sys = build_system("hard-move", &BTreeMap::from([("actuators".into(), "3".into())])).unwrap();
     let (ds, da) = (sys.state_dim(), sys.action_dim());
     let n = 10;
     let states: Vec<f64> = (0..n * ds).map(|k| ((k * 37 % 19) as f64 / 19.0) - 0.5).collect();
@@ -130,7 +141,10 @@ async fn bad_requests_get_error_replies_and_the_worker_keeps_serving() {
         }))
         .unwrap()
     };
-    let good = batch(KernelKind::Backup, Some(Array2::new(n, da, actions.clone()).unwrap()));
+    let good = batch(
+        KernelKind::Backup,
+        Some(Array2::new(n, da, actions.clone()).unwrap()),
+    );
     expect_error(
         &ask_msg(&s, key, good[..good.len() - 5].to_vec()).await,
         ErrorCode::Malformed,
@@ -154,10 +168,18 @@ async fn bad_requests_get_error_replies_and_the_worker_keeps_serving() {
         models: vec![],
     }))
     .unwrap();
-    expect_error(&ask_msg(&s, key, long).await, ErrorCode::UnknownSystem, "unknown system");
+    expect_error(
+        &ask_msg(&s, key, long).await,
+        ErrorCode::UnknownSystem,
+        "unknown system",
+    );
     // A frame a worker does not take.
     let reply_frame = proto::encode(&Message::Ack(proto::Ack { id: 1 })).unwrap();
-    expect_error(&ask_msg(&s, key, reply_frame).await, ErrorCode::Malformed, "ack to a worker");
+    expect_error(
+        &ask_msg(&s, key, reply_frame).await,
+        ErrorCode::Malformed,
+        "ack to a worker",
+    );
 
     // A batch before its job and model: Missing, naming both.
     match ask_msg(&s, key, good.clone()).await {
@@ -178,22 +200,40 @@ async fn bad_requests_get_error_replies_and_the_worker_keeps_serving() {
         .unwrap()
     };
     let bad = job(BTreeMap::from([("actuators".into(), "lots".into())]));
-    expect_error(&ask_msg(&s, key, bad).await, ErrorCode::BadParams, "bad parameters");
-    let ok = job(BTreeMap::from([("actuators".into(), "2".into())]));
-    assert_eq!(ask_msg(&s, key, ok).await, Message::Ack(proto::Ack { id: job_id }));
-    let mut corrupt = put.clone();
-    corrupt.blob[20] ^= 1;
-    let corrupt = proto::encode(&Message::ModelPut(ModelPut {
-        hash: ModelPut::new(corrupt.blob.clone()).hash,
-        blob: corrupt.blob,
-    }))
-    .unwrap();
-    expect_error(&ask_msg(&s, key, corrupt).await, ErrorCode::Malformed, "corrupt model");
+    expect_error(
+        &ask_msg(&s, key, bad).await,
+        ErrorCode::BadParams,
+        "bad parameters",
+    );
+    let ok = job(BTreeMap::from([("actuators".into(), "3".into())]));
+    assert_eq!(
+        ask_msg(&s, key, ok).await,
+        Message::Ack(proto::Ack { id: job_id })
+    );
+    // A model blob cut short (its hash announced right), and one whose hash is wrong.
+    let short = put.blob[..put.blob.len() - 8].to_vec();
+    let corrupt = proto::encode(&Message::ModelPut(ModelPut::new(short))).unwrap();
+    expect_error(
+        &ask_msg(&s, key, corrupt).await,
+        ErrorCode::Malformed,
+        "truncated model",
+    );
+    let mut lying = proto::encode(&Message::ModelPut(put.clone())).unwrap();
+    lying[12] ^= 1; // the first byte of the announced hash
+    expect_error(
+        &ask_msg(&s, key, lying).await,
+        ErrorCode::Malformed,
+        "model hash mismatch",
+    );
     let m = proto::encode(&Message::ModelPut(put)).unwrap();
     assert_eq!(ask_msg(&s, key, m).await, Message::Ack(proto::Ack { id: hash.0 }));
     // Inconsistent with the job: wrong action width; a Policy batch with a value model.
     let wrong = batch(KernelKind::Backup, Some(Array2::new(n, 1, vec![0.0; n]).unwrap()));
-    expect_error(&ask_msg(&s, key, wrong).await, ErrorCode::Malformed, "action width");
+    expect_error(
+        &ask_msg(&s, key, wrong).await,
+        ErrorCode::Malformed,
+        "action width",
+    );
     expect_error(
         &ask_msg(&s, key, batch(KernelKind::Policy, None)).await,
         ErrorCode::Malformed,

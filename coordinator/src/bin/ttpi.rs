@@ -136,7 +136,15 @@ fn main() -> ExitCode {
             resume,
             eval_episodes,
             cluster,
-        } => ok(train(&system, &set, config, &out, resume, eval_episodes, &cluster)),
+        } => ok(train(
+            &system,
+            &set,
+            config,
+            &out,
+            resume,
+            eval_episodes,
+            &cluster,
+        )),
         Cmd::Eval {
             policy,
             episodes,

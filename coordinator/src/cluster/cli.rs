@@ -56,7 +56,13 @@ impl DispatchLog {
         format!(
             "dispatch: {} batches, {} points remote; sent {} bytes ({} of models), received {} bytes; \
              {per} bytes sent per iteration; {} re-dispatched, {} evaluated in process",
-            s.batches, s.points, s.bytes_sent, s.model_bytes_sent, s.bytes_received, s.redispatched, s.local_batches
+            s.batches,
+            s.points,
+            s.bytes_sent,
+            s.model_bytes_sent,
+            s.bytes_received,
+            s.redispatched,
+            s.local_batches
         )
     }
 }
@@ -103,7 +109,11 @@ impl SweepCmd {
         let pool = self.cluster.open_pool()?;
         let make = |run: &Run| -> Result<Option<Box<dyn Evaluator>>, String> {
             match &pool {
-                Some(p) => Ok(Some(Box::new(RemoteEvaluator::new(p.clone(), &run.system, &run.params)?))),
+                Some(p) => Ok(Some(Box::new(RemoteEvaluator::new(
+                    p.clone(),
+                    &run.system,
+                    &run.params,
+                )?))),
                 None => Ok(None),
             }
         };
@@ -150,7 +160,8 @@ fn runtime() -> Result<tokio::runtime::Runtime, String> {
 fn load_policy(path: &Path) -> Result<(PolicyFile, PolicyServer), String> {
     let f = PolicyFile::load(path)?;
     let sys = build_system(&f.system, &f.params).map_err(|e| e.to_string())?;
-    let p = GreedyPolicy::new(&f.state.advantage, sys.state_dim(), f.config.beam).map_err(|e| e.to_string())?;
+    let p =
+        GreedyPolicy::new(&f.state.advantage, sys.state_dim(), f.config.beam).map_err(|e| e.to_string())?;
     let ds = sys.state_dim();
     Ok((f, PolicyServer::new(p, ds)))
 }
@@ -164,7 +175,13 @@ pub fn default_policy_key(path: &Path) -> String {
         .unwrap_or_default();
     let id: String = stem
         .chars()
-        .map(|c| if c.is_ascii_alphanumeric() || "-_".contains(c) { c } else { '_' })
+        .map(|c| {
+            if c.is_ascii_alphanumeric() || "-_".contains(c) {
+                c
+            } else {
+                '_'
+            }
+        })
         .collect();
     format!("ttpi/policy/{}", if id.is_empty() { "policy".into() } else { id })
 }
@@ -192,7 +209,10 @@ impl ServeCmd {
     pub fn run(&self) -> Result<(), String> {
         let (_, server) = load_policy(&self.policy)?;
         init_threads(self.threads);
-        let key = self.key.clone().unwrap_or_else(|| default_policy_key(&self.policy));
+        let key = self
+            .key
+            .clone()
+            .unwrap_or_else(|| default_policy_key(&self.policy));
         let cfg = self
             .net
             .config(self.zenoh_config.as_deref(), &["tcp/127.0.0.1:7450"], &[])?;

@@ -326,7 +326,12 @@ impl Pool {
             .recv()
             .map_err(|_| format!("no reply from {key}"))?
             .into_result()
-            .map_err(|e| format!("error reply from {key}: {}", String::from_utf8_lossy(&e.payload().to_bytes())))?;
+            .map_err(|e| {
+                format!(
+                    "error reply from {key}: {}",
+                    String::from_utf8_lossy(&e.payload().to_bytes())
+                )
+            })?;
         let bytes = reply.payload().to_bytes();
         add(&self.counters.bytes_received, bytes.len() as u64);
         add(&counters.bytes_received, bytes.len() as u64);
@@ -338,7 +343,11 @@ impl Pool {
         let (key, has_job, has_model) = {
             let w = self.workers.lock().expect("pool lock");
             let Some(s) = w.get(worker) else { return false };
-            (s.key.clone(), s.jobs.contains(&job.job_id), s.models.contains(&model.hash))
+            (
+                s.key.clone(),
+                s.jobs.contains(&job.job_id),
+                s.models.contains(&model.hash),
+            )
         };
         let put = |frame: &[u8], id: u64, what: &str, model_bytes: bool| -> bool {
             if model_bytes {
@@ -352,7 +361,12 @@ impl Pool {
                     false
                 }
                 Ok(other) => {
-                    tracing::warn!(worker, what, "unexpected reply {}", proto::codec::kind_name(&other));
+                    tracing::warn!(
+                        worker,
+                        what,
+                        "unexpected reply {}",
+                        proto::codec::kind_name(&other)
+                    );
                     false
                 }
                 Err(e) => {
@@ -458,7 +472,9 @@ impl Pool {
                     done += part.n;
                     continue;
                 }
-                let Some(worker) = self.take_slot(&refused) else { break };
+                let Some(worker) = self.take_slot(&refused) else {
+                    break;
+                };
                 if !self.provision(&worker, job, model, counters) {
                     self.release(&worker, false);
                     refused.insert(worker);
@@ -468,7 +484,12 @@ impl Pool {
                 let attempt = self.next_attempt.fetch_add(1, Ordering::Relaxed);
                 let frame = src.frame(attempt, part.start, part.n)?;
                 let len = frame.len() as u64;
-                let key = self.workers.lock().expect("pool lock").get(&worker).map(|s| s.key.clone());
+                let key = self
+                    .workers
+                    .lock()
+                    .expect("pool lock")
+                    .get(&worker)
+                    .map(|s| s.key.clone());
                 let Some(key) = key else {
                     // Lost between the choice and now.
                     queue.push(part);
@@ -542,6 +563,17 @@ impl Pool {
                 .filter(|(_, (_, _, d))| *d <= now)
                 .map(|(a, _)| (*a, "no reply before the batch timeout".to_string()))
                 .collect();
+            {
+                // A worker whose liveliness token went away will not answer: do not wait
+                // for the query's own end.
+                let w = self.workers.lock().expect("pool lock");
+                let lost: Vec<(u64, String)> = flying
+                    .iter()
+                    .filter(|(a, (_, id, _))| !w.contains_key(id) && !failed.iter().any(|(f, _)| f == *a))
+                    .map(|(a, (_, id, _))| (*a, format!("worker {id} lost (liveliness)")))
+                    .collect();
+                failed.extend(lost);
+            }
             if let Some(Event { attempt, outcome }) = ev {
                 if let Some((part, worker, _)) = flying.get(&attempt) {
                     let (part, worker) = (*part, worker.clone());
@@ -584,7 +616,10 @@ impl Pool {
                     add(&self.counters.redispatched, 1);
                     add(&counters.redispatched, 1);
                     tracing::warn!(
-                        worker, start = part.start, n = part.n, attempt = part.attempts,
+                        worker,
+                        start = part.start,
+                        n = part.n,
+                        attempt = part.attempts,
                         "re-dispatching batch: {why}"
                     );
                     queue.push(part);
@@ -611,7 +646,9 @@ async fn hello(
         in_flight: 0,
         capacity: 0,
     };
-    let Ok(frame) = proto::encode(&Message::Hello(me)) else { return };
+    let Ok(frame) = proto::encode(&Message::Hello(me)) else {
+        return;
+    };
     let res = async {
         let replies = session
             .get(&key)
@@ -620,7 +657,10 @@ async fn hello(
             .timeout(Duration::from_secs(10))
             .await
             .map_err(|e| e.to_string())?;
-        let r = replies.recv_async().await.map_err(|_| "no hello reply".to_string())?;
+        let r = replies
+            .recv_async()
+            .await
+            .map_err(|_| "no hello reply".to_string())?;
         let s = r.into_result().map_err(|_| "error reply to hello".to_string())?;
         proto::decode(&s.payload().to_bytes()).map_err(|e| e.to_string())
     }

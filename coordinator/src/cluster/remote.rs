@@ -98,7 +98,10 @@ impl RemoteEvaluator {
     }
 
     fn blob(&self, m: &Model) -> Result<Arc<ModelWire>, String> {
-        let mut blobs = self.blobs.lock().map_err(|_| "model cache poisoned".to_string())?;
+        let mut blobs = self
+            .blobs
+            .lock()
+            .map_err(|_| "model cache poisoned".to_string())?;
         if let Some((_, w)) = blobs.iter().find(|(s, _)| *s == m.serial()) {
             return Ok(w.clone());
         }
@@ -117,7 +120,10 @@ impl RemoteEvaluator {
     }
 
     fn greedy(&self, advantage: &Model, beam: usize) -> Result<Arc<GreedyPolicy>, String> {
-        let mut slot = self.policy.lock().map_err(|_| "policy cache poisoned".to_string())?;
+        let mut slot = self
+            .policy
+            .lock()
+            .map_err(|_| "policy cache poisoned".to_string())?;
         if let Some((serial, b, p)) = slot.as_ref() {
             if *serial == advantage.serial() && *b == beam {
                 return Ok(p.clone());
@@ -206,9 +212,9 @@ impl super::pool::BatchSource for Source<'_> {
         let pts = self.states[start * self.ds..(start + n) * self.ds].to_vec();
         let points = Array2::new(n, self.ds, pts).map_err(|e| e.to_string())?;
         let actions = match self.actions {
-            Some((a, da)) if da > 0 => {
-                Some(Array2::new(n, da, a[start * da..(start + n) * da].to_vec()).map_err(|e| e.to_string())?)
-            }
+            Some((a, da)) if da > 0 => Some(
+                Array2::new(n, da, a[start * da..(start + n) * da].to_vec()).map_err(|e| e.to_string())?,
+            ),
             _ => None,
         };
         proto::encode(&Message::Batch(Batch {
@@ -279,7 +285,11 @@ impl Evaluator for RemoteEvaluator {
         let (ds, da) = (self.sys.state_dim(), self.sys.action_dim());
         let n = states.len() / ds;
         if states.len() != n * ds || actions.len() != n * da {
-            return Err(format!("{} states for {} action values", states.len(), actions.len()));
+            return Err(format!(
+                "{} states for {} action values",
+                states.len(),
+                actions.len()
+            ));
         }
         if n == 0 {
             return Ok(());

@@ -43,7 +43,10 @@ impl PolicyServer {
     fn act(&self, states: &[f64]) -> Result<Vec<f64>, String> {
         let ds = self.state_dim;
         if states.is_empty() || states.len() % ds != 0 {
-            return Err(format!("states of {ds} values expected, got {} values", states.len()));
+            return Err(format!(
+                "states of {ds} values expected, got {} values",
+                states.len()
+            ));
         }
         let n = states.len() / ds;
         if n > MAX_STATES {
@@ -53,7 +56,9 @@ impl PolicyServer {
             return Err("a state has a non-finite value".into());
         }
         let mut a = vec![0.0; n * self.policy.action_dim()];
-        self.policy.act(states, &mut a).map_err(|e| format!("policy: {e}"))?;
+        self.policy
+            .act(states, &mut a)
+            .map_err(|e| format!("policy: {e}"))?;
         Ok(a)
     }
 
@@ -66,7 +71,8 @@ impl PolicyServer {
                     let da = self.policy.action_dim();
                     match self.act(states.data()).and_then(|a| {
                         let actions = Array2::new(states.rows(), da, a).map_err(|e| e.to_string())?;
-                        proto::encode(&Message::PolicyReply(PolicyReply { actions })).map_err(|e| e.to_string())
+                        proto::encode(&Message::PolicyReply(PolicyReply { actions }))
+                            .map_err(|e| e.to_string())
                     }) {
                         Ok(b) => b,
                         Err(e) => error_frame(ErrorCode::Malformed, &e),
@@ -118,7 +124,10 @@ impl PolicyServer {
                 s.len(),
                 self.state_dim
             )),
-            Ok(s) => match self.act(&s).and_then(|a| proto::encode_policy_json_reply(&a).map_err(|e| e.to_string())) {
+            Ok(s) => match self
+                .act(&s)
+                .and_then(|a| proto::encode_policy_json_reply(&a).map_err(|e| e.to_string()))
+            {
                 Ok(b) => b,
                 Err(e) => proto::encode_policy_json_error(&e),
             },
@@ -145,9 +154,15 @@ pub async fn serve(
         .map_err(|e| format!("declaring {key}: {e}"))?;
     ready();
     loop {
-        let query = q.recv_async().await.map_err(|e| format!("queryable closed: {e}"))?;
+        let query = q
+            .recv_async()
+            .await
+            .map_err(|e| format!("queryable closed: {e}"))?;
         let server = server.clone();
-        let payload = query.payload().map(|p| p.to_bytes().into_owned()).unwrap_or_default();
+        let payload = query
+            .payload()
+            .map(|p| p.to_bytes().into_owned())
+            .unwrap_or_default();
         // One state is answered inline (tens of microseconds); larger queries go to
         // the blocking pool so that the runtime keeps serving.
         let reply = if payload.len() <= 4096 {
@@ -182,6 +197,8 @@ pub async fn query(
         .recv_async()
         .await
         .map_err(|_| format!("no reply on {key} within {timeout:?}"))?;
-    let s = r.into_result().map_err(|e| format!("error reply: {:?}", e.payload().to_bytes()))?;
+    let s = r
+        .into_result()
+        .map_err(|e| format!("error reply: {:?}", e.payload().to_bytes()))?;
     Ok(s.payload().to_bytes().into_owned())
 }

@@ -8,7 +8,11 @@ use clap::Parser;
 use worker::serve::{run_worker, WorkerArgs};
 
 #[derive(Parser)]
-#[command(name = "ttpi-worker", version, about = "Evaluates ttpi kernels for a coordinator over zenoh")]
+#[command(
+    name = "ttpi-worker",
+    version,
+    about = "Evaluates ttpi kernels for a coordinator over zenoh"
+)]
 struct Cli {
     #[command(flatten)]
     args: WorkerArgs,
@@ -17,7 +21,8 @@ struct Cli {
 fn main() -> ExitCode {
     tracing_subscriber::fmt()
         .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info,zenoh=warn".into()),
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| "info,zenoh=warn".into()),
         )
         .with_writer(std::io::stderr)
         .init();
