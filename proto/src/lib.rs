@@ -31,6 +31,16 @@
 //! `Batch` -> `Values` (or `Error`). Models are cached by hash, so each is sent once per
 //! worker per version.
 //!
+//! Conventions of `ttpi-worker` on top of the frames: every reply, errors included, is
+//! an ordinary zenoh reply whose payload is one frame (an `Error` frame, never a zenoh
+//! error reply); a `Hello` query is answered with the worker's own `Hello` (protocol,
+//! threads, capacity), which the coordinator asks on discovery so that a version
+//! mismatch is refused before any batch; job parameters whose key starts with `ttpi.`
+//! are job settings, not system parameters (`ttpi.beam`: TTGO beam width of the Policy
+//! kernel, 1..=1024, default 10); a Backup / Advantage batch names a role-1 (value)
+//! model, a Policy batch a role-2 (advantage) model; the job id the coordinator uses is
+//! the FNV-1a 64 of `system`, then `\0key=value` per parameter in key order.
+//!
 //! ## Frame layout
 //!
 //! Every message is one frame. All integers little-endian.

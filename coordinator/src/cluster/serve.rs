@@ -42,7 +42,7 @@ impl PolicyServer {
 
     fn act(&self, states: &[f64]) -> Result<Vec<f64>, String> {
         let ds = self.state_dim;
-        if states.is_empty() || states.len() % ds != 0 {
+        if states.is_empty() || !states.len().is_multiple_of(ds) {
             return Err(format!(
                 "states of {ds} values expected, got {} values",
                 states.len()
