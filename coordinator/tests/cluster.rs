@@ -86,6 +86,11 @@ fn worker(d: &Path, id: &str, ep: &str) -> Proc {
 /// A worker that waits `delay_ms` before each reply, so that it always has batches in
 /// flight while the training runs.
 fn slow_worker(d: &Path, id: &str, ep: &str, delay_ms: u32) -> Proc {
+    worker_with(d, id, ep, delay_ms, &[])
+}
+
+/// A worker with extra flags (`--mode client`, ...).
+fn worker_with(d: &Path, id: &str, ep: &str, delay_ms: u32, extra: &[&str]) -> Proc {
     let log = d.join(format!("{id}.log"));
     let delay = delay_ms.to_string();
     let child = ttpi()
@@ -100,6 +105,7 @@ fn slow_worker(d: &Path, id: &str, ep: &str, delay_ms: u32) -> Proc {
             "--debug-delay-ms",
             &delay,
         ])
+        .args(extra)
         .env("RUST_LOG", "warn,worker=debug")
         .stdout(Stdio::null())
         .stderr(std::fs::File::create(&log).unwrap())
@@ -210,6 +216,20 @@ fn two_workers_give_the_in_process_policy() {
     );
     let (na, nb) = (batches_in(&a.log()), batches_in(&b.log()));
     assert!(na > 0 && nb > 0, "both workers evaluate: {na} and {nb} batches");
+}
+
+#[test]
+fn client_workers_through_the_coordinator_as_router() {
+    let want = reference(3);
+    let d = dir("router");
+    let ep = free_endpoint();
+    let out = d.join("p.json");
+    let coord = remote_train(&out, &ep, "256", &["--min-workers", "2", "--mode", "router"]);
+    let a = worker_with(&d, "ra", &ep, 0, &["--mode", "client"]);
+    let b = worker_with(&d, "rb", &ep, 0, &["--mode", "client"]);
+    ok(finish(coord, Duration::from_secs(120)));
+    assert_eq!(std::fs::read(&out).unwrap(), want);
+    assert!(batches_in(&a.log()) > 0 && batches_in(&b.log()) > 0);
 }
 
 #[test]

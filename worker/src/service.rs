@@ -419,3 +419,102 @@ impl Drop for Busy<'_> {
         self.0.fetch_sub(1, Ordering::Relaxed);
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proto::{ModelPut, ModelRef};
+    use tt::{Grid, TensorTrain};
+
+    #[test]
+    fn lru_keeps_the_most_recent() {
+        let mut l = Lru::new(2);
+        l.put(1, 'a');
+        l.put(2, 'b');
+        assert_eq!(l.get(1), Some('a')); // 1 is now the most recent
+        l.put(3, 'c');
+        assert_eq!(l.get(2), None);
+        assert_eq!((l.get(1), l.get(3)), (Some('a'), Some('c')));
+        l.remove(1);
+        assert_eq!(l.get(1), None);
+    }
+
+    fn reply(svc: &Service, m: Message) -> Message {
+        proto::decode(&svc.handle(&proto::encode(&m).unwrap()).reply).unwrap()
+    }
+
+    #[test]
+    fn a_policy_batch_gives_the_greedy_actions() {
+        let params = BTreeMap::from([("actuators".to_string(), "3".to_string())]);
+        let sys = build_system("hard-move", &params).unwrap();
+        let (ds, da) = (sys.state_dim(), sys.action_dim());
+        let mut grids = sys.state_grids();
+        grids.extend(sys.action_grids());
+        let sizes: Vec<usize> = grids.iter().map(Grid::len).collect();
+        // An advantage with a unique maximiser: a rank-1 product of per-variable bumps.
+        let mut tt = TensorTrain::constant(&sizes, 1.0).unwrap();
+        for (k, c) in tt.cores_mut().iter_mut().enumerate() {
+            for (i, x) in c.data.iter_mut().enumerate() {
+                *x = 1.0 + ((i * 7 + k * 3) % 5) as f64;
+            }
+        }
+        let adv = TtFunction::with_interp(tt, grids, tt::Interp::Linear).unwrap();
+        let put = ModelPut::new(proto::encode_model(&adv).unwrap());
+        let hash = put.hash;
+        let svc = Service::new("t", 1, 2);
+        let mut p = params.clone();
+        p.insert(BEAM_PARAM.into(), "4".into());
+        let job = JobSpec {
+            job_id: 5,
+            system: "hard-move".into(),
+            params: p,
+            models: vec![],
+        };
+        assert_eq!(reply(&svc, Message::JobPut(job)), Message::Ack(Ack { id: 5 }));
+        assert_eq!(
+            reply(&svc, Message::ModelPut(put)),
+            Message::Ack(Ack { id: hash.0 })
+        );
+        let n = 9;
+        let states: Vec<f64> = (0..n * ds).map(|k| ((k * 13 % 11) as f64 / 11.0) - 0.5).collect();
+        let b = Batch {
+            job_id: 5,
+            batch_id: 1,
+            kernel: KernelKind::Policy,
+            models: vec![ModelRef {
+                role: ModelRole::Advantage,
+                hash,
+            }],
+            points: Array2::new(n, ds, states.clone()).unwrap(),
+            actions: None,
+        };
+        let mut want = vec![0.0; n * da];
+        GreedyPolicy::new(&adv, ds, 4)
+            .unwrap()
+            .act(&states, &mut want)
+            .unwrap();
+        match reply(&svc, Message::Batch(b)) {
+            Message::Values(v) => {
+                assert_eq!((v.values.rows(), v.values.cols()), (n, da));
+                assert_eq!(v.values.data(), &want[..]);
+            }
+            other => panic!("expected values, got {other:?}"),
+        }
+        assert_eq!(svc.stats.batches.load(Ordering::Relaxed), 1);
+        assert_eq!(svc.stats.in_flight.load(Ordering::Relaxed), 0);
+        // A beam out of range is refused with the key named.
+        let bad = JobSpec {
+            job_id: 6,
+            system: "hard-move".into(),
+            params: BTreeMap::from([("actuators".into(), "3".into()), (BEAM_PARAM.into(), "0".into())]),
+            models: vec![],
+        };
+        match reply(&svc, Message::JobPut(bad)) {
+            Message::Error(e) => {
+                assert_eq!(e.code, ErrorCode::BadParams);
+                assert!(e.message.contains(BEAM_PARAM), "{}", e.message);
+            }
+            other => panic!("expected an error, got {other:?}"),
+        }
+    }
+}

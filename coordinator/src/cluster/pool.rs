@@ -482,7 +482,23 @@ impl Pool {
                 }
                 queue.pop();
                 let attempt = self.next_attempt.fetch_add(1, Ordering::Relaxed);
-                let frame = src.frame(attempt, part.start, part.n)?;
+                let frame = match src.frame(attempt, part.start, part.n) {
+                    Ok(f) => f,
+                    Err(e) => {
+                        // Points the wire refuses (non-finite values): the same kernel here.
+                        tracing::warn!(
+                            start = part.start,
+                            n = part.n,
+                            "{e}: evaluating the batch in process"
+                        );
+                        self.release(&worker, false);
+                        src.local(part.start, part.n)?;
+                        add(&self.counters.local_batches, 1);
+                        add(&counters.local_batches, 1);
+                        done += part.n;
+                        continue;
+                    }
+                };
                 let len = frame.len() as u64;
                 let key = self
                     .workers
