@@ -166,8 +166,13 @@ fn ok(o: Output) -> Output {
 /// The in-process policy of hard-move with `actuators`, trained once per test binary.
 fn reference(actuators: u32) -> Vec<u8> {
     static REFS: OnceLock<std::sync::Mutex<std::collections::BTreeMap<u32, Vec<u8>>>> = OnceLock::new();
-    let refs = REFS.get_or_init(Default::default);
-    if let Some(b) = refs.lock().unwrap().get(&actuators) {
+    // Held while training, so that concurrent tests neither train twice nor share a
+    // half-written directory.
+    let mut refs = REFS
+        .get_or_init(Default::default)
+        .lock()
+        .unwrap_or_else(|e| e.into_inner());
+    if let Some(b) = refs.get(&actuators) {
         return b.clone();
     }
     let d = dir(&format!("ref-{actuators}"));
@@ -175,7 +180,7 @@ fn reference(actuators: u32) -> Vec<u8> {
     let set = format!("actuators={actuators}");
     ok(ttpi().args(train_args(&["--set", &set], &out)).output().unwrap());
     let b = std::fs::read(&out).unwrap();
-    refs.lock().unwrap().insert(actuators, b.clone());
+    refs.insert(actuators, b.clone());
     b
 }
 

@@ -84,7 +84,20 @@ pub fn run_worker(args: &WorkerArgs) -> Result<(), String> {
         .net
         .config(args.config.as_deref(), &[], &["tcp/127.0.0.1:7447"])?;
     rt.block_on(async move {
-        let session = crate::net::open(cfg, Duration::from_secs(30)).await?;
+        // A client cannot open its session before its router is up: keep trying (a
+        // worker started before the coordinator or router simply waits for it).
+        let session = loop {
+            match crate::net::open(cfg.clone(), Duration::from_secs(30)).await {
+                Ok(s) => break s,
+                Err(e) => {
+                    tracing::warn!("{e}; retrying in 1 s");
+                    tokio::select! {
+                        _ = tokio::time::sleep(Duration::from_secs(1)) => {}
+                        _ = shutdown_signal() => return Ok(()),
+                    }
+                }
+            }
+        };
         let svc = Arc::new(Service::new(&id, threads, capacity));
         let res = tokio::select! {
             r = serve(&session, svc, capacity, Duration::from_millis(args.debug_delay_ms)) => r,
