@@ -35,7 +35,8 @@ pub struct ClusterArgs {
     /// 0: evaluate in process while no worker is alive.
     #[arg(long, default_value_t = 0)]
     pub min_workers: usize,
-    /// Points per batch sent to a worker.
+    /// Points per batch sent to a worker, at most (smaller requests are split in at
+    /// least two batches per worker, of 64 points or more).
     #[arg(long, default_value_t = 4096)]
     pub batch_size: usize,
     /// Batches in flight per worker at most.

@@ -23,13 +23,18 @@ use zenoh::query::ConsolidationMode;
 use zenoh::sample::SampleKind;
 use zenoh::Wait;
 
+/// Smallest batch a request is split into to spread it over the workers (a batch of the
+/// `batch_size` option may be smaller).
+pub const MIN_SPLIT: usize = 64;
+
 /// Failed attempts after which a batch is evaluated in process instead.
 pub const MAX_ATTEMPTS: u32 = 5;
 
 /// How the pool schedules and waits.
 #[derive(Clone, Debug)]
 pub struct PoolOptions {
-    /// Points per batch.
+    /// Points per batch at most (a request smaller than `2 * workers * batch_size` is
+    /// split into at least two batches per alive worker, of at least [`MIN_SPLIT`]).
     pub batch_size: usize,
     /// Batches in flight per worker at most.
     pub max_in_flight: usize,
@@ -440,7 +445,14 @@ impl Pool {
         counters: &Counters,
     ) -> Result<(), String> {
         let total = src.points();
-        let bs = self.opts.batch_size;
+        // Small requests are split further, so that every worker gets a share: at least
+        // two batches per alive worker, down to MIN_SPLIT points.
+        let alive = self.workers.lock().expect("pool lock").len().max(1);
+        let bs = self
+            .opts
+            .batch_size
+            .min(total.div_ceil(2 * alive).max(MIN_SPLIT))
+            .max(1);
         let mut queue: Vec<Part> = (0..total.div_ceil(bs))
             .rev()
             .map(|k| Part {
