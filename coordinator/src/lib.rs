@@ -11,7 +11,7 @@
 //! - [`bench`]: the benchmark cases of `ttpi bench`.
 //! - [`plot_cmd`]: the figures of `ttpi plot`.
 //! - [`cluster`] (feature `cluster`, default): remote `ttpi-worker`s over zenoh;
-//!   [`sweep`]: parameter sweeps; [`serve`]: serving a policy over zenoh.
+//!   [`sweep`]: parameter sweeps; [`cluster::serve`]: serving a policy over zenoh.
 
 pub mod bench;
 #[cfg(feature = "cluster")]

@@ -8,6 +8,7 @@
 //! every process); or the coordinator as the router (`--mode router --listen ..`).
 
 pub mod cli;
+pub mod counters;
 pub mod pool;
 pub mod remote;
 pub mod serve;

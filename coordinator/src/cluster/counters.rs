@@ -1,0 +1,57 @@
+//! Traffic and fault counters of the worker pool: bytes sent and received (models
+//! apart), batches and points evaluated remotely, re-dispatches and in-process
+//! fallbacks. Kept per pool and per job; relaxed atomics, read as a snapshot.
+
+use std::sync::atomic::{AtomicU64, Ordering};
+
+/// Traffic and fault counters (all jobs of the pool together, or one job's).
+#[derive(Debug, Default)]
+pub struct Counters {
+    /// Request payload bytes sent (batches, jobs, models).
+    pub bytes_sent: AtomicU64,
+    /// Of which model blobs.
+    pub model_bytes_sent: AtomicU64,
+    /// Reply payload bytes received.
+    pub bytes_received: AtomicU64,
+    /// Batches answered with values by a worker.
+    pub batches: AtomicU64,
+    /// Points evaluated remotely.
+    pub points: AtomicU64,
+    /// Batch attempts that failed and were sent again.
+    pub redispatched: AtomicU64,
+    /// Batches (or whole requests) evaluated in process.
+    pub local_batches: AtomicU64,
+}
+
+/// A plain copy of [`Counters`], for reports.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct CounterSnapshot {
+    pub bytes_sent: u64,
+    pub model_bytes_sent: u64,
+    pub bytes_received: u64,
+    pub batches: u64,
+    pub points: u64,
+    pub redispatched: u64,
+    pub local_batches: u64,
+}
+
+impl Counters {
+    /// The current values.
+    pub fn snapshot(&self) -> CounterSnapshot {
+        let l = |a: &AtomicU64| a.load(Ordering::Relaxed);
+        CounterSnapshot {
+            bytes_sent: l(&self.bytes_sent),
+            model_bytes_sent: l(&self.model_bytes_sent),
+            bytes_received: l(&self.bytes_received),
+            batches: l(&self.batches),
+            points: l(&self.points),
+            redispatched: l(&self.redispatched),
+            local_batches: l(&self.local_batches),
+        }
+    }
+}
+
+/// Adds `v` to a counter.
+pub(crate) fn add(a: &AtomicU64, v: u64) {
+    a.fetch_add(v, Ordering::Relaxed);
+}
