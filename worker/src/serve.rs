@@ -189,6 +189,8 @@ pub async fn serve(
                 Ok(h) => {
                     if h.error {
                         tracing::warn!("request refused: {}", h.summary);
+                    } else if h.notable {
+                        tracing::info!("{}", h.summary);
                     } else {
                         tracing::debug!("{}", h.summary);
                     }

@@ -113,6 +113,8 @@ pub struct Handled {
     pub summary: String,
     /// True when the reply is an error reply.
     pub error: bool,
+    /// True for what an operator wants in the log at info level (a job or model put).
+    pub notable: bool,
 }
 
 fn error_frame(job: u64, batch: u64, code: ErrorCode, msg: &str) -> Vec<u8> {
@@ -165,6 +167,7 @@ impl Service {
         match out {
             Ok((msg, summary)) => match proto::encode_with(&msg, &self.limits) {
                 Ok(reply) => Handled {
+                    notable: matches!(msg, Message::Ack(_)),
                     reply,
                     summary,
                     error: false,
@@ -186,6 +189,7 @@ impl Service {
             reply: error_frame(job, batch, code, msg),
             summary: format!("error ({code:?}): {msg}"),
             error: true,
+            notable: true,
         }
     }
 
