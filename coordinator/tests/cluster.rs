@@ -403,3 +403,22 @@ fn serve_answers_a_query_from_another_process() {
     assert!(String::from_utf8_lossy(&o.stdout).contains("\"error\""));
     ok(q(&serde_json::json!({ "state": state }).to_string()));
 }
+
+#[test]
+fn without_workers_it_trains_in_process() {
+    let want = reference(3);
+    let d = dir("none");
+    let out = d.join("p.json");
+    let o = ok(finish(
+        remote_train(&out, &free_endpoint(), "64", &[]),
+        Duration::from_secs(120),
+    ));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(
+        err.matches("evaluating in process").count(),
+        1,
+        "logged once: {err}"
+    );
+    assert!(String::from_utf8_lossy(&o.stdout).contains("0 batches"));
+    assert_eq!(std::fs::read(&out).unwrap(), want);
+}

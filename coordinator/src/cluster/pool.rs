@@ -13,7 +13,7 @@
 //! taken only from the attempt it answers, so late replies change nothing.
 
 use std::collections::{BTreeMap, HashMap, HashSet};
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::mpsc::{channel, RecvTimeoutError, Sender};
 use std::sync::{Arc, Condvar, Mutex};
 use std::time::{Duration, Instant};
@@ -132,6 +132,8 @@ pub struct Pool {
     workers: Arc<Mutex<BTreeMap<String, WorkerState>>>,
     changed: Arc<Condvar>,
     next_attempt: AtomicU64,
+    /// True while requests are evaluated in process for want of workers (logged once).
+    local_mode: AtomicBool,
     /// Counters of every job together.
     pub counters: Counters,
     _liveliness: zenoh::pubsub::Subscriber<()>,
@@ -220,6 +222,7 @@ impl Pool {
             workers,
             changed,
             next_attempt: AtomicU64::new(1),
+            local_mode: AtomicBool::new(false),
             counters: Counters::default(),
             _liveliness: sub,
             _rt: rt,
@@ -439,6 +442,9 @@ impl Pool {
                 let Some(worker) = self.take_slot(&refused) else {
                     break;
                 };
+                if self.local_mode.swap(false, Ordering::Relaxed) {
+                    tracing::info!(worker, "a worker is alive again: dispatching");
+                }
                 if !self.provision(&worker, job, model, counters) {
                     self.release(&worker, false);
                     refused.insert(worker);
@@ -509,10 +515,9 @@ impl Pool {
                 let alive = self.alive();
                 let usable = alive.iter().any(|w| !refused.contains(w));
                 if !usable && self.opts.min_workers == 0 {
-                    tracing::info!(
-                        batches = queue.len(),
-                        "no usable worker alive: evaluating in process"
-                    );
+                    if !self.local_mode.swap(true, Ordering::Relaxed) {
+                        tracing::info!("no usable worker alive: evaluating in process until one is");
+                    }
                     for part in queue.drain(..) {
                         src.local(part.start, part.n)?;
                         add(&self.counters.local_batches, 1);
