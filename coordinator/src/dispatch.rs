@@ -72,26 +72,23 @@ pub trait Evaluator: Sync {
     ) -> Result<(), String>;
 }
 
-/// The kernels on this machine's rayon pool.
-pub struct InProcess<'a> {
-    sys: &'a dyn System,
-    /// The TTGO set-up of the last advantage asked for (serial, options), reused across
-    /// the many batches of one iteration.
-    policy: Mutex<Option<(u64, PolicyOptions, Arc<GreedyPolicy>)>>,
+/// The TTGO set-up of the last advantage asked for (by model serial and options), reused
+/// across the many batches of one iteration. Building one costs a pass over the TT.
+#[derive(Default)]
+pub struct GreedyCache {
+    slot: Mutex<Option<(u64, PolicyOptions, Arc<GreedyPolicy>)>>,
 }
 
-impl<'a> InProcess<'a> {
-    /// Evaluates `sys` here.
-    pub fn new(sys: &'a dyn System) -> Self {
-        InProcess {
-            sys,
-            policy: Mutex::new(None),
-        }
-    }
-
-    fn greedy(&self, advantage: &Model, opts: &PolicyOptions) -> Result<Arc<GreedyPolicy>, String> {
+impl GreedyCache {
+    /// The greedy policy of `advantage` for `sys`, built on first use.
+    pub fn get(
+        &self,
+        sys: &dyn System,
+        advantage: &Model,
+        opts: &PolicyOptions,
+    ) -> Result<Arc<GreedyPolicy>, String> {
         let mut slot = self
-            .policy
+            .slot
             .lock()
             .map_err(|_| "policy cache poisoned".to_string())?;
         if let Some((serial, o, p)) = slot.as_ref() {
@@ -99,11 +96,26 @@ impl<'a> InProcess<'a> {
                 return Ok(p.clone());
             }
         }
-        let p = Arc::new(
-            GreedyPolicy::new(&advantage.function, self.sys, opts).map_err(|e| format!("policy: {e}"))?,
-        );
+        let p =
+            Arc::new(GreedyPolicy::new(&advantage.function, sys, opts).map_err(|e| format!("policy: {e}"))?);
         *slot = Some((advantage.serial(), *opts, p.clone()));
         Ok(p)
+    }
+}
+
+/// The kernels on this machine's rayon pool.
+pub struct InProcess<'a> {
+    sys: &'a dyn System,
+    policy: GreedyCache,
+}
+
+impl<'a> InProcess<'a> {
+    /// Evaluates `sys` here.
+    pub fn new(sys: &'a dyn System) -> Self {
+        InProcess {
+            sys,
+            policy: GreedyCache::default(),
+        }
     }
 }
 
@@ -135,7 +147,8 @@ impl Evaluator for InProcess<'_> {
         states: &[f64],
         actions: &mut [f64],
     ) -> Result<(), String> {
-        self.greedy(advantage, opts)?
+        self.policy
+            .get(self.sys, advantage, opts)?
             .act(self.sys, states, actions)
             .map_err(|e| format!("policy: {e}"))
     }

@@ -18,6 +18,7 @@ use worker::systems::build_system;
 use worker::System;
 
 use crate::config::TtpiConfig;
+use crate::dispatch::Evaluator;
 use crate::policy::GreedyPolicy;
 use crate::policy_file::{PolicyFile, POLICY_FORMAT, POLICY_VERSION};
 use crate::stochastic::StochasticTrainer;
@@ -195,11 +196,24 @@ impl Run {
         &mut self,
         after: &mut dyn FnMut(&Run, &TrainState, f64) -> Result<(), String>,
     ) -> Result<(TrainState, f64), String> {
+        self.train_with(None, after)
+    }
+
+    /// [`Run::train`] with the kernels on `eval` (None: in process), e.g. a
+    /// `cluster::RemoteEvaluator` for the same system and parameters.
+    pub fn train_with(
+        &mut self,
+        eval: Option<Box<dyn Evaluator>>,
+        after: &mut dyn FnMut(&Run, &TrainState, f64) -> Result<(), String>,
+    ) -> Result<(TrainState, f64), String> {
         let t0 = Instant::now();
-        let trainer: Box<dyn PolicyIteration + '_> = if self.cfg.stochastic {
-            Box::new(StochasticTrainer::new(self.sys.as_ref(), &self.cfg)?)
-        } else {
-            Box::new(Trainer::new(self.sys.as_ref(), &self.cfg)?)
+        let trainer: Box<dyn PolicyIteration + '_> = match (self.cfg.stochastic, eval) {
+            (true, None) => Box::new(StochasticTrainer::new(self.sys.as_ref(), &self.cfg)?),
+            (true, Some(_)) => {
+                return Err("stochastic training runs in process only; drop --workers".into());
+            }
+            (false, Some(e)) => Box::new(Trainer::with_evaluator(self.sys.as_ref(), &self.cfg, e)?),
+            (false, None) => Box::new(Trainer::new(self.sys.as_ref(), &self.cfg)?),
         };
         let mut st = match self.start.take() {
             Some(s) => s,

@@ -24,7 +24,7 @@ fn train_and_compare(system: &str, sets: &[&str], episodes: usize) -> (EvalRepor
     let mut run = Run::prepare(system, &pairs, None, None).unwrap();
     let (st, _) = run.train(&mut |_, _, _| Ok(())).unwrap();
     let sys = run.sys.as_ref();
-    let policy = GreedyPolicy::new(&st.advantage, sys.state_dim(), run.cfg.beam).unwrap();
+    let policy = GreedyPolicy::new(&st.advantage, sys, &run.cfg.policy_options()).unwrap();
     let trained = evaluate_policy(sys, Some(&policy), episodes, 0).unwrap();
     let baseline = evaluate_policy(sys, None, episodes, 0).unwrap();
     (trained, baseline)

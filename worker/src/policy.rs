@@ -10,7 +10,7 @@ use crate::guard::BoxGuard;
 use crate::system::System;
 
 /// How a policy is read off the advantage.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub struct PolicyOptions {
     /// TTGO beam width K.
     pub beam: usize,
