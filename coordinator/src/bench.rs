@@ -41,7 +41,9 @@ pub const CASES: &[BenchCase] = &[
     },
     BenchCase {
         system: "hard-move",
-        sets: &["actuators=16"],
+        // 101 position nodes (0.02 apart): with 51, 83 % of the episodes parked 0.04 from
+        // the goal, on the nodes next to it (17 % success); with 101, 62 %.
+        sets: &["actuators=16", "pos_nodes=101"],
     },
     // The six systems of the systems issue, at SYSTEMS.md's grids; each is evaluated on
     // its protocol's episode count (`System::episodes`: 1000 for pushing, else 100).

@@ -355,6 +355,7 @@ fn bench_reports_one_json_row_per_case() {
     for s in [
         "actuators=3",
         "state_nodes=12",
+        "pos_nodes=13",
         "acc_nodes=9",
         "holdout=50",
         "max_iterations=3",
