@@ -41,9 +41,10 @@ pub const CASES: &[BenchCase] = &[
     },
     BenchCase {
         system: "hard-move",
-        // 101 position nodes (0.02 apart): with 51, 83 % of the episodes parked 0.04 from
-        // the goal, on the nodes next to it (17 % success); with 101, 62 %.
-        sets: &["actuators=16", "pos_nodes=101"],
+        // 135 position nodes (0.015 apart, inside the 0.02 target): with 51, 83 % of the
+        // episodes parked 0.04 from the goal, on the nodes next to it (17 % success); with
+        // 101, 0.02-0.03 from it (62 %); with 135, 100 %.
+        sets: &["actuators=16", "pos_nodes=135"],
     },
     // The six systems of the systems issue, at SYSTEMS.md's grids; each is evaluated on
     // its protocol's episode count (`System::episodes`: 1000 for pushing, else 100).

@@ -36,6 +36,11 @@ pub struct TtpiConfig {
     /// Coordinate-refinement passes of TTGO after its beam (each costs about one beam
     /// item: O(sum n r^2) per state).
     pub ttgo_refine: usize,
+    /// Beam width K of the TTGO queries inside training (the acting policy uses `beam`):
+    /// training asks for thousands of states per iteration, acting for one per step.
+    pub train_beam: usize,
+    /// Refinement passes of the TTGO queries inside training (acting: `ttgo_refine`).
+    pub train_ttgo_refine: usize,
     /// Interpolation of continuous variables: "linear" or "cubic".
     pub interp: String,
     /// Interpolation of V inside the advantage A = R + gamma (V(f(s, a)) - V(s)):
@@ -78,6 +83,8 @@ impl Default for TtpiConfig {
             beam: 10,
             box_guard: false,
             ttgo_refine: 3,
+            train_beam: 10,
+            train_ttgo_refine: 3,
             interp: "linear".into(),
             advantage_interp: "cubic".into(),
             warm_start: true,
@@ -111,6 +118,14 @@ pub const CONFIG_KEYS: &[(&str, &str)] = &[
     ),
     ("beam", "TTGO beam width K for the policy"),
     ("ttgo_refine", "TTGO coordinate-refinement passes after the beam"),
+    (
+        "train_beam",
+        "TTGO beam width K of the policy queried inside training",
+    ),
+    (
+        "train_ttgo_refine",
+        "TTGO refinement passes of the policy queried inside training",
+    ),
     (
         "box_guard",
         "when acting, keep the next state in the state box (shrink actions toward the baseline)",
@@ -232,6 +247,7 @@ impl TtpiConfig {
             ("value_updates", self.value_updates, 1),
             ("max_iterations", self.max_iterations, 1),
             ("beam", self.beam, 1),
+            ("train_beam", self.train_beam, 1),
             ("max_evals", self.max_evals, 100),
             ("max_sweeps", self.max_sweeps, 1),
         ] {
@@ -244,7 +260,17 @@ impl TtpiConfig {
         Ok(())
     }
 
-    /// How the policy is read off the advantage.
+    /// How the policy queried inside training is read off the advantage: its own beam
+    /// and refinement, never the box guard (see `box_guard`).
+    pub fn training_policy_options(&self) -> worker::policy::PolicyOptions {
+        worker::policy::PolicyOptions {
+            beam: self.train_beam,
+            box_guard: false,
+            refine_passes: self.train_ttgo_refine,
+        }
+    }
+
+    /// How the acting policy (eval, act, plot, serve) is read off the advantage.
     pub fn policy_options(&self) -> worker::policy::PolicyOptions {
         worker::policy::PolicyOptions {
             beam: self.beam,

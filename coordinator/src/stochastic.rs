@@ -262,10 +262,7 @@ impl<'a> StochasticTrainer<'a> {
         let gamma = self.sys.gamma();
         let policy = Model::new(st.advantage.clone());
         // Training queries the plain greedy policy (the box guard is for acting only).
-        let policy_opts = worker::policy::PolicyOptions {
-            box_guard: false,
-            ..self.cfg.policy_options()
-        };
+        let policy_opts = self.cfg.training_policy_options();
         let mut cache = PolicyCache::new(&self.eval, policy, policy_opts, ds, da);
         let sizes: Vec<usize> = self.state_grids.iter().map(Grid::len).collect();
         let mut value = st.value.clone();

@@ -11,7 +11,6 @@ use std::time::Instant;
 use serde::{Deserialize, Serialize};
 use tt::cross::{cross, CrossOptions, CrossResult, Pivots};
 use tt::{Grid, TensorTrain, TtFunction};
-use worker::policy::PolicyOptions;
 use worker::System;
 
 use crate::config::TtpiConfig;
@@ -206,12 +205,9 @@ impl<'a> Trainer<'a> {
         let ds = self.sys.state_dim();
         let da = self.sys.action_dim();
         let policy = Model::new(st.advantage.clone());
-        // Training queries the plain greedy policy: the box guard is for acting only (see
+        // Training queries its own, cheaper TTGO and never the box guard (see
         // the `box_guard` key).
-        let policy_opts = PolicyOptions {
-            box_guard: false,
-            ..self.cfg.policy_options()
-        };
+        let policy_opts = self.cfg.training_policy_options();
         let mut cache = PolicyCache::new(self.eval.as_ref(), policy, policy_opts, ds, da);
         let sizes: Vec<usize> = self.state_grids.iter().map(Grid::len).collect();
         let mut value = st.value.clone();

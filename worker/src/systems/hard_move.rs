@@ -351,11 +351,12 @@ impl System for HardMove {
             // keeping the next state in the box, the same policy reached mu 0.933.
             ("box_guard", "true"),
             // TTGO over 2n action variables of 100 nodes at rank 40 costs ~1 ms a state
-            // per beam item, and the policy took most of the training time; at n = 12,
-            // beam 4 without refinement made it 3x faster for the same success (100 %)
-            // and mu (0.927 trained with it; 0.934 against 0.946 acting with it).
-            ("beam", "4"),
-            ("ttgo_refine", "0"),
+            // per beam item, and the policy queried inside training took most of the
+            // training time; at n = 12, beam 4 without refinement made it 3x faster for
+            // the same success (100 %) and mu (0.927). Acting keeps beam 10 with 3
+            // refinement passes: at n = 16 (135 position nodes) mu 0.896 -> 0.912.
+            ("train_beam", "4"),
+            ("train_ttgo_refine", "0"),
         ]
     }
 }
