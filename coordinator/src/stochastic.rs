@@ -54,7 +54,10 @@ use worker::System;
 use crate::config::TtpiConfig;
 use crate::dispatch::{InProcess, Model};
 use crate::policy_cache::PolicyCache;
-use crate::ttpi::{cross_opts, index_to_points, IterationRecord, StopReason, TrainError, TrainState};
+use crate::ttpi::{
+    cross_opts, index_to_points, next_state, relative_change, zero_value, IterationRecord, TrainError,
+    TrainState,
+};
 
 /// One variable of the noisy (state, action, noise) TT order.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -176,11 +179,7 @@ impl<'a> StochasticTrainer<'a> {
 
     /// V = 0 and its advantage A_0 = E_w G = R (Alg. 2, lines 1-3): one cross of G.
     pub fn initial_state(&self) -> Result<TrainState, TrainError> {
-        let sizes: Vec<usize> = self.state_grids.iter().map(Grid::len).collect();
-        let value = self.function(
-            TensorTrain::constant(&sizes, 0.0).map_err(|e| e.to_string())?,
-            &self.state_grids,
-        )?;
+        let value = zero_value(&self.state_grids, self.interp)?;
         let mut rec = IterationRecord::default();
         let seed = self.cfg.seed.wrapping_add(1_000_003);
         let (advantage, pivots) =
@@ -325,37 +324,14 @@ impl<'a> StochasticTrainer<'a> {
         rec.seconds_value = t_value.elapsed().as_secs_f64() - cache.seconds - t_change;
         rec.seconds_policy = cache.seconds;
         rec.policy_queries = cache.queries;
-        let diff = tt::algebra::sub(&value.tt, &st.value.tt).map_err(|e| e.to_string())?;
-        let prev_norm = tt::contract::norm(&st.value.tt);
-        rec.residual = if prev_norm > 0.0 {
-            tt::contract::norm(&diff) / prev_norm
-        } else {
-            1.0
-        };
+        rec.residual = relative_change(&value.tt, &st.value.tt)?;
         let ta = Instant::now();
         let seed = self.cfg.seed.wrapping_add(1_000_003 * (k as u64 + 1));
         let (advantage, p) =
             self.noisy_advantage(&value, self.advantage_interp, dpiv.as_ref(), seed, &mut rec)?;
         rec.advantage_ranks = advantage.tt.ranks();
         rec.seconds_advantage = ta.elapsed().as_secs_f64() + t_change;
-        let mut history = st.history.clone();
-        let converged = rec.residual < self.cfg.convergence_tol;
-        history.push(rec);
-        let stop = if converged {
-            Some(StopReason::Converged)
-        } else if history.len() >= self.cfg.max_iterations {
-            Some(StopReason::MaxIterations)
-        } else {
-            None
-        };
-        Ok(TrainState {
-            value,
-            advantage,
-            value_pivots: pivots,
-            advantage_pivots: Some(p),
-            history,
-            stop,
-        })
+        Ok(next_state(self.cfg, st, rec, value, advantage, pivots, p))
     }
 }
 

@@ -80,6 +80,55 @@ pub(crate) fn cross_opts(cfg: &TtpiConfig, tol: f64, warm: Option<&Pivots>, seed
     }
 }
 
+/// V = 0 on `grids` (Alg. 2, line 1). O(d n).
+pub(crate) fn zero_value(grids: &[Grid], interp: tt::Interp) -> Result<TtFunction, TrainError> {
+    let sizes: Vec<usize> = grids.iter().map(Grid::len).collect();
+    let tt = TensorTrain::constant(&sizes, 0.0).map_err(|e| e.to_string())?;
+    TtFunction::with_interp(tt, grids.to_vec(), interp).map_err(|e| e.to_string())
+}
+
+/// ||new - old|| / ||old||; the first iteration starts from V = 0 and reports 1.
+/// O(d n r^3) for the difference's norm.
+pub(crate) fn relative_change(new: &TensorTrain, old: &TensorTrain) -> Result<f64, TrainError> {
+    let prev_norm = tt::contract::norm(old);
+    if prev_norm <= 0.0 {
+        return Ok(1.0);
+    }
+    let diff = tt::algebra::sub(new, old).map_err(|e| e.to_string())?;
+    Ok(tt::contract::norm(&diff) / prev_norm)
+}
+
+/// The state after one more iteration `rec`: its history and the stop rule (converged
+/// when the relative value change is below `convergence_tol`, else the iteration cap).
+pub(crate) fn next_state(
+    cfg: &TtpiConfig,
+    st: &TrainState,
+    rec: IterationRecord,
+    value: TtFunction,
+    advantage: TtFunction,
+    value_pivots: Option<Pivots>,
+    advantage_pivots: Pivots,
+) -> TrainState {
+    let mut history = st.history.clone();
+    let converged = rec.residual < cfg.convergence_tol;
+    history.push(rec);
+    let stop = if converged {
+        Some(StopReason::Converged)
+    } else if history.len() >= cfg.max_iterations {
+        Some(StopReason::MaxIterations)
+    } else {
+        None
+    };
+    TrainState {
+        value,
+        advantage,
+        value_pivots,
+        advantage_pivots: Some(advantage_pivots),
+        history,
+        stop,
+    }
+}
+
 /// The trainer: a system, its grids and a configuration.
 pub struct Trainer<'a> {
     pub sys: &'a dyn System,
@@ -125,11 +174,7 @@ impl<'a> Trainer<'a> {
 
     /// V = 0 and A_0 = cross(R) (Alg. 2, lines 1-3).
     pub fn initial_state(&self) -> Result<TrainState, TrainError> {
-        let sizes: Vec<usize> = self.state_grids.iter().map(Grid::len).collect();
-        let value = self.function(
-            TensorTrain::constant(&sizes, 0.0).map_err(|e| e.to_string())?,
-            &self.state_grids,
-        )?;
+        let value = zero_value(&self.state_grids, self.interp)?;
         let mut rec = IterationRecord::default();
         let (advantage, pivots) = self.advantage_cross(&value, None, &mut rec)?;
         Ok(TrainState {
@@ -252,33 +297,8 @@ impl<'a> Trainer<'a> {
         rec.seconds_value = t_value.elapsed().as_secs_f64() - cache.seconds;
         rec.seconds_policy = cache.seconds;
         rec.policy_queries = cache.queries;
-        let diff = tt::algebra::sub(&value.tt, &st.value.tt).map_err(|e| e.to_string())?;
-        let prev_norm = tt::contract::norm(&st.value.tt);
-        let diff_norm = tt::contract::norm(&diff);
-        // The first iteration starts from V = 0: its relative change is reported as 1.
-        rec.residual = if prev_norm > 0.0 {
-            diff_norm / prev_norm
-        } else {
-            1.0
-        };
+        rec.residual = relative_change(&value.tt, &st.value.tt)?;
         let (advantage, apiv) = self.advantage_cross(&value, st.advantage_pivots.as_ref(), &mut rec)?;
-        let mut history = st.history.clone();
-        let converged = rec.residual < self.cfg.convergence_tol;
-        history.push(rec);
-        let stop = if converged {
-            Some(StopReason::Converged)
-        } else if history.len() >= self.cfg.max_iterations {
-            Some(StopReason::MaxIterations)
-        } else {
-            None
-        };
-        Ok(TrainState {
-            value,
-            advantage,
-            value_pivots: pivots,
-            advantage_pivots: Some(apiv),
-            history,
-            stop,
-        })
+        Ok(next_state(self.cfg, st, rec, value, advantage, pivots, apiv))
     }
 }
