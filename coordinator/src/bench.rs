@@ -8,8 +8,8 @@
 
 use serde::Serialize;
 
-use crate::policy::GreedyPolicy;
 use crate::run::{evaluate_policy, parse_sets, Run};
+use crate::ttpi::acting_policy;
 use crate::ttpi::TrainState;
 
 /// One benchmark case: a system and its `--set key=value` settings.
@@ -163,8 +163,7 @@ pub fn run_case(case: &BenchCase, runs: usize, extra: &[String]) -> Result<Bench
         timed.push((secs, split(&st)));
     }
     let sys = run.sys.as_ref();
-    let policy =
-        GreedyPolicy::new(&first.advantage, sys, &run.cfg.policy_options()).map_err(|e| e.to_string())?;
+    let policy = acting_policy(&first, sys, &run.cfg)?;
     let rep = evaluate_policy(sys, Some(&policy), sys.episodes(), 0)?;
     let params: Vec<String> = run.params.iter().map(|(k, v)| format!("{k}={v}")).collect();
     let mut sorted = timed.clone();

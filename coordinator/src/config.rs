@@ -36,6 +36,11 @@ pub struct TtpiConfig {
     /// Coordinate-refinement passes of TTGO after its beam (each costs about one beam
     /// item: O(sum n r^2) per state).
     pub ttgo_refine: usize,
+    /// Passes of one-step lookahead polish of the acting policy's action (worker::
+    /// lookahead): coordinate search on the exact `R + gamma V(f(s, a))`, sum(n_i) steps
+    /// and V evaluations per pass and state; 0 = off. Training never polishes (its
+    /// policy queries are thousands per iteration and feed only V's backups).
+    pub lookahead: usize,
     /// Beam width K of the TTGO queries inside training (the acting policy uses `beam`):
     /// training asks for thousands of states per iteration, acting for one per step.
     pub train_beam: usize,
@@ -83,6 +88,7 @@ impl Default for TtpiConfig {
             beam: 10,
             box_guard: false,
             ttgo_refine: 3,
+            lookahead: 0,
             train_beam: 10,
             train_ttgo_refine: 3,
             interp: "linear".into(),
@@ -118,6 +124,10 @@ pub const CONFIG_KEYS: &[(&str, &str)] = &[
     ),
     ("beam", "TTGO beam width K for the policy"),
     ("ttgo_refine", "TTGO coordinate-refinement passes after the beam"),
+    (
+        "lookahead",
+        "acting: passes of exact one-step lookahead polish after TTGO (0 = off)",
+    ),
     (
         "train_beam",
         "TTGO beam width K of the policy queried inside training",

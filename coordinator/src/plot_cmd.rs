@@ -22,6 +22,7 @@ use worker::{ParamValue, Params, System};
 
 use crate::policy::GreedyPolicy;
 use crate::policy_file::PolicyFile;
+use crate::ttpi::acting_policy;
 
 /// Points per axis of the value slice.
 pub const SLICE_POINTS: usize = 100;
@@ -176,8 +177,7 @@ pub fn plot_policy(f: &PolicyFile, dir: &Path, count: usize, seed: u64) -> Resul
 
     // (b) Rollouts.
     if count > 0 {
-        let policy = GreedyPolicy::new(&f.state.advantage, sys.as_ref(), &f.config.policy_options())
-            .map_err(|e| e.to_string())?;
+        let policy = acting_policy(&f.state, sys.as_ref(), &f.config)?;
         let paths = rollouts(sys.as_ref(), &policy, count, seed)?;
         let planar: Vec<Vec<(f64, f64)>> = paths
             .iter()

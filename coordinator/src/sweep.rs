@@ -14,8 +14,8 @@ use std::time::Instant;
 use serde::{Deserialize, Serialize};
 
 use crate::dispatch::Evaluator;
-use crate::policy::GreedyPolicy;
 use crate::run::{evaluate_policy, Run};
+use crate::ttpi::acting_policy;
 
 /// The grid points of `--grid key=v1,v2,..` specs (cartesian product, keys in the order
 /// given, values in the order given). Errors on a spec without `=` or values, or a key
@@ -166,8 +166,7 @@ fn one_job(
     let sys = run.sys.as_ref();
     let n = episodes.unwrap_or(sys.episodes());
     if n > 0 {
-        let policy =
-            GreedyPolicy::new(&st.advantage, sys, &run.cfg.policy_options()).map_err(|e| e.to_string())?;
+        let policy = acting_policy(&st, sys, &run.cfg)?;
         let rep = evaluate_policy(sys, Some(&policy), n, 0)?;
         row.success_rate = Some(rep.success_rate);
         row.mu = Some(rep.mu);

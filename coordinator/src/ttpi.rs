@@ -129,6 +129,19 @@ pub(crate) fn next_state(
     }
 }
 
+/// The acting policy of a trained state (eval, act, plot, serve, bench): TTGO on A with
+/// the acting options, then `lookahead` passes of exact one-step polish on V. O(that of
+/// [`worker::policy::GreedyPolicy::new`]).
+pub fn acting_policy(
+    st: &TrainState,
+    sys: &dyn System,
+    cfg: &TtpiConfig,
+) -> Result<worker::policy::GreedyPolicy, String> {
+    let p = worker::policy::GreedyPolicy::new(&st.advantage, sys, &cfg.policy_options())
+        .map_err(|e| format!("policy: {e}"))?;
+    Ok(p.with_lookahead(&st.value, cfg.lookahead))
+}
+
 /// The trainer: a system, its grids and a configuration.
 pub struct Trainer<'a> {
     pub sys: &'a dyn System,

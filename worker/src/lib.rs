@@ -15,6 +15,7 @@
 
 pub mod guard;
 pub mod kernels;
+pub mod lookahead;
 #[cfg(feature = "serve")]
 pub mod net;
 pub mod policy;

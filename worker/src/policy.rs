@@ -7,6 +7,7 @@ use tt::ttgo::{Ttgo, TtgoOptions};
 use tt::{Grid, TtFunction};
 
 use crate::guard::BoxGuard;
+use crate::lookahead::Lookahead;
 use crate::system::System;
 
 /// How a policy is read off the advantage.
@@ -29,6 +30,7 @@ pub struct GreedyPolicy {
     action_grids: Vec<Grid>,
     state_dim: usize,
     guard: Option<BoxGuard>,
+    lookahead: Option<Lookahead>,
 }
 
 impl GreedyPolicy {
@@ -55,7 +57,15 @@ impl GreedyPolicy {
             action_grids: advantage.grids[state_dim..].to_vec(),
             state_dim,
             guard: opts.box_guard.then(|| BoxGuard::new(sys)),
+            lookahead: None,
         })
+    }
+
+    /// This policy with `passes` of one-step lookahead polish on `value` after TTGO
+    /// (before the box guard; see [`crate::lookahead`]); 0 passes: unchanged. O(sum n_i).
+    pub fn with_lookahead(mut self, value: &TtFunction, passes: usize) -> Self {
+        self.lookahead = (passes > 0).then(|| Lookahead::new(value.clone(), &self.action_grids, passes));
+        self
     }
 
     /// Number of action variables.
@@ -86,6 +96,9 @@ impl GreedyPolicy {
                     for k in 0..da {
                         out[p * da + k] = self.action_grids[k].node(idx[p * da + k] as usize);
                     }
+                }
+                if let Some(l) = &self.lookahead {
+                    l.polish(sys, s, out);
                 }
                 if let Some(g) = &self.guard {
                     g.apply(sys, s, out);

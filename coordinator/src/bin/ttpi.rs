@@ -10,9 +10,9 @@ use coordinator::cluster::cli as cli_cluster;
 use coordinator::cluster::ClusterArgs;
 use coordinator::config::{TtpiConfig, CONFIG_KEYS};
 use coordinator::plot_cmd::plot_policy;
-use coordinator::policy::GreedyPolicy;
 use coordinator::policy_file::PolicyFile;
 use coordinator::run::{evaluate_policy, init_threads, parse_sets, Run, RunReport};
+use coordinator::ttpi::acting_policy;
 use indicatif::{ProgressBar, ProgressStyle};
 use worker::rollout::EvalReport;
 use worker::systems::{build_system, registry};
@@ -276,8 +276,7 @@ fn train(
     let sys = run.sys.as_ref();
     let episodes = eval_episodes.unwrap_or(sys.episodes());
     if episodes > 0 {
-        let policy =
-            GreedyPolicy::new(&st.advantage, sys, &run.cfg.policy_options()).map_err(|e| e.to_string())?;
+        let policy = acting_policy(&st, sys, &run.cfg)?;
         let rep = evaluate_policy(sys, Some(&policy), episodes, 0)?;
         print_table(system, &rep);
     }
@@ -335,10 +334,7 @@ fn eval(
     let policy = if baseline {
         None
     } else {
-        Some(
-            GreedyPolicy::new(&f.state.advantage, sys.as_ref(), &f.config.policy_options())
-                .map_err(|e| e.to_string())?,
-        )
+        Some(acting_policy(&f.state, sys.as_ref(), &f.config)?)
     };
     let rep = evaluate_policy(
         sys.as_ref(),
@@ -366,8 +362,7 @@ fn act(path: &Path) -> Result<ExitCode, String> {
     let f = PolicyFile::load(path)?;
     let sys = load_system(&f)?;
     init_threads(1);
-    let policy = GreedyPolicy::new(&f.state.advantage, sys.as_ref(), &f.config.policy_options())
-        .map_err(|e| e.to_string())?;
+    let policy = acting_policy(&f.state, sys.as_ref(), &f.config)?;
     let (ds, da) = (sys.state_dim(), sys.action_dim());
     let stdin = std::io::stdin();
     let mut out = std::io::stdout().lock();

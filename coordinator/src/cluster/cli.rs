@@ -5,8 +5,8 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
+use crate::ttpi::acting_policy;
 use worker::net::NetArgs;
-use worker::policy::GreedyPolicy;
 use worker::serve::{run_worker, WorkerArgs};
 use worker::systems::build_system;
 
@@ -160,8 +160,7 @@ fn runtime() -> Result<tokio::runtime::Runtime, String> {
 fn load_policy(path: &Path) -> Result<(PolicyFile, PolicyServer), String> {
     let f = PolicyFile::load(path)?;
     let sys = build_system(&f.system, &f.params).map_err(|e| e.to_string())?;
-    let p = GreedyPolicy::new(&f.state.advantage, sys.as_ref(), &f.config.policy_options())
-        .map_err(|e| e.to_string())?;
+    let p = acting_policy(&f.state, sys.as_ref(), &f.config)?;
     Ok((f, PolicyServer::new(p, sys)))
 }
 

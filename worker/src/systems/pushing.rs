@@ -302,8 +302,13 @@ impl System for Pushing {
     /// iterations: 94.5 % (20 iterations: 93.9 %, beam 30: 94.0 %); a linear V in the
     /// advantage: 89.3 % (300 episodes); value tolerance 3e-3 or advantage tolerance 1e-3:
     /// A at the rank cap and over 150 s. The paper's A rank 40 is the cap here.
+    /// The 7 failures (of 1000) all stalled with v_n = 0, the pusher sliding along a face
+    /// without pushing: A's argmax, not V, was wrong there (exact lookahead over all grid
+    /// actions with the same V solved each of them); one pass of one-step lookahead polish
+    /// (`lookahead`, worker::lookahead) when acting gives 100 %.
     fn training_defaults(&self) -> Vec<(&'static str, &'static str)> {
         vec![
+            ("lookahead", "1"),
             ("value_tol", "5e-3"),
             ("round_tol", "5e-3"),
             ("max_rank", "40"),

@@ -1,0 +1,123 @@
+//! One-step lookahead polish: improves a proposed action by coordinate search on the
+//! exact one-step value `Q(s, a) = R(s, a) + gamma V(f(s, a))`.
+//!
+//! The greedy policy is argmax_a Q(s, a). TTGO finds it on the advantage TT A, which is a
+//! cross approximation of Q - V(s) to a tolerance relative to max |A| over the whole grid;
+//! where the action's effect on Q is smaller than that error, A's argmax can be a poor
+//! action. Measured on pushing (1000 episodes, 99.3 % success): the 7 failed episodes all
+//! stalled with v_n = 0 (the pusher slides along a face without pushing), while exact
+//! lookahead over all 10^4 grid actions with the same V solved every one of them. Exact
+//! lookahead over the full action grid costs prod(n_i) evaluations per state; this
+//! polish costs sum(n_i) per pass: for each action variable in turn, every node of its
+//! grid with the other variables fixed, keeping a strictly better action (ties keep the
+//! current one, so the result is deterministic).
+//!
+//! Cost per state and pass: sum(n_i) system steps and V evaluations, O(sum(n_i) (step +
+//! d r^2)); buffers are allocated once per batch.
+
+use tt::function::EvalScratch;
+use tt::{Grid, TtFunction};
+
+use crate::system::System;
+
+/// The polish: the value function and the action grids.
+#[derive(Clone, Debug)]
+pub struct Lookahead {
+    value: TtFunction,
+    nodes: Vec<Vec<f64>>,
+    passes: usize,
+}
+
+/// Reusable buffers of [`Lookahead::polish`].
+#[derive(Default)]
+struct Buffers {
+    states: Vec<f64>,
+    actions: Vec<f64>,
+    next: Vec<f64>,
+    reward: Vec<f64>,
+    scratch: EvalScratch,
+}
+
+impl Lookahead {
+    /// A polish of `passes` coordinate passes with the value `value` (over the state
+    /// variables) and the action grids `action_grids`. O(sum n_i).
+    pub fn new(value: TtFunction, action_grids: &[Grid], passes: usize) -> Self {
+        Lookahead {
+            value,
+            nodes: action_grids.iter().map(Grid::nodes).collect(),
+            passes,
+        }
+    }
+
+    /// Improves `actions` (N x da, row-major) for `states` (N x ds) in place.
+    /// Cost: at most `passes * sum(n_i)` steps and V evaluations per state.
+    pub fn polish(&self, sys: &dyn System, states: &[f64], actions: &mut [f64]) {
+        let (ds, da) = (sys.state_dim(), sys.action_dim());
+        let n_max = self.nodes.iter().map(Vec::len).max().unwrap_or(0);
+        let mut b = Buffers {
+            states: Vec::with_capacity(n_max * ds),
+            actions: Vec::with_capacity(n_max * da),
+            next: vec![0.0; n_max * ds],
+            reward: vec![0.0; n_max],
+            ..Buffers::default()
+        };
+        for (s, a) in states.chunks_exact(ds).zip(actions.chunks_exact_mut(da)) {
+            self.polish_one(sys, s, a, &mut b);
+        }
+    }
+
+    fn polish_one(&self, sys: &dyn System, s: &[f64], a: &mut [f64], b: &mut Buffers) {
+        let da = a.len();
+        let mut best = self.q_values(sys, s, a, &[a[0]], 0, b)[0];
+        for _ in 0..self.passes {
+            let mut improved = false;
+            for k in 0..da {
+                let q = self.q_values(sys, s, a, &self.nodes[k], k, b);
+                let (mut arg, mut top) = (None, best);
+                for (i, &qi) in q.iter().enumerate() {
+                    if qi > top {
+                        (arg, top) = (Some(i), qi);
+                    }
+                }
+                if let Some(i) = arg {
+                    a[k] = self.nodes[k][i];
+                    best = top;
+                    improved = true;
+                }
+            }
+            if !improved {
+                break;
+            }
+        }
+    }
+
+    /// Q(s, a with a_k = x) for every x of `xs`, in `b.reward`. O(|xs| (step + V)).
+    fn q_values<'b>(
+        &self,
+        sys: &dyn System,
+        s: &[f64],
+        a: &[f64],
+        xs: &[f64],
+        k: usize,
+        b: &'b mut Buffers,
+    ) -> &'b [f64] {
+        let (ds, m) = (s.len(), xs.len());
+        b.states.clear();
+        b.actions.clear();
+        for &x in xs {
+            b.states.extend_from_slice(s);
+            b.actions.extend_from_slice(a);
+            let row = b.actions.len() - a.len();
+            b.actions[row + k] = x;
+        }
+        sys.step(&b.states, &b.actions, &mut b.next[..m * ds], &mut b.reward[..m]);
+        let gamma = sys.gamma();
+        for p in 0..m {
+            let v = self
+                .value
+                .eval_with(&b.next[p * ds..(p + 1) * ds], &mut b.scratch);
+            b.reward[p] += gamma * v;
+        }
+        &b.reward[..m]
+    }
+}
