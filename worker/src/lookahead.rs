@@ -52,6 +52,16 @@ impl Lookahead {
     /// Improves `actions` (N x da, row-major) for `states` (N x ds) in place.
     /// Cost: at most `passes * sum(n_i)` steps and V evaluations per state.
     pub fn polish(&self, sys: &dyn System, states: &[f64], actions: &mut [f64]) {
+        use rayon::prelude::*;
+        let (ds, da) = (sys.state_dim(), sys.action_dim());
+        const CHUNK: usize = 64;
+        actions.par_chunks_mut(CHUNK * da).enumerate().for_each(|(c, a)| {
+            let m = a.len() / da;
+            self.polish_serial(sys, &states[c * CHUNK * ds..(c * CHUNK + m) * ds], a);
+        });
+    }
+
+    fn polish_serial(&self, sys: &dyn System, states: &[f64], actions: &mut [f64]) {
         let (ds, da) = (sys.state_dim(), sys.action_dim());
         let n_max = self.nodes.iter().map(Vec::len).max().unwrap_or(0);
         let mut b = Buffers {
