@@ -106,8 +106,15 @@ fn eval_set_changes_the_noise_only() {
         none["extras"]["steps"], heavy["extras"]["steps"],
         "the noise changes the episodes"
     );
+    // Acting keys change the actions, not the trained functions: accepted.
+    let polished = eval(
+        &p,
+        &["--set", "fail_prob=0", "--set", "lookahead=1", "--set", "beam=2"],
+    );
+    assert_eq!(polished["episodes"], none["episodes"]);
     for (set, needle) in [
-        ("beam=3", "'beam' is a hyperparameter"),
+        ("value_tol=0.1", "'value_tol' is a training hyperparameter"),
+        ("lookahead=x", "'lookahead'"),
         ("state_nodes=13", "change the policy's grids"),
         ("speed=1", "unknown parameter 'speed'"),
         ("fail_prob=2", "fail_prob"),

@@ -68,9 +68,10 @@ enum Cmd {
         /// Evaluate the system's trivial baseline action instead of the policy.
         #[arg(long)]
         baseline: bool,
-        /// Override a system parameter for the evaluation only, key=value (repeatable),
-        /// e.g. `fail_prob=0.2` to evaluate under noise the policy was not trained for.
-        /// Hyperparameters and parameters that change the grids are refused.
+        /// Override a system parameter or an acting key (beam, ttgo_refine, box_guard,
+        /// lookahead) for the evaluation only, key=value (repeatable), e.g. `fail_prob=0.2`
+        /// to evaluate under noise the policy was not trained for, or `lookahead=1`.
+        /// Training hyperparameters and parameters that change the grids are refused.
         #[arg(long = "set", value_name = "KEY=VALUE")]
         set: Vec<String>,
     },
@@ -297,15 +298,32 @@ fn print_table(name: &str, r: &EvalReport) {
     }
 }
 
-/// The policy's system with `set` (system parameters only) over the policy's parameters.
-/// Errors (one line) on a hyperparameter, an unknown parameter or changed grids.
-fn eval_system(f: &PolicyFile, set: &[String]) -> Result<Box<dyn System>, String> {
-    let sets = parse_sets(set)?;
-    if let Some(k) = sets.keys().find(|k| TtpiConfig::is_key(k)) {
+/// The hyperparameters that only shape the acting policy (not the trained V and A), so
+/// `eval --set` may change them.
+const ACTING_KEYS: &[&str] = &["beam", "ttgo_refine", "box_guard", "lookahead"];
+
+/// The policy's system with `set` over the policy's parameters, and its configuration
+/// with the acting keys of `set` applied. Errors (one line) on a training hyperparameter,
+/// an unknown parameter or changed grids.
+fn eval_system(f: &PolicyFile, set: &[String]) -> Result<(Box<dyn System>, TtpiConfig), String> {
+    let mut sets = parse_sets(set)?;
+    if let Some(k) = sets
+        .keys()
+        .find(|k| TtpiConfig::is_key(k) && !ACTING_KEYS.contains(&k.as_str()))
+    {
         return Err(format!(
-            "eval --set takes system parameters only; '{k}' is a hyperparameter"
+            "eval --set takes system parameters and the acting keys {} only; '{k}' is a training hyperparameter",
+            ACTING_KEYS.join(", ")
         ));
     }
+    let acting: std::collections::BTreeMap<String, String> = sets
+        .iter()
+        .filter(|(k, _)| TtpiConfig::is_key(k))
+        .map(|(k, v)| (k.clone(), v.clone()))
+        .collect();
+    sets.retain(|k, _| !TtpiConfig::is_key(k));
+    let mut cfg = f.config.clone();
+    cfg.apply(&acting)?;
     let mut params = f.params.clone();
     params.extend(sets);
     let sys = build_system(&f.system, &params).map_err(|e| e.to_string())?;
@@ -317,7 +335,7 @@ fn eval_system(f: &PolicyFile, set: &[String]) -> Result<Box<dyn System>, String
             set.join(" ")
         ));
     }
-    Ok(sys)
+    Ok((sys, cfg))
 }
 
 fn eval(
@@ -329,12 +347,12 @@ fn eval(
     set: &[String],
 ) -> Result<(), String> {
     let f = PolicyFile::load(path)?;
-    let sys = eval_system(&f, set)?;
-    init_threads(f.config.threads);
+    let (sys, cfg) = eval_system(&f, set)?;
+    init_threads(cfg.threads);
     let policy = if baseline {
         None
     } else {
-        Some(acting_policy(&f.state, sys.as_ref(), &f.config)?)
+        Some(acting_policy(&f.state, sys.as_ref(), &cfg)?)
     };
     let rep = evaluate_policy(
         sys.as_ref(),
