@@ -389,21 +389,26 @@ impl System for PointMassAcc {
     fn baseline_action(&self, _state: &[f64], action: &mut [f64]) {
         action.fill(0.0);
     }
-    /// Measured (release, 2 cores, shared): 52 % success, no collision, in 38 s (V rank 8,
-    /// A rank 34); the target is 95 %. The failures stop 0.05-0.07 from the origin, just
-    /// outside the 0.05 goal: there the advantage's action effect (dt a = 0.0025 in v) is
-    /// below the TT error, which is relative to max |V| at the far corners. 20 iterations
-    /// gave 54 % (133 s); tolerances 3e-4 drove A to the rank cap of 40 and the policy
-    /// phase (TTGO for each state a value cross asks for, 3e5-4e5 per iteration) made it
-    /// 26 s an iteration. More than ~15 value updates per iteration make the value
-    /// crosses' ranks climb (19 -> 34 within one iteration at 20 updates).
+    /// Measured (release, 2 cores, loaded by another job): 98 % success, no collision,
+    /// mu 0.999, in 360 s for 8 iterations (V rank 14, A rank 40); the time target is 60 s.
+    /// The failures stop 0.05-0.07 from the origin, just outside the 0.05 goal, when V is
+    /// not accurate enough there: with value and rounding tolerances 1e-3 (V rank 8) the
+    /// same run took 24 s and reached 52 %, and exact one-step lookahead over all 10^4 grid
+    /// actions with that V reached only 40 % (20 episodes), so V, not A's argmax, was the
+    /// limit. V's TT error is relative to max |V| (far corners) and is largest at the cone
+    /// tip of the reward |(p, v)|, i.e. at the goal. (A 1-D value iteration on the same
+    /// 100 x 100 (p, v) grid with linear interpolation reaches the goal from every start,
+    /// so the grid itself is fine.) 3e-4 costs 4.4e6 TTGO queries per iteration (the
+    /// states the value crosses visit); TTGO beam 4 without refinement inside training
+    /// halved that phase but gave 84 %. 20 iterations at 1e-3 gave 54 % (133 s).
+    /// More than ~15 value updates per iteration make the value crosses' ranks climb.
     fn training_defaults(&self) -> Vec<(&'static str, &'static str)> {
         vec![
-            ("value_tol", "1e-3"),
-            ("round_tol", "1e-3"),
+            ("value_tol", "3e-4"),
+            ("round_tol", "3e-4"),
             ("advantage_tol", "1e-3"),
             ("value_updates", "10"),
-            ("max_iterations", "10"),
+            ("max_iterations", "8"),
             ("max_rank", "40"),
         ]
     }
