@@ -10,7 +10,8 @@
 //! - [`policy_cache`]: grid-state actions of a fixed policy, computed once per iteration.
 //! - [`policy_file`]: the versioned policy / checkpoint file.
 //! - [`run`]: one training run (fresh or resumed) with its report, and evaluation.
-//! - [`bench`]: the benchmark cases of `ttpi bench`.
+//! - [`bench`]: the benchmark cases of `ttpi bench`; [`noise_bench`]: its `--stochastic`
+//!   comparison of the deterministic and stochastic policies under the same noise.
 //! - [`plot_cmd`]: the figures of `ttpi plot`.
 //! - [`cluster`] (feature `cluster`, default): remote `ttpi-worker`s over zenoh;
 //!   [`sweep`]: parameter sweeps; [`cluster::serve`]: serving a policy over zenoh.
@@ -20,6 +21,7 @@ pub mod bench;
 pub mod cluster;
 pub mod config;
 pub mod dispatch;
+pub mod noise_bench;
 pub mod plot_cmd;
 /// The greedy policy, defined next to the kernels that use it.
 pub mod policy {

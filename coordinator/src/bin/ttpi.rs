@@ -9,6 +9,7 @@ use coordinator::bench;
 use coordinator::cluster::cli as cli_cluster;
 use coordinator::cluster::ClusterArgs;
 use coordinator::config::{TtpiConfig, CONFIG_KEYS};
+use coordinator::noise_bench;
 use coordinator::plot_cmd::plot_policy;
 use coordinator::policy::GreedyPolicy;
 use coordinator::policy_file::PolicyFile;
@@ -106,6 +107,8 @@ enum Cmd {
         /// Extra key=value applied to every case after its own settings (repeatable).
         #[arg(long = "set", value_name = "KEY=VALUE")]
         set: Vec<String>,
+        #[command(flatten)]
+        noise: NoiseBenchArgs,
     },
     /// List the systems with their parameters and the hyperparameters.
     Systems,
@@ -121,6 +124,27 @@ enum Cmd {
     PolicyBench(cli_cluster::PolicyBenchCmd),
     /// Run a worker (the same as the `ttpi-worker` binary).
     Worker(cli_cluster::WorkerCmd),
+}
+
+/// `ttpi bench --stochastic` and its options.
+#[derive(clap::Args)]
+struct NoiseBenchArgs {
+    /// Instead of the benchmark cases: per noise case, train the deterministic policy on
+    /// the nominal model and the stochastic one on the noise (one training each, --runs
+    /// ignored), evaluate both under the same noise with the same seed, and report both
+    /// with the paired return difference (stochastic - deterministic).
+    #[arg(long)]
+    stochastic: bool,
+    /// Episodes of each --stochastic evaluation.
+    #[arg(long, default_value_t = 1000, requires = "stochastic")]
+    episodes: usize,
+    /// Seed of the --stochastic evaluations (initial states and noise draws).
+    #[arg(long, default_value_t = 0, requires = "stochastic")]
+    seed: u64,
+    /// Keep only the --stochastic cases whose label (`system params | noise`) contains
+    /// this text (repeatable: all must match), e.g. `--case actuators=8 --case fail_prob=0.2`.
+    #[arg(long = "case", requires = "stochastic")]
+    case: Vec<String>,
 }
 
 fn main() -> ExitCode {
@@ -178,7 +202,12 @@ fn main() -> ExitCode {
             runs,
             json,
             set,
-        } => ok(run_bench(systems.as_deref(), runs, json, &set)),
+            noise,
+        } => ok(if noise.stochastic {
+            run_noise_bench(systems.as_deref(), &noise, json, &set)
+        } else {
+            run_bench(systems.as_deref(), runs, json, &set)
+        }),
         Cmd::Systems => {
             systems();
             Ok(ExitCode::SUCCESS)
@@ -487,6 +516,35 @@ fn run_bench(systems: Option<&[String]>, runs: usize, json: bool, set: &[String]
             println!("{}", serde_json::to_string(&row).map_err(|e| e.to_string())?);
         } else {
             println!("{}", bench::table_line(&row));
+        }
+    }
+    Ok(())
+}
+
+fn run_noise_bench(
+    systems: Option<&[String]>,
+    args: &NoiseBenchArgs,
+    json: bool,
+    set: &[String],
+) -> Result<(), String> {
+    let cases = noise_bench::select(systems, &args.case)?;
+    if args.episodes == 0 {
+        return Err("--episodes must be at least 1".into());
+    }
+    let mut cfg = TtpiConfig::default();
+    cfg.apply(&parse_sets(set)?)?;
+    init_threads(cfg.threads);
+    if !json {
+        println!("{}", noise_bench::header());
+    }
+    for c in &cases {
+        let row = noise_bench::run_noise_case(c, args.episodes, args.seed, set)?;
+        if json {
+            println!("{}", serde_json::to_string(&row).map_err(|e| e.to_string())?);
+        } else {
+            for l in noise_bench::table_lines(&row) {
+                println!("{l}");
+            }
         }
     }
     Ok(())
