@@ -9,6 +9,15 @@
 //! sequence for both ([`worker::rollout::evaluate`]); the return is therefore compared
 //! episode by episode (a paired difference), whose standard error is far smaller than that
 //! of either mean when the two policies behave alike.
+//!
+//! Measured (release, 2 loaded cores, 1000 episodes, seed 0; return diff = stoch - det
+//! with its paired standard error): hard-move(8) fail_prob 0.2: +4.8e-5 +- 0.7e-5
+//! (stochastic better), mu 0.906 vs 0.927; hard-move(4) fail_prob 0.1/0.2/0.3: -2.1e-5,
+//! -4.3e-5, -2.0e-4 (each > 10 se: deterministic better), mu lower too; point-mass
+//! gust_prob 0.2: -0.08 +- 0.04 (collisions 0.30 vs 0.08), 0.3: +0.05 +- 0.02, 0.5:
+//! -0.51 +- 0.04 (but success 98.9 % vs 97.7 %, collisions 0.13 vs 0.19). All
+//! differences are below 0.1 % of the return: the expectation adds little the nominal
+//! policy lacks (see the interpolation caveat in [`crate::stochastic`]).
 
 use serde::Serialize;
 use worker::rollout::EvalReport;
