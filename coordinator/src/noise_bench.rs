@@ -11,8 +11,9 @@
 //! of either mean when the two policies behave alike.
 //!
 //! Measured (release, 2 loaded cores, 1000 episodes, seed 0; return diff = stoch - det
-//! with its paired standard error): hard-move(8) fail_prob 0.2: +4.8e-5 +- 0.7e-5
-//! (stochastic better), mu 0.906 vs 0.927; hard-move(4) fail_prob 0.1/0.2/0.3: -2.1e-5,
+//! with its paired standard error): hard-move(8) fail_prob 0.1/0.2/0.3: +1.1e-5 +- 0.8e-5,
+//! +4.8e-5 +- 0.7e-5, +8.9e-5 +- 1.0e-5 (stochastic better, growing with p), but mu lower
+//! (0.922/0.906/0.894 vs 0.934/0.927/0.922); hard-move(4) fail_prob 0.1/0.2/0.3: -2.1e-5,
 //! -4.3e-5, -2.0e-4 (each > 10 se: deterministic better), mu lower too; point-mass
 //! gust_prob 0.2: -0.08 +- 0.04 (collisions 0.30 vs 0.08), 0.3: +0.05 +- 0.02, 0.5:
 //! -0.51 +- 0.04 (but success 98.9 % vs 97.7 %, collisions 0.13 vs 0.19). All
