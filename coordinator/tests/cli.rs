@@ -325,6 +325,15 @@ fn bad_input_gives_one_line_errors() {
         "is not a directory",
     );
     assert_one_line_error(&ttpi(&["bench", "--systems", "nope"], None), "no benchmark case");
+    for (args, needle) in [
+        (vec!["--case", "nosuch"], "no noise case matches --case nosuch"),
+        (vec!["--episodes", "0"], "--episodes must be at least 1"),
+        (vec!["--set", "stochastic=true"], "sets 'stochastic' itself"),
+    ] {
+        let mut a = vec!["bench", "--stochastic"];
+        a.extend(args);
+        assert_one_line_error(&ttpi(&a, None), needle);
+    }
 }
 
 #[test]
