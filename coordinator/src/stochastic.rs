@@ -47,7 +47,7 @@ use rayon::prelude::*;
 use tt::contract::sum_over_weighted;
 use tt::cross::{cross, Pivots};
 use tt::function::EvalScratch;
-use tt::{Grid, TensorTrain, TtFunction};
+use tt::{Grid, TtFunction};
 use worker::kernels;
 use worker::System;
 
@@ -55,8 +55,8 @@ use crate::config::TtpiConfig;
 use crate::dispatch::{InProcess, Model};
 use crate::policy_cache::PolicyCache;
 use crate::ttpi::{
-    cross_opts, index_to_points, next_state, relative_change, zero_value, IterationRecord, TrainError,
-    TrainState,
+    cross_opts, index_to_points, next_state, relative_change, tt_function, zero_value, IterationRecord,
+    TrainError, TrainState,
 };
 
 /// One variable of the noisy (state, action, noise) TT order.
@@ -173,10 +173,6 @@ impl<'a> StochasticTrainer<'a> {
         })
     }
 
-    fn function(&self, tt: TensorTrain, grids: &[Grid]) -> Result<TtFunction, TrainError> {
-        TtFunction::with_interp(tt, grids.to_vec(), self.interp).map_err(|e| e.to_string())
-    }
-
     /// V = 0 and its advantage A_0 = E_w G = R (Alg. 2, lines 1-3): one cross of G.
     pub fn initial_state(&self) -> Result<TrainState, TrainError> {
         let value = zero_value(&self.state_grids, self.interp)?;
@@ -246,7 +242,7 @@ impl<'a> StochasticTrainer<'a> {
         // The contraction never raises a rank, so A needs no rounding (the deterministic
         // trainer's A, the cross output, has none either).
         let a = sum_over_weighted(&res.tt, &self.noise_pos, &probs).map_err(|e| e.to_string())?;
-        Ok((self.function(a, &self.all_grids)?, res.pivots))
+        Ok((tt_function(a, &self.all_grids, self.interp)?, res.pivots))
     }
 
     /// One policy iteration: the policy from the current advantage, `value_updates` value
@@ -318,7 +314,7 @@ impl<'a> StochasticTrainer<'a> {
             pivots = Some(res.pivots);
             let rounded = tt::round::round(&res.tt, self.cfg.round_tol, self.cfg.max_rank)
                 .map_err(|e| e.to_string())?;
-            value = self.function(rounded, &self.state_grids)?;
+            value = tt_function(rounded, &self.state_grids, self.interp)?;
         }
         rec.value_ranks = value.tt.ranks();
         rec.seconds_value = t_value.elapsed().as_secs_f64() - cache.seconds - t_change;

@@ -80,11 +80,20 @@ pub(crate) fn cross_opts(cfg: &TtpiConfig, tol: f64, warm: Option<&Pivots>, seed
     }
 }
 
+/// `tt` on `grids` with `interp` for every continuous variable. O(d) plus a grid copy.
+pub(crate) fn tt_function(
+    tt: TensorTrain,
+    grids: &[Grid],
+    interp: tt::Interp,
+) -> Result<TtFunction, TrainError> {
+    TtFunction::with_interp(tt, grids.to_vec(), interp).map_err(|e| e.to_string())
+}
+
 /// V = 0 on `grids` (Alg. 2, line 1). O(d n).
 pub(crate) fn zero_value(grids: &[Grid], interp: tt::Interp) -> Result<TtFunction, TrainError> {
     let sizes: Vec<usize> = grids.iter().map(Grid::len).collect();
     let tt = TensorTrain::constant(&sizes, 0.0).map_err(|e| e.to_string())?;
-    TtFunction::with_interp(tt, grids.to_vec(), interp).map_err(|e| e.to_string())
+    tt_function(tt, grids, interp)
 }
 
 /// ||new - old|| / ||old||; the first iteration starts from V = 0 and reports 1.
@@ -181,10 +190,6 @@ impl<'a> Trainer<'a> {
         })
     }
 
-    fn function(&self, tt: TensorTrain, grids: &[Grid]) -> Result<TtFunction, TrainError> {
-        TtFunction::with_interp(tt, grids.to_vec(), self.interp).map_err(|e| e.to_string())
-    }
-
     /// V = 0 and A_0 = cross(R) (Alg. 2, lines 1-3).
     pub fn initial_state(&self) -> Result<TrainState, TrainError> {
         let value = zero_value(&self.state_grids, self.interp)?;
@@ -250,7 +255,7 @@ impl<'a> Trainer<'a> {
         rec.advantage_ranks = res.tt.ranks();
         rec.seconds_advantage += t0.elapsed().as_secs_f64();
         rec.seconds_dynamics += dynamics;
-        Ok((self.function(res.tt, &self.all_grids)?, res.pivots))
+        Ok((tt_function(res.tt, &self.all_grids, self.interp)?, res.pivots))
     }
 
     /// One policy iteration (Alg. 2, lines 2-11). Returns the new state.
@@ -304,7 +309,7 @@ impl<'a> Trainer<'a> {
             // backup, would otherwise be fitted too and inflate the ranks update by update.
             let rounded = tt::round::round(&res.tt, self.cfg.round_tol, self.cfg.max_rank)
                 .map_err(|e| e.to_string())?;
-            value = self.function(rounded, &self.state_grids)?;
+            value = tt_function(rounded, &self.state_grids, self.interp)?;
         }
         rec.value_ranks = value.tt.ranks();
         rec.seconds_value = t_value.elapsed().as_secs_f64() - cache.seconds;

@@ -511,15 +511,21 @@ fn plot(path: &Path, dir: &Path, rollouts: usize, seed: u64) -> Result<(), Strin
     Ok(())
 }
 
+/// All bench cases share the process's pool, sized by `--set threads=N` (default: all
+/// cores); the other keys of `set` are checked here, before any training.
+fn bench_threads(set: &[String]) -> Result<(), String> {
+    let mut cfg = TtpiConfig::default();
+    cfg.apply(&parse_sets(set)?)?;
+    init_threads(cfg.threads);
+    Ok(())
+}
+
 fn run_bench(systems: Option<&[String]>, runs: usize, json: bool, set: &[String]) -> Result<(), String> {
     let cases = bench::select(systems)?;
     if runs == 0 {
         return Err("--runs must be at least 1".into());
     }
-    // All cases share the process's pool, sized by `--set threads=N` (default: all cores).
-    let mut cfg = TtpiConfig::default();
-    cfg.apply(&parse_sets(set)?)?;
-    init_threads(cfg.threads);
+    bench_threads(set)?;
     if !json {
         println!("{}", bench::header());
     }
@@ -544,9 +550,7 @@ fn run_noise_bench(
     if args.episodes == 0 {
         return Err("--episodes must be at least 1".into());
     }
-    let mut cfg = TtpiConfig::default();
-    cfg.apply(&parse_sets(set)?)?;
-    init_threads(cfg.threads);
+    bench_threads(set)?;
     if !json {
         println!("{}", noise_bench::header());
     }
