@@ -19,6 +19,14 @@ pub struct TtpiConfig {
     /// Value updates per policy iteration, n_v (paper Alg. 2). Each is one cross of the
     /// Bellman operator of the current policy, warm-started from the last one's pivots.
     pub value_updates: usize,
+    /// Extra backups after each value cross, interpolated on that cross's pivots with no
+    /// pivot search (`tt::cross::interpolate`): `sum r n r` evaluations each instead of a
+    /// cross's many sweeps, and the same grid states every time, so their policy queries
+    /// are cached. 0 = every backup is a full cross.
+    pub skeleton_updates: usize,
+    /// A skeleton update is kept while its relative RMS error on a fixed hold-out sample
+    /// of the true backup is at most this; 0 = `value_tol` (the cross's own hold-out test).
+    pub skeleton_tol: f64,
     /// Policy iterations at most.
     pub max_iterations: usize,
     /// Stop when ||V_k - V_{k-1}|| / ||V_{k-1}|| falls below this (delta_max).
@@ -82,6 +90,8 @@ impl Default for TtpiConfig {
             advantage_tol: 1e-2,
             max_rank: 100,
             value_updates: 2,
+            skeleton_updates: 0,
+            skeleton_tol: 0.0,
             max_iterations: 25,
             convergence_tol: 1e-3,
             round_tol: 1e-2,
@@ -112,6 +122,14 @@ pub const CONFIG_KEYS: &[(&str, &str)] = &[
     (
         "value_updates",
         "value updates (Bellman crosses) per policy iteration",
+    ),
+    (
+        "skeleton_updates",
+        "extra backups after each value cross on its pivots (no pivot search)",
+    ),
+    (
+        "skeleton_tol",
+        "hold-out error a skeleton update may have (0 = value_tol)",
     ),
     ("max_iterations", "policy iterations at most"),
     (
@@ -239,6 +257,15 @@ impl TtpiConfig {
         Ok(c)
     }
 
+    /// The hold-out error a skeleton update may have (`skeleton_tol`, 0 = `value_tol`).
+    pub fn skeleton_check_tol(&self) -> f64 {
+        if self.skeleton_tol > 0.0 {
+            self.skeleton_tol
+        } else {
+            self.value_tol
+        }
+    }
+
     /// Checks ranges; one-line errors.
     pub fn validate(&self) -> Result<(), String> {
         let pos = |k: &str, v: f64| {
@@ -252,6 +279,9 @@ impl TtpiConfig {
         pos("advantage_tol", self.advantage_tol)?;
         pos("convergence_tol", self.convergence_tol)?;
         pos("round_tol", self.round_tol)?;
+        if self.skeleton_tol != 0.0 {
+            pos("skeleton_tol", self.skeleton_tol)?;
+        }
         for (k, v, lo) in [
             ("max_rank", self.max_rank, 1),
             ("value_updates", self.value_updates, 1),

@@ -6,7 +6,10 @@
 //! iteration and looked up afterwards.
 
 use std::collections::HashMap;
+use std::hash::BuildHasherDefault;
+
 use std::time::Instant;
+use tt::cross::KeyHasher;
 
 use worker::policy::PolicyOptions;
 
@@ -19,8 +22,8 @@ pub struct PolicyCache<'e> {
     opts: PolicyOptions,
     state_dim: usize,
     action_dim: usize,
-    /// Multi-index of a grid state -> its row in `actions`.
-    slots: HashMap<Vec<u32>, usize>,
+    /// Key of a grid state's multi-index ([`state_key`]) -> its row in `actions`.
+    slots: HashMap<u128, usize, BuildHasherDefault<KeyHasher>>,
     actions: Vec<f64>,
     /// States sent to the policy so far.
     pub queries: usize,
@@ -43,7 +46,7 @@ impl<'e> PolicyCache<'e> {
             opts,
             state_dim,
             action_dim,
-            slots: HashMap::new(),
+            slots: HashMap::default(),
             actions: Vec::new(),
             queries: 0,
             seconds: 0.0,
@@ -57,11 +60,16 @@ impl<'e> PolicyCache<'e> {
     pub fn actions(&mut self, idx: &[u32], points: &[f64], out: &mut Vec<f64>) -> Result<(), String> {
         let (ds, da) = (self.state_dim, self.action_dim);
         let mut todo: Vec<usize> = Vec::new();
-        for (p, key) in idx.chunks_exact(ds).enumerate() {
-            if !self.slots.contains_key(key) {
-                self.slots.insert(key.to_vec(), usize::MAX);
+        let mut slots = Vec::with_capacity(idx.len() / ds.max(1));
+        for (p, state) in idx.chunks_exact(ds).enumerate() {
+            // New states get the next slots in order of first appearance, which is the
+            // order their actions are appended below.
+            let next = self.slots.len();
+            let slot = *self.slots.entry(state_key(state)).or_insert(next);
+            if slot == next {
                 todo.push(p);
             }
+            slots.push(slot);
         }
         if !todo.is_empty() {
             let t0 = Instant::now();
@@ -70,23 +78,33 @@ impl<'e> PolicyCache<'e> {
                 .flat_map(|&p| points[p * ds..(p + 1) * ds].iter().copied())
                 .collect();
             let mut a = vec![0.0; todo.len() * da];
-            self.eval.policy(&self.advantage, &self.opts, &s, &mut a)?;
-            for (q, &p) in todo.iter().enumerate() {
-                let slot = self.actions.len() / da;
-                self.actions.extend_from_slice(&a[q * da..(q + 1) * da]);
-                *self
-                    .slots
-                    .get_mut(&idx[p * ds..(p + 1) * ds])
-                    .expect("inserted above") = slot;
+            if let Err(e) = self.eval.policy(&self.advantage, &self.opts, &s, &mut a) {
+                // Forget the states of the failed batch so the cache stays consistent.
+                self.slots
+                    .retain(|_, slot| *slot < self.actions.len() / da.max(1));
+                return Err(e);
             }
+            self.actions.extend_from_slice(&a);
             self.queries += todo.len();
             self.seconds += t0.elapsed().as_secs_f64();
         }
         out.clear();
-        for key in idx.chunks_exact(ds) {
-            let slot = self.slots[key];
+        for slot in slots {
             out.extend_from_slice(&self.actions[slot * da..(slot + 1) * da]);
         }
         Ok(())
     }
+}
+
+/// A multi-index as one `u128`: exact (32 bits per index) for up to four variables, a
+/// 128-bit multiply-xorshift hash beyond (collision odds ~ N^2 / 2^128 for N states).
+fn state_key(idx: &[u32]) -> u128 {
+    if idx.len() <= 4 {
+        return idx.iter().fold(0u128, |k, &i| (k << 32) | i as u128);
+    }
+    idx.iter()
+        .fold(0x9E37_79B9_7F4A_7C15_F39C_C060_5CED_C834u128, |k, &i| {
+            let x = (k ^ i as u128).wrapping_mul(0x2360_ED05_1FC6_5DA4_4385_DF64_9FCC_F645);
+            x ^ (x >> 67)
+        })
 }

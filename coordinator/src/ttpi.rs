@@ -28,6 +28,9 @@ pub struct IterationRecord {
     pub value_evals: usize,
     pub advantage_evals: usize,
     pub policy_queries: usize,
+    /// Backups done as skeleton updates (on fixed pivots) that passed their check.
+    #[serde(default)]
+    pub skeleton_updates: usize,
     pub seconds_value: f64,
     pub seconds_advantage: f64,
     pub seconds_policy: f64,
@@ -77,6 +80,30 @@ pub(crate) fn cross_opts(cfg: &TtpiConfig, tol: f64, warm: Option<&Pivots>, seed
         seed,
         initial_pivots: if cfg.warm_start { warm.cloned() } else { None },
         ..CrossOptions::default()
+    }
+}
+
+/// The seed of value cross `j` of iteration `k`.
+fn seed_of(cfg: &TtpiConfig, k: usize, j: usize) -> u64 {
+    cfg.seed.wrapping_add(7919 * (k as u64 * 64 + j as u64))
+}
+
+/// `count` uniformly random grid multi-indices (row-major), from `seed`. O(count d).
+fn holdout_indices(sizes: &[usize], count: usize, seed: u64) -> Vec<u32> {
+    let mut rng = tt::rng::Rng::new(seed ^ 0x5C31_E70A);
+    (0..count)
+        .flat_map(|_| sizes.iter().map(|&n| rng.below(n) as u32).collect::<Vec<_>>())
+        .collect()
+}
+
+/// ||fit - truth|| / ||truth|| (infinite for a zero truth with a nonzero fit). O(N).
+fn relative_rms(fit: &[f64], truth: &[f64]) -> f64 {
+    let e: f64 = fit.iter().zip(truth).map(|(a, b)| (a - b) * (a - b)).sum();
+    let n: f64 = truth.iter().map(|b| b * b).sum();
+    if e == 0.0 {
+        0.0
+    } else {
+        (e / n).sqrt()
     }
 }
 
@@ -258,6 +285,37 @@ impl<'a> Trainer<'a> {
         Ok((tt_function(res.tt, &self.all_grids, self.interp)?, res.pivots))
     }
 
+    /// The Bellman backup of the cached policy on `v_prev` as a cross black box: grid
+    /// indices in, `R(s, pi(s)) + gamma V(f(s, pi(s)))` out; adds the dynamics
+    /// thread-seconds to `dynamics`.
+    fn backup_fn<'c, 'e: 'c>(
+        &'c self,
+        cache: &'c mut PolicyCache<'e>,
+        v_prev: &'c Model,
+        dynamics: &'c mut f64,
+    ) -> impl FnMut(&[u32], &mut [f64]) -> tt::Result<()> + use<'c, 'e, 'a> {
+        let mut pts = Vec::new();
+        let mut a = Vec::new();
+        move |idx: &[u32], out: &mut [f64]| {
+            index_to_points(idx, &self.state_grids, &mut pts);
+            cache.actions(idx, &pts, &mut a).map_err(tt::TtError::Function)?;
+            *dynamics += self
+                .eval
+                .backup(v_prev, &pts, &a, out)
+                .map_err(tt::TtError::Function)?;
+            Ok(())
+        }
+    }
+
+    /// `tt` rounded to `round_tol` and `max_rank`, as V on the state grids. Rounding after
+    /// every update, not only after the last: each cross fits its input to `value_tol`,
+    /// and the residual noise, fed back through the next backup, would otherwise be
+    /// fitted too and inflate the ranks update by update. O(d n r^3).
+    fn rounded(&self, tt: &TensorTrain) -> Result<TtFunction, TrainError> {
+        let r = tt::round::round(tt, self.cfg.round_tol, self.cfg.max_rank).map_err(|e| e.to_string())?;
+        tt_function(r, &self.state_grids, self.interp)
+    }
+
     /// One policy iteration (Alg. 2, lines 2-11). Returns the new state.
     pub fn iterate(&self, st: &TrainState) -> Result<TrainState, TrainError> {
         let k = st.history.len() + 1;
@@ -277,39 +335,69 @@ impl<'a> Trainer<'a> {
         let mut pivots = st.value_pivots.clone();
         let t_value = Instant::now();
         for j in 0..self.cfg.value_updates {
-            let v_prev = Model::new(value.clone());
-            let mut dynamics = 0.0;
-            let mut pts = Vec::new();
-            let f = |idx: &[u32], out: &mut [f64]| -> tt::Result<()> {
-                index_to_points(idx, &self.state_grids, &mut pts);
-                let mut a = Vec::new();
-                cache.actions(idx, &pts, &mut a).map_err(tt::TtError::Function)?;
-                dynamics += self
-                    .eval
-                    .backup(&v_prev, &pts, &a, out)
-                    .map_err(tt::TtError::Function)?;
-                Ok(())
+            let res: CrossResult = {
+                let v_prev = Model::new(value.clone());
+                let seed = seed_of(self.cfg, k, j);
+                let opts = cross_opts(self.cfg, self.cfg.value_tol, pivots.as_ref(), seed);
+                let mut dynamics = 0.0;
+                let res = cross(&sizes, self.backup_fn(&mut cache, &v_prev, &mut dynamics), &opts)
+                    .map_err(|e| format!("value cross (iteration {k}, update {}): {e}", j + 1))?;
+                rec.seconds_dynamics += dynamics;
+                res
             };
-            let seed = self.cfg.seed.wrapping_add(7919 * (k as u64 * 64 + j as u64));
-            let res: CrossResult = cross(
-                &sizes,
-                f,
-                &cross_opts(self.cfg, self.cfg.value_tol, pivots.as_ref(), seed),
-            )
-            .map_err(|e| format!("value cross (iteration {k}, update {}): {e}", j + 1))?;
             tracing::debug!(
                 update = j + 1, ranks = ?res.tt.ranks(), evals = res.evals, termination = ?res.termination,
                 sweeps = res.sweeps, holdout = ?res.holdout_error, "value cross"
             );
             rec.value_evals += res.evals;
-            rec.seconds_dynamics += dynamics;
+            value = self.rounded(&res.tt)?;
+            // Skeleton updates: more backups on this cross's pivots, no search, while a
+            // fixed hold-out sample confirms them. They ask for the same grid states every
+            // time (the hold-out's too), so the policy cache answers them after the first.
+            // Pivots chosen for one function can be ill-conditioned for the next (cart-pole's
+            // first iteration: rank-2 pivots under a rank-6 backup blew up to inf within
+            // 20 updates), hence the check: a failed one is dropped and the next full cross
+            // takes over.
+            let check = holdout_indices(&sizes, self.cfg.holdout.max(64), seed_of(self.cfg, k, j));
+            let mut truth = vec![0.0; check.len() / sizes.len()];
+            let mut fit = vec![0.0; truth.len()];
+            for u in 0..self.cfg.skeleton_updates {
+                let v_prev = Model::new(value.clone());
+                let mut dynamics = 0.0;
+                let mut backup = self.backup_fn(&mut cache, &v_prev, &mut dynamics);
+                let skel = tt::cross::interpolate(&sizes, &mut backup, &res.pivots);
+                let held = backup(&check, &mut truth);
+                drop(backup);
+                rec.seconds_dynamics += dynamics;
+                held.map_err(|e| format!("skeleton check (iteration {k}): {e}"))?;
+                let (tt, evals) = match skel {
+                    Ok(x) => x,
+                    Err(tt::TtError::Function(e)) => {
+                        return Err(format!("skeleton update (iteration {k}): {e}"))
+                    }
+                    Err(e) => {
+                        tracing::debug!(update = j + 1, skeleton = u + 1, error = %e, "skeleton update failed");
+                        break;
+                    }
+                };
+                rec.value_evals += evals + truth.len();
+                tt.eval_batch(&check, &mut fit).map_err(|e| e.to_string())?;
+                let err = relative_rms(&fit, &truth);
+                tracing::debug!(
+                    update = j + 1,
+                    skeleton = u + 1,
+                    evals,
+                    error = err,
+                    "skeleton update"
+                );
+                // NaN fails the check too.
+                if err.is_nan() || err > self.cfg.skeleton_check_tol() {
+                    break;
+                }
+                rec.skeleton_updates += 1;
+                value = self.rounded(&tt)?;
+            }
             pivots = Some(res.pivots);
-            // Rounding after every update, not only after the last: each cross fits its
-            // input to `value_tol`, and the residual noise, fed back through the next
-            // backup, would otherwise be fitted too and inflate the ranks update by update.
-            let rounded = tt::round::round(&res.tt, self.cfg.round_tol, self.cfg.max_rank)
-                .map_err(|e| e.to_string())?;
-            value = tt_function(rounded, &self.state_grids, self.interp)?;
         }
         rec.value_ranks = value.tt.ranks();
         rec.seconds_value = t_value.elapsed().as_secs_f64() - cache.seconds;

@@ -74,6 +74,7 @@ fn point_mass_acc_beats_standing_still() {
         "round_tol=1e-3",
         "advantage_tol=1e-3",
         "value_updates=40",
+        "skeleton_updates=0",
         "max_iterations=5",
     ];
     let (t, b) = train_and_compare("point-mass-acc", &sets, 20);

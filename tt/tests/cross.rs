@@ -360,3 +360,42 @@ fn single_variable_is_exact() {
     }
     assert_eq!(r.evals, 9);
 }
+
+#[test]
+fn skeleton_interpolation_on_fixed_pivots() {
+    let sizes = [6, 7, 5, 6];
+    let truth = random_tt(&sizes, &[3, 3, 3], 21);
+    let f = |idx: &[u32], out: &mut [f64]| truth.eval_batch(idx, out);
+    let res = cross(&sizes, f, &CrossOptions::default()).unwrap();
+    let bound: usize = {
+        let r = [1, 3, 3, 3, 1];
+        (0..4)
+            .map(|k| r[k] * sizes[k] * r[k + 1] + r[k + 1] * r[k + 1])
+            .sum()
+    };
+    // The function the pivots came from: reproduced, at a fraction of the cross's cost.
+    let mut seen = HashSet::new();
+    let (same, evals) = tt::cross::interpolate(&sizes, counted(&truth, &mut seen), &res.pivots).unwrap();
+    assert_eq!(evals, seen.len());
+    assert!(
+        evals <= bound && evals < res.evals,
+        "{evals} evals (bound {bound}, cross {})",
+        res.evals
+    );
+    assert!(rel_err(&same.to_dense(), &truth.to_dense()) <= 1e-10);
+    // Another function of the same ranks: the skeleton fits it too (nonsingular pivot
+    // matrices, exact ranks), with no search.
+    let other = random_tt(&sizes, &[3, 3, 3], 22);
+    let g = |idx: &[u32], out: &mut [f64]| other.eval_batch(idx, out);
+    let (fit, _) = tt::cross::interpolate(&sizes, g, &res.pivots).unwrap();
+    let err = rel_err(&fit.to_dense(), &other.to_dense());
+    assert!(err <= 1e-8, "error {err:e}");
+    // A function of higher rank is not fitted exactly: the skeleton is no search.
+    let high = random_tt(&sizes, &[5, 5, 5], 23);
+    let h = |idx: &[u32], out: &mut [f64]| high.eval_batch(idx, out);
+    let (fit, _) = tt::cross::interpolate(&sizes, h, &res.pivots).unwrap();
+    assert!(rel_err(&fit.to_dense(), &high.to_dense()) > 1e-3);
+    // Pivots of another grid are refused.
+    let err = tt::cross::interpolate(&[6, 7, 5], f, &res.pivots).unwrap_err();
+    assert!(matches!(err, TtError::InvalidArgument(_)), "{err}");
+}

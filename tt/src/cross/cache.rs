@@ -16,7 +16,7 @@ use crate::rng::Rng;
 /// A hasher for `u128` keys that are already well spread or structured mixed-radix
 /// numbers: one multiply-xorshift fold (SipHash would dominate the cache cost).
 #[derive(Default)]
-pub(crate) struct KeyHasher(u64);
+pub struct KeyHasher(u64);
 
 impl Hasher for KeyHasher {
     fn finish(&self) -> u64 {

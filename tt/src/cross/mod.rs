@@ -12,14 +12,18 @@
 //! in the cache), so a caller may evaluate them in parallel or remotely.
 //!
 //! Modules: [`lu`] (rrLU and solves), [`cache`] (evaluation cache), [`pivots`] (index sets
-//! and rook search), [`sweep`] (the sweep driver, stopping rule and TT assembly).
+//! and rook search), [`sweep`] (the sweep driver, stopping rule and TT assembly),
+//! [`skeleton`] (a new function on fixed pivots, no search: [`interpolate`]).
 
 mod cache;
 mod lu;
 mod pivots;
+mod skeleton;
 mod sweep;
 
+pub use cache::KeyHasher;
 pub use pivots::Pivots;
+pub use skeleton::interpolate;
 
 use crate::error::{ensure_arg, Result};
 use crate::tensor_train::TensorTrain;

@@ -47,13 +47,23 @@ impl Refine {
             let mut changed = false;
             for (k, c) in cores.iter().enumerate() {
                 let rc = &self.right[(k + 1) * stride..(k + 1) * stride + c.r1];
-                c.slice_times_col(idx[k], rc, &mut self.tmp[..c.r0]);
-                let cur = dot(&self.left[..c.r0], &self.tmp[..c.r0]);
+                // All n candidate values at once, scanning the core once in storage order
+                // (left index fastest): vals[i] = sum_b rc[b] (left . G[:, i, b]).
+                if self.tmp.len() < c.n {
+                    self.tmp.resize(c.n, 0.0);
+                }
+                let vals = &mut self.tmp[..c.n];
+                vals.fill(0.0);
+                let left = &self.left[..c.r0];
+                for (b, &w) in rc.iter().enumerate() {
+                    let block = &c.data[c.r0 * c.n * b..c.r0 * c.n * (b + 1)];
+                    for (v, col) in vals.iter_mut().zip(block.chunks_exact(c.r0)) {
+                        *v += w * dot(left, col);
+                    }
+                }
                 // Move only on a strict gain over the current index, so passes terminate.
-                let mut best = (idx[k], cur);
-                for i in (0..c.n).filter(|&i| i != idx[k]) {
-                    c.slice_times_col(i, rc, &mut self.tmp[..c.r0]);
-                    let v = dot(&self.left[..c.r0], &self.tmp[..c.r0]);
+                let mut best = (idx[k], vals[idx[k]]);
+                for (i, &v) in vals.iter().enumerate() {
                     if v > best.1 {
                         best = (i, v);
                     }

@@ -389,27 +389,32 @@ impl System for PointMassAcc {
     fn baseline_action(&self, _state: &[f64], action: &mut [f64]) {
         action.fill(0.0);
     }
-    /// Measured (release, 2 cores, loaded by another job): 98 % success, no collision,
-    /// mu 0.999, in 360 s for 8 iterations (V rank 14, A rank 40); the time target is 60 s.
-    /// The failures stop 0.05-0.07 from the origin, just outside the 0.05 goal, when V is
-    /// not accurate enough there: with value and rounding tolerances 1e-3 (V rank 8) the
-    /// same run took 24 s and reached 52 %, and exact one-step lookahead over all 10^4 grid
-    /// actions with that V reached only 40 % (20 episodes), so V, not A's argmax, was the
-    /// limit. V's TT error is relative to max |V| (far corners) and is largest at the cone
-    /// tip of the reward |(p, v)|, i.e. at the goal. (A 1-D value iteration on the same
-    /// 100 x 100 (p, v) grid with linear interpolation reaches the goal from every start,
-    /// so the grid itself is fine.) 3e-4 costs 4.4e6 TTGO queries per iteration (the
-    /// states the value crosses visit); TTGO beam 4 without refinement inside training
-    /// halved that phase but gave 84 %. 20 iterations at 1e-3 gave 54 % (133 s).
-    /// More than ~15 value updates per iteration make the value crosses' ranks climb.
+    /// Measured (release, 2 cores): 100 % success, no collision, in 58.7 s for 8
+    /// iterations (V rank 16, A rank 30; target 60 s). The failures of coarser settings
+    /// stop 0.05-0.07 from the origin, just outside the 0.05 goal, when V is not accurate
+    /// enough there: V's TT error is relative to max |V| (far corners) and largest at the
+    /// cone tip of the reward |(p, v)|, i.e. at the goal; tolerances 1e-3 (V rank 8) gave
+    /// 52 % in 24 s, and exact one-step lookahead over all 10^4 grid actions with that V
+    /// only 40 %, so V, not A's argmax, was the limit (a 1-D value iteration on the same
+    /// 100 x 100 (p, v) grid reaches the goal from every start: the grid is fine). 3e-4
+    /// with 10 full value crosses per iteration reached 98 % but took 360 s, 4.4e6 TTGO
+    /// queries per iteration (every state the crosses visit). Now each iteration has two
+    /// crosses, each followed by up to 30 skeleton updates (backups on its fixed pivots,
+    /// kept while a hold-out check at 6e-4 passes; 13-23 pass in the first two iterations,
+    /// 1-3 later), which reuse the cached actions; max_rank 30 (the crosses hit 40 while
+    /// rounding keeps 14-16). Other settings measured: 6 iterations 59 %; 40 rank 95 %
+    /// (93 s, before this session's policy-cache speed-up);
+    /// 3 crosses + 10 skeletons 95 % (161 s); 1 cross + 40 skeletons 24 %.
     fn training_defaults(&self) -> Vec<(&'static str, &'static str)> {
         vec![
             ("value_tol", "3e-4"),
             ("round_tol", "3e-4"),
             ("advantage_tol", "1e-3"),
-            ("value_updates", "10"),
+            ("value_updates", "2"),
+            ("skeleton_updates", "30"),
+            ("skeleton_tol", "6e-4"),
             ("max_iterations", "8"),
-            ("max_rank", "40"),
+            ("max_rank", "30"),
         ]
     }
 }
