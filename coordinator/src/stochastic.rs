@@ -55,8 +55,8 @@ use crate::config::TtpiConfig;
 use crate::dispatch::{InProcess, Model};
 use crate::policy_cache::PolicyCache;
 use crate::ttpi::{
-    cross_opts, index_to_points, next_state, relative_change, tt_function, zero_value, IterationRecord,
-    TrainError, TrainState,
+    cross_opts, index_to_points, next_state, relative_change, rounded_value, tt_function, value_seed,
+    zero_value, IterationRecord, TrainError, TrainState,
 };
 
 /// One variable of the noisy (state, action, noise) TT order.
@@ -299,7 +299,7 @@ impl<'a> StochasticTrainer<'a> {
                 });
                 Ok(())
             };
-            let seed = self.cfg.seed.wrapping_add(7919 * (k as u64 * 64 + j as u64));
+            let seed = value_seed(self.cfg, k, j);
             let res = cross(
                 &sizes,
                 f,
@@ -312,9 +312,7 @@ impl<'a> StochasticTrainer<'a> {
             );
             rec.value_evals += res.evals;
             pivots = Some(res.pivots);
-            let rounded = tt::round::round(&res.tt, self.cfg.round_tol, self.cfg.max_rank)
-                .map_err(|e| e.to_string())?;
-            value = tt_function(rounded, &self.state_grids, self.interp)?;
+            value = rounded_value(self.cfg, &res.tt, &self.state_grids, self.interp)?;
         }
         rec.value_ranks = value.tt.ranks();
         rec.seconds_value = t_value.elapsed().as_secs_f64() - cache.seconds - t_change;

@@ -83,28 +83,9 @@ pub(crate) fn cross_opts(cfg: &TtpiConfig, tol: f64, warm: Option<&Pivots>, seed
     }
 }
 
-/// The seed of value cross `j` of iteration `k`.
-fn seed_of(cfg: &TtpiConfig, k: usize, j: usize) -> u64 {
+/// The seed of value cross `j` of iteration `k` (both trainers).
+pub(crate) fn value_seed(cfg: &TtpiConfig, k: usize, j: usize) -> u64 {
     cfg.seed.wrapping_add(7919 * (k as u64 * 64 + j as u64))
-}
-
-/// `count` uniformly random grid multi-indices (row-major), from `seed`. O(count d).
-fn holdout_indices(sizes: &[usize], count: usize, seed: u64) -> Vec<u32> {
-    let mut rng = tt::rng::Rng::new(seed ^ 0x5C31_E70A);
-    (0..count)
-        .flat_map(|_| sizes.iter().map(|&n| rng.below(n) as u32).collect::<Vec<_>>())
-        .collect()
-}
-
-/// ||fit - truth|| / ||truth|| (infinite for a zero truth with a nonzero fit). O(N).
-fn relative_rms(fit: &[f64], truth: &[f64]) -> f64 {
-    let e: f64 = fit.iter().zip(truth).map(|(a, b)| (a - b) * (a - b)).sum();
-    let n: f64 = truth.iter().map(|b| b * b).sum();
-    if e == 0.0 {
-        0.0
-    } else {
-        (e / n).sqrt()
-    }
 }
 
 /// `tt` on `grids` with `interp` for every continuous variable. O(d) plus a grid copy.
@@ -114,6 +95,20 @@ pub(crate) fn tt_function(
     interp: tt::Interp,
 ) -> Result<TtFunction, TrainError> {
     TtFunction::with_interp(tt, grids.to_vec(), interp).map_err(|e| e.to_string())
+}
+
+/// `tt` rounded to `round_tol` and `max_rank`, as V on `grids` (both trainers). Rounding
+/// after every update, not only after the last: each cross fits its input to `value_tol`,
+/// and the residual noise, fed back through the next backup, would otherwise be fitted
+/// too and inflate the ranks update by update. O(d n r^3).
+pub(crate) fn rounded_value(
+    cfg: &TtpiConfig,
+    tt: &TensorTrain,
+    grids: &[Grid],
+    interp: tt::Interp,
+) -> Result<TtFunction, TrainError> {
+    let r = tt::round::round(tt, cfg.round_tol, cfg.max_rank).map_err(|e| e.to_string())?;
+    tt_function(r, grids, interp)
 }
 
 /// V = 0 on `grids` (Alg. 2, line 1). O(d n).
@@ -307,15 +302,6 @@ impl<'a> Trainer<'a> {
         }
     }
 
-    /// `tt` rounded to `round_tol` and `max_rank`, as V on the state grids. Rounding after
-    /// every update, not only after the last: each cross fits its input to `value_tol`,
-    /// and the residual noise, fed back through the next backup, would otherwise be
-    /// fitted too and inflate the ranks update by update. O(d n r^3).
-    fn rounded(&self, tt: &TensorTrain) -> Result<TtFunction, TrainError> {
-        let r = tt::round::round(tt, self.cfg.round_tol, self.cfg.max_rank).map_err(|e| e.to_string())?;
-        tt_function(r, &self.state_grids, self.interp)
-    }
-
     /// One policy iteration (Alg. 2, lines 2-11). Returns the new state.
     pub fn iterate(&self, st: &TrainState) -> Result<TrainState, TrainError> {
         let k = st.history.len() + 1;
@@ -337,7 +323,7 @@ impl<'a> Trainer<'a> {
         for j in 0..self.cfg.value_updates {
             let res: CrossResult = {
                 let v_prev = Model::new(value.clone());
-                let seed = seed_of(self.cfg, k, j);
+                let seed = value_seed(self.cfg, k, j);
                 let opts = cross_opts(self.cfg, self.cfg.value_tol, pivots.as_ref(), seed);
                 let mut dynamics = 0.0;
                 let res = cross(&sizes, self.backup_fn(&mut cache, &v_prev, &mut dynamics), &opts)
@@ -350,7 +336,7 @@ impl<'a> Trainer<'a> {
                 sweeps = res.sweeps, holdout = ?res.holdout_error, "value cross"
             );
             rec.value_evals += res.evals;
-            value = self.rounded(&res.tt)?;
+            value = rounded_value(self.cfg, &res.tt, &self.state_grids, self.interp)?;
             // Skeleton updates: more backups on this cross's pivots, no search, while a
             // fixed hold-out sample confirms them. They ask for the same grid states every
             // time (the hold-out's too), so the policy cache answers them after the first.
@@ -358,19 +344,20 @@ impl<'a> Trainer<'a> {
             // first iteration: rank-2 pivots under a rank-6 backup blew up to inf within
             // 20 updates), hence the check: a failed one is dropped and the next full cross
             // takes over.
-            let check = holdout_indices(&sizes, self.cfg.holdout.max(64), seed_of(self.cfg, k, j));
-            let mut truth = vec![0.0; check.len() / sizes.len()];
-            let mut fit = vec![0.0; truth.len()];
+            // The same hold-out points for every skeleton update of this cross.
+            let check_seed = value_seed(self.cfg, k, j) ^ 0x5C31_E70A;
             for u in 0..self.cfg.skeleton_updates {
                 let v_prev = Model::new(value.clone());
                 let mut dynamics = 0.0;
-                let mut backup = self.backup_fn(&mut cache, &v_prev, &mut dynamics);
-                let skel = tt::cross::interpolate(&sizes, &mut backup, &res.pivots);
-                let held = backup(&check, &mut truth);
-                drop(backup);
+                let skel = tt::cross::interpolate(
+                    &sizes,
+                    self.backup_fn(&mut cache, &v_prev, &mut dynamics),
+                    &res.pivots,
+                    self.cfg.holdout.max(64),
+                    check_seed,
+                );
                 rec.seconds_dynamics += dynamics;
-                held.map_err(|e| format!("skeleton check (iteration {k}): {e}"))?;
-                let (tt, evals) = match skel {
+                let skel = match skel {
                     Ok(x) => x,
                     Err(tt::TtError::Function(e)) => {
                         return Err(format!("skeleton update (iteration {k}): {e}"))
@@ -380,13 +367,12 @@ impl<'a> Trainer<'a> {
                         break;
                     }
                 };
-                rec.value_evals += evals + truth.len();
-                tt.eval_batch(&check, &mut fit).map_err(|e| e.to_string())?;
-                let err = relative_rms(&fit, &truth);
+                rec.value_evals += skel.evals;
+                let err = skel.holdout_error.unwrap_or(f64::NAN);
                 tracing::debug!(
                     update = j + 1,
                     skeleton = u + 1,
-                    evals,
+                    evals = skel.evals,
                     error = err,
                     "skeleton update"
                 );
@@ -395,7 +381,7 @@ impl<'a> Trainer<'a> {
                     break;
                 }
                 rec.skeleton_updates += 1;
-                value = self.rounded(&tt)?;
+                value = rounded_value(self.cfg, &skel.tt, &self.state_grids, self.interp)?;
             }
             pivots = Some(res.pivots);
         }

@@ -375,27 +375,40 @@ fn skeleton_interpolation_on_fixed_pivots() {
     };
     // The function the pivots came from: reproduced, at a fraction of the cross's cost.
     let mut seen = HashSet::new();
-    let (same, evals) = tt::cross::interpolate(&sizes, counted(&truth, &mut seen), &res.pivots).unwrap();
-    assert_eq!(evals, seen.len());
+    let same = tt::cross::interpolate(&sizes, counted(&truth, &mut seen), &res.pivots, 0, 0).unwrap();
+    assert_eq!(same.evals, seen.len());
     assert!(
-        evals <= bound && evals < res.evals,
-        "{evals} evals (bound {bound}, cross {})",
+        same.evals <= bound && same.evals < res.evals,
+        "{} evals (bound {bound}, cross {})",
+        same.evals,
         res.evals
     );
-    assert!(rel_err(&same.to_dense(), &truth.to_dense()) <= 1e-10);
+    assert!(same.holdout_error.is_none());
+    assert!(rel_err(&same.tt.to_dense(), &truth.to_dense()) <= 1e-10);
     // Another function of the same ranks: the skeleton fits it too (nonsingular pivot
-    // matrices, exact ranks), with no search.
+    // matrices, exact ranks), with no search, and the hold-out error says so.
     let other = random_tt(&sizes, &[3, 3, 3], 22);
     let g = |idx: &[u32], out: &mut [f64]| other.eval_batch(idx, out);
-    let (fit, _) = tt::cross::interpolate(&sizes, g, &res.pivots).unwrap();
-    let err = rel_err(&fit.to_dense(), &other.to_dense());
+    let fit = tt::cross::interpolate(&sizes, g, &res.pivots, 100, 5).unwrap();
+    let err = rel_err(&fit.tt.to_dense(), &other.to_dense());
     assert!(err <= 1e-8, "error {err:e}");
-    // A function of higher rank is not fitted exactly: the skeleton is no search.
+    assert!(fit.holdout_error.unwrap() <= 1e-8);
+    // A function of higher rank is not fitted exactly: the skeleton is no search, and the
+    // hold-out error (measured on points of the dense tensor) shows it.
     let high = random_tt(&sizes, &[5, 5, 5], 23);
     let h = |idx: &[u32], out: &mut [f64]| high.eval_batch(idx, out);
-    let (fit, _) = tt::cross::interpolate(&sizes, h, &res.pivots).unwrap();
-    assert!(rel_err(&fit.to_dense(), &high.to_dense()) > 1e-3);
+    let fit = tt::cross::interpolate(&sizes, h, &res.pivots, 100, 5).unwrap();
+    let dense_err = rel_err(&fit.tt.to_dense(), &high.to_dense());
+    let held = fit.holdout_error.unwrap();
+    assert!(
+        dense_err > 1e-3 && held > 1e-3,
+        "dense {dense_err:e}, hold-out {held:e}"
+    );
+    assert!(
+        held < 3.0 * dense_err && dense_err < 3.0 * held,
+        "dense {dense_err:e}, hold-out {held:e}"
+    );
     // Pivots of another grid are refused.
-    let err = tt::cross::interpolate(&[6, 7, 5], f, &res.pivots).unwrap_err();
+    let err = tt::cross::interpolate(&[6, 7, 5], f, &res.pivots, 10, 0).unwrap_err();
     assert!(matches!(err, TtError::InvalidArgument(_)), "{err}");
 }

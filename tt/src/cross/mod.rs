@@ -23,7 +23,7 @@ mod sweep;
 
 pub use cache::KeyHasher;
 pub use pivots::Pivots;
-pub use skeleton::interpolate;
+pub use skeleton::{interpolate, Skeleton};
 
 use crate::error::{ensure_arg, Result};
 use crate::tensor_train::TensorTrain;

@@ -139,7 +139,7 @@ fn pivot_error(bond_err: &[f64], max_abs: f64) -> f64 {
 }
 
 /// `count` uniformly random grid points and their values (through the cache).
-fn sample<F>(
+pub(crate) fn sample<F>(
     cache: &mut Cache<F>,
     rng: &mut Rng,
     sizes: &[usize],
@@ -192,7 +192,7 @@ where
 }
 
 /// One variable: the TT is the vector of all values.
-fn single_variable<F>(
+pub(crate) fn single_variable<F>(
     sizes: &[usize],
     cache: &mut Cache<F>,
     hidx: &[u32],
@@ -273,7 +273,12 @@ fn insert_global_pivots(
 
 /// Relative RMS error of `tt` on the hold-out points (relative to their RMS, or to
 /// `max_abs` when they are all zero). O(N d r^2).
-fn holdout_error(tt: &TensorTrain, hidx: &[u32], hval: &[f64], max_abs: f64) -> Result<Option<f64>> {
+pub(crate) fn holdout_error(
+    tt: &TensorTrain,
+    hidx: &[u32],
+    hval: &[f64],
+    max_abs: f64,
+) -> Result<Option<f64>> {
     if hval.is_empty() {
         return Ok(None);
     }
