@@ -1,32 +1,19 @@
 //! Skeleton updates (value backups interpolated on a cross's fixed pivots, kept only while
 //! a hold-out check passes) against plain training, on small point-mass-acc grids.
 
-use coordinator::policy::GreedyPolicy;
-use coordinator::run::{evaluate_policy, parse_sets, Run};
+mod common;
+
+use common::{sets, train_and_evaluate, PMA_SMALL};
 use coordinator::ttpi::TrainState;
 
 fn train(sets: &[&str]) -> (TrainState, f64) {
-    let pairs = parse_sets(sets).unwrap();
-    let mut run = Run::prepare("point-mass-acc", &pairs, None, None).unwrap();
-    let (st, _) = run.train(&mut |_, _, _| Ok(())).unwrap();
-    let sys = run.sys.as_ref();
-    let policy = GreedyPolicy::new(&st.advantage, sys, &run.cfg.policy_options()).unwrap();
-    let report = evaluate_policy(sys, Some(&policy), 20, 0).unwrap();
+    let (_, st, report) = train_and_evaluate("point-mass-acc", sets, 20);
     (st, report.success_rate)
 }
 
-const BASE: [&str; 7] = [
-    "pos_nodes=15",
-    "vel_nodes=9",
-    "acc_nodes=5",
-    "value_tol=1e-3",
-    "round_tol=1e-3",
-    "advantage_tol=1e-3",
-    "skeleton_tol=1e-3",
-];
-
+/// The small point-mass-acc case with a skeleton check at its value tolerance.
 fn with(extra: &[&'static str]) -> Vec<&'static str> {
-    BASE.iter().chain(extra).copied().collect()
+    sets(&sets(&PMA_SMALL, &["skeleton_tol=1e-3"]), extra)
 }
 
 #[test]
@@ -79,13 +66,12 @@ fn a_skeleton_update_that_fails_its_check_changes_nothing() {
         "skeleton_updates=0",
         "max_iterations=3",
     ]));
-    let (strict, _) = train(
-        &with(&["value_updates=3", "max_iterations=3", "skeleton_updates=5"])
-            .into_iter()
-            .filter(|s| !s.starts_with("skeleton_tol"))
-            .chain(["skeleton_tol=1e-15"])
-            .collect::<Vec<_>>(),
-    );
+    let (strict, _) = train(&with(&[
+        "value_updates=3",
+        "max_iterations=3",
+        "skeleton_updates=5",
+        "skeleton_tol=1e-15",
+    ]));
     assert_eq!(
         strict.history.iter().map(|r| r.skeleton_updates).sum::<usize>(),
         0

@@ -13,20 +13,16 @@
 //! case takes a few seconds in a debug build; the margins are the ones these grids reach
 //! with room to spare (measured success on the given episodes in the comments).
 
-use coordinator::policy::GreedyPolicy;
+mod common;
+
 use coordinator::run::{evaluate_policy, parse_sets, Run};
 use worker::rollout::EvalReport;
 
 /// Trains `system` with the `key=value` strings `sets` and evaluates the policy and the
 /// baseline on `episodes` episodes of the protocol (seed 0).
 fn train_and_compare(system: &str, sets: &[&str], episodes: usize) -> (EvalReport, EvalReport) {
-    let pairs = parse_sets(sets).unwrap();
-    let mut run = Run::prepare(system, &pairs, None, None).unwrap();
-    let (st, _) = run.train(&mut |_, _, _| Ok(())).unwrap();
-    let sys = run.sys.as_ref();
-    let policy = GreedyPolicy::new(&st.advantage, sys, &run.cfg.policy_options()).unwrap();
-    let trained = evaluate_policy(sys, Some(&policy), episodes, 0).unwrap();
-    let baseline = evaluate_policy(sys, None, episodes, 0).unwrap();
+    let (run, _, trained) = common::train_and_evaluate(system, sets, episodes);
+    let baseline = evaluate_policy(run.sys.as_ref(), None, episodes, 0).unwrap();
     (trained, baseline)
 }
 
@@ -66,17 +62,10 @@ fn point_mass_reaches_the_goal_around_the_obstacle() {
 #[test]
 fn point_mass_acc_beats_standing_still() {
     // 15 x 15 x 9 x 9 states, 5 x 5 accelerations, 5 iterations: 65 % reached.
-    let sets = [
-        "pos_nodes=15",
-        "vel_nodes=9",
-        "acc_nodes=5",
-        "value_tol=1e-3",
-        "round_tol=1e-3",
-        "advantage_tol=1e-3",
-        "value_updates=40",
-        "skeleton_updates=0",
-        "max_iterations=5",
-    ];
+    let sets = common::sets(
+        &common::PMA_SMALL,
+        &["value_updates=40", "skeleton_updates=0", "max_iterations=5"],
+    );
     let (t, b) = train_and_compare("point-mass-acc", &sets, 20);
     assert_beats("point-mass-acc", &t, &b, 0.3);
 }

@@ -1,0 +1,38 @@
+//! Helpers shared by the training integration tests.
+
+#![allow(dead_code)] // each test binary uses its own part
+
+use coordinator::policy::GreedyPolicy;
+use coordinator::run::{evaluate_policy, parse_sets, Run};
+use coordinator::ttpi::TrainState;
+use worker::rollout::EvalReport;
+
+/// point-mass-acc on a grid small enough for a debug-build test: 15 x 15 x 9 x 9 states,
+/// 5 x 5 accelerations, tolerances 1e-3.
+pub const PMA_SMALL: [&str; 6] = [
+    "pos_nodes=15",
+    "vel_nodes=9",
+    "acc_nodes=5",
+    "value_tol=1e-3",
+    "round_tol=1e-3",
+    "advantage_tol=1e-3",
+];
+
+/// `base` followed by `extra` (later pairs of the same key win, as on the command line).
+pub fn sets(base: &[&'static str], extra: &[&'static str]) -> Vec<&'static str> {
+    base.iter().chain(extra).copied().collect()
+}
+
+/// Trains `system` in process, exactly as `ttpi train` does (the system's training
+/// defaults, then the `key=value` strings `sets`), and evaluates the greedy policy on
+/// `episodes` episodes of its protocol (seed 0). Returns the run too (its system carries
+/// the parameters of `sets`).
+pub fn train_and_evaluate(system: &str, sets: &[&str], episodes: usize) -> (Run, TrainState, EvalReport) {
+    let pairs = parse_sets(sets).unwrap();
+    let mut run = Run::prepare(system, &pairs, None, None).unwrap();
+    let (st, _) = run.train(&mut |_, _, _| Ok(())).unwrap();
+    let sys = run.sys.as_ref();
+    let policy = GreedyPolicy::new(&st.advantage, sys, &run.cfg.policy_options()).unwrap();
+    let report = evaluate_policy(sys, Some(&policy), episodes, 0).unwrap();
+    (run, st, report)
+}
