@@ -36,9 +36,9 @@ fn skeleton_updates_replace_most_crosses_with_fewer_policy_queries() {
     );
     assert_eq!(plain.history.iter().map(|r| r.skeleton_updates).sum::<usize>(), 0);
     let queries = |st: &TrainState| st.history.iter().map(|r| r.policy_queries).sum::<usize>();
-    // Measured: 162 of 180 kept; 3.6e5 against 4.8e5 evaluations (each check costs its
+    // Measured: 162 of 180 kept; 3.5e5 against 4.8e5 evaluations (each check costs its
     // 500 hold-out points, a large share on this small grid); 3.3e4 against 7.3e4 policy
-    // queries, the dear part of a backup at full size.
+    // queries, the dear part of a backup at full size; success 70 % against 65 %.
     assert!(
         evals(&skel) < evals(&plain),
         "evaluations {} vs plain {}",
