@@ -75,6 +75,31 @@ pub struct TtpiConfig {
     /// [`crate::stochastic`]) instead of its nominal model. No effect on the result for
     /// a system without noise variables other than the different algorithm.
     pub stochastic: bool,
+    /// Training model: every action held for this many steps ([`worker::held::Held`]):
+    /// one backup looks `action_hold` steps ahead and interpolates V once for them. The
+    /// acting policy still decides every step. 1 = the system's own step.
+    #[serde(default = "one")]
+    pub action_hold: usize,
+    /// The value updates' backup: "policy" (the paper's: B^pi V of the TTGO policy,
+    /// fixed for an iteration) or "max" (value iteration: `max_a R + gamma V(f(s, a))`
+    /// over every action of the grid, for small action grids; no policy queries).
+    #[serde(default = "policy_backup")]
+    pub backup: String,
+    /// Per action variable, how many evenly spaced grid nodes the max backup tries
+    /// (0 = all). The acting policy still searches the whole grid.
+    #[serde(default)]
+    pub backup_actions: usize,
+}
+
+/// At most this many actions are tried per state by the max backup.
+pub const MAX_BACKUP_ACTIONS: usize = 4096;
+
+fn policy_backup() -> String {
+    "policy".into()
+}
+
+fn one() -> usize {
+    1
 }
 
 /// Defaults, measured on catch-point (30 state nodes, 40 headings; 2-core CPU): with
@@ -110,6 +135,9 @@ impl Default for TtpiConfig {
             seed: 0,
             threads: 0,
             stochastic: false,
+            action_hold: 1,
+            backup: policy_backup(),
+            backup_actions: 0,
         }
     }
 }
@@ -172,6 +200,18 @@ pub const CONFIG_KEYS: &[(&str, &str)] = &[
     (
         "stochastic",
         "train on the expectation over the system's noise (paper 2.9), not the nominal model",
+    ),
+    (
+        "action_hold",
+        "training model: each action held for this many steps (1 = the system's step)",
+    ),
+    (
+        "backup",
+        "value updates: policy (B^pi V of the TTGO policy) or max (max over every action)",
+    ),
+    (
+        "backup_actions",
+        "max backup: evenly spaced nodes tried per action variable (0 = all)",
     ),
 ];
 
@@ -266,6 +306,15 @@ impl TtpiConfig {
         }
     }
 
+    /// True for `backup = "max"`, false for "policy"; anything else is an error.
+    pub fn max_backup(&self) -> Result<bool, String> {
+        match self.backup.as_str() {
+            "policy" => Ok(false),
+            "max" => Ok(true),
+            b => Err(format!("config key 'backup' = '{b}' must be policy or max")),
+        }
+    }
+
     /// Checks ranges; one-line errors.
     pub fn validate(&self) -> Result<(), String> {
         let pos = |k: &str, v: f64| {
@@ -290,6 +339,7 @@ impl TtpiConfig {
             ("train_beam", self.train_beam, 1),
             ("max_evals", self.max_evals, 100),
             ("max_sweeps", self.max_sweeps, 1),
+            ("action_hold", self.action_hold, 1),
         ] {
             if v < lo {
                 return Err(format!("config key '{k}' = {v} must be at least {lo}"));
@@ -297,6 +347,7 @@ impl TtpiConfig {
         }
         self.interp_kind()?;
         self.advantage_interp_kind()?;
+        self.max_backup()?;
         Ok(())
     }
 
@@ -382,6 +433,31 @@ mod tests {
                 .unwrap()
                 .beam,
             3
+        );
+    }
+
+    #[test]
+    fn training_model_keys_are_checked() {
+        let mut c = TtpiConfig::default();
+        assert!(!c.max_backup().unwrap());
+        let set = |k: &str, v: &str| BTreeMap::from([(k.to_string(), v.to_string())]);
+        c.apply(&set("backup", "max")).unwrap();
+        assert!(c.max_backup().unwrap());
+        let e = c.apply(&set("backup", "greedy")).unwrap_err();
+        assert_eq!(e, "config key 'backup' = 'greedy' must be policy or max");
+        let e = c.apply(&set("action_hold", "0")).unwrap_err();
+        assert_eq!(e, "config key 'action_hold' = 0 must be at least 1");
+        c.apply(&set("action_hold", "10")).unwrap();
+        assert_eq!(c.action_hold, 10);
+        // A policy file written before these keys existed reads as the paper's trainer.
+        let mut table = toml::Table::try_from(TtpiConfig::default()).unwrap();
+        for k in ["action_hold", "backup", "backup_actions"] {
+            table.remove(k);
+        }
+        let old: TtpiConfig = table.try_into().unwrap();
+        assert_eq!(
+            (old.action_hold, old.backup.as_str(), old.backup_actions),
+            (1, "policy", 0)
         );
     }
 }

@@ -62,6 +62,18 @@ pub trait Evaluator: Sync {
         actions: &[f64],
         out: &mut [f64],
     ) -> Result<f64, String>;
+    /// `out[p] = max_a R(s_p, a) + gamma V(f(s_p, a))` over the rows of `table`
+    /// (`backup = "max"`, [`kernels::action_table`]). Returns thread-seconds in `step`.
+    /// Default: not supported.
+    fn backup_max(
+        &self,
+        _value: &Model,
+        _table: &[f64],
+        _states: &[f64],
+        _out: &mut [f64],
+    ) -> Result<f64, String> {
+        Err("this evaluator has no max backup (backup = \"max\" runs in process only)".into())
+    }
     /// Greedy actions `argmax_a A(s, a)` by TTGO, as `opts` say.
     fn policy(
         &self,
@@ -138,6 +150,16 @@ impl Evaluator for InProcess<'_> {
             actions,
             out,
         ))
+    }
+
+    fn backup_max(
+        &self,
+        value: &Model,
+        table: &[f64],
+        states: &[f64],
+        out: &mut [f64],
+    ) -> Result<f64, String> {
+        Ok(kernels::backup_max(self.sys, &value.function, table, states, out))
     }
 
     fn policy(

@@ -207,13 +207,28 @@ impl Run {
         after: &mut dyn FnMut(&Run, &TrainState, f64) -> Result<(), String>,
     ) -> Result<(TrainState, f64), String> {
         let t0 = Instant::now();
+        // The held model and the max backup exist in process only: the wire protocol
+        // names a system and its parameters, not a training model.
+        let in_process_only = self.cfg.action_hold > 1 || self.cfg.max_backup()?;
+        if in_process_only && (self.cfg.stochastic || eval.is_some()) {
+            return Err(
+                "action_hold > 1 and backup = max train in process on the nominal model; drop --workers and stochastic"
+                    .into(),
+            );
+        }
+        let held = worker::held::Held::new(self.sys.as_ref(), self.cfg.action_hold);
+        let model: &dyn System = if self.cfg.action_hold > 1 {
+            &held
+        } else {
+            self.sys.as_ref()
+        };
         let trainer: Box<dyn PolicyIteration + '_> = match (self.cfg.stochastic, eval) {
-            (true, None) => Box::new(StochasticTrainer::new(self.sys.as_ref(), &self.cfg)?),
+            (true, None) => Box::new(StochasticTrainer::new(model, &self.cfg)?),
             (true, Some(_)) => {
                 return Err("stochastic training runs in process only; drop --workers".into());
             }
             (false, Some(e)) => Box::new(Trainer::with_evaluator(self.sys.as_ref(), &self.cfg, e)?),
-            (false, None) => Box::new(Trainer::new(self.sys.as_ref(), &self.cfg)?),
+            (false, None) => Box::new(Trainer::new(model, &self.cfg)?),
         };
         let mut st = match self.start.take() {
             Some(s) => s,

@@ -109,6 +109,9 @@ impl<'a> StochasticTrainer<'a> {
     /// Checks the noise model and lays out the noisy variables. O(d).
     pub fn new(sys: &'a dyn System, cfg: &'a TtpiConfig) -> Result<Self, TrainError> {
         cfg.validate()?;
+        if cfg.max_backup()? {
+            return Err("backup = max is not implemented for stochastic training".into());
+        }
         let (ds, da) = (sys.state_dim(), sys.action_dim());
         let noise_grids = sys.noise_grids();
         let probs = sys.noise_probabilities();

@@ -5,6 +5,12 @@
 //! the advantage rebuilt by cross from the new V; the relative value change decides
 //! convergence. Within an iteration the policy is fixed, and the value crosses only ask
 //! for grid states, so each state's action is computed once per iteration and cached.
+//!
+//! With `backup = "max"` the value updates are value-iteration steps instead:
+//! `max_a R + gamma V(f(s, a))` over a table of actions, no policy and no TTGO in
+//! training (for a small action grid, e.g. cart-pole's one force). A is still built at
+//! the end of each iteration for the acting policy. The system the trainer is given may be
+//! a [`worker::held::Held`] model (`action_hold`).
 
 use std::time::Instant;
 
@@ -161,7 +167,8 @@ pub(crate) fn next_state(
 }
 
 /// The acting policy of a trained state (eval, act, plot, serve, bench): TTGO on A with
-/// the acting options, then `lookahead` passes of exact one-step polish on V. O(that of
+/// the acting options, then `lookahead` passes of exact polish on V with the training
+/// model (actions held `action_hold` steps). O(that of
 /// [`worker::policy::GreedyPolicy::new`]).
 pub fn acting_policy(
     st: &TrainState,
@@ -170,7 +177,7 @@ pub fn acting_policy(
 ) -> Result<worker::policy::GreedyPolicy, String> {
     let p = worker::policy::GreedyPolicy::new(&st.advantage, sys, &cfg.policy_options())
         .map_err(|e| format!("policy: {e}"))?;
-    Ok(p.with_lookahead(&st.value, cfg.lookahead))
+    Ok(p.with_lookahead(&st.value, cfg.lookahead, cfg.action_hold))
 }
 
 /// The trainer: a system, its grids and a configuration.
@@ -182,6 +189,8 @@ pub struct Trainer<'a> {
     all_grids: Vec<Grid>,
     interp: tt::Interp,
     advantage_interp: tt::Interp,
+    /// The actions the max backup tries (`backup = "max"`), else None.
+    backup_table: Option<Vec<f64>>,
 }
 
 impl<'a> Trainer<'a> {
@@ -209,6 +218,15 @@ impl<'a> Trainer<'a> {
             all_grids,
             interp: cfg.interp_kind()?,
             advantage_interp: cfg.advantage_interp_kind()?,
+            backup_table: if cfg.max_backup()? {
+                Some(worker::kernels::action_table(
+                    sys,
+                    cfg.backup_actions,
+                    crate::config::MAX_BACKUP_ACTIONS,
+                )?)
+            } else {
+                None
+            },
         })
     }
 
@@ -293,6 +311,13 @@ impl<'a> Trainer<'a> {
         let mut a = Vec::new();
         move |idx: &[u32], out: &mut [f64]| {
             index_to_points(idx, &self.state_grids, &mut pts);
+            if let Some(table) = &self.backup_table {
+                *dynamics += self
+                    .eval
+                    .backup_max(v_prev, table, &pts, out)
+                    .map_err(tt::TtError::Function)?;
+                return Ok(());
+            }
             cache.actions(idx, &pts, &mut a).map_err(tt::TtError::Function)?;
             *dynamics += self
                 .eval

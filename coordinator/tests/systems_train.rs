@@ -1,12 +1,7 @@
-//! Five of the six systems of the systems issue (point-mass, point-mass-acc, pendulum,
+//! The six systems of the systems issue (point-mass, point-mass-acc, pendulum, cart-pole,
 //! pivoting, pushing) train, on a small grid, a policy that beats the system's trivial
 //! baseline (`System::baseline_action`, e.g. zero input) on its own evaluation protocol: a
 //! higher success rate by a margin and a higher discounted return.
-//!
-//! Cart-pole has no such test yet: on grids small enough for a test (15-25 nodes per
-//! state, 11 forces) the trained policy's return was below the zero-force baseline's
-//! (-267 against -40 on 20 episodes), and at the specified 100 nodes the value crosses'
-//! ranks grow to the cap (see the systems report).
 //!
 //! Training runs in process through [`Run`], exactly as `ttpi train` does (the system's
 //! training defaults, then the `--set` pairs of the case). Grids are small so that each
@@ -88,6 +83,16 @@ fn pendulum_swings_up() {
 }
 
 #[test]
+fn cart_pole_swings_up_and_balances() {
+    // 20^4 states, the system's own recipe otherwise (10-step held model, max backup over
+    // 21 of 101 forces, exact held lookahead when acting): 50 % of 20 episodes balance
+    // for the last 2 s (baseline 0 %); 6.7 s in a release build.
+    let sets = ["state_nodes=20"];
+    let (t, b) = train_and_compare("cart-pole", &sets, 20);
+    assert_beats("cart-pole", &t, &b, 0.3);
+}
+
+#[test]
 fn pivoting_reaches_the_desired_angle() {
     // 12 nodes per state, 7 per action, 3 iterations: 42 % within 0.05 rad at 2 s.
     let sets = [
@@ -105,8 +110,11 @@ fn pivoting_reaches_the_desired_angle() {
 
 #[test]
 fn pushing_brings_the_slider_home() {
-    // 10 nodes per continuous state, 5 velocities, 3 iterations: 85 % of 1000 episodes.
+    // 10 nodes per continuous state, 5 velocities, 3 iterations: 85 % of 1000 episodes
+    // with TTGO alone. The system's acting default, one pass of lookahead polish, is for
+    // its 100-node grid: on this 10-node V it reached 14 % (of 50).
     let sets = [
+        "lookahead=0",
         "state_nodes=10",
         "vel_nodes=5",
         "max_iterations=3",

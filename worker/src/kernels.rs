@@ -112,3 +112,100 @@ fn q_value(
     });
     step_nanos.into_inner() as f64 * 1e-9
 }
+
+/// The actions the max backup tries: per action variable `per_variable` evenly spaced
+/// nodes of its grid (both ends included; 0 or more than the grid has = every node), their
+/// Cartesian product (first variable slowest), `n_actions x da` row-major. Errors when
+/// there are more than `limit`. O(n_actions da).
+pub fn action_table(sys: &dyn System, per_variable: usize, limit: usize) -> Result<Vec<f64>, String> {
+    let columns: Vec<Vec<f64>> = sys
+        .action_grids()
+        .iter()
+        .map(|g| {
+            let nodes = g.nodes();
+            let n = nodes.len();
+            if per_variable == 0 || per_variable >= n || n < 2 {
+                return nodes;
+            }
+            let k = per_variable.max(2);
+            (0..k)
+                .map(|j| nodes[(j * (n - 1) + (k - 1) / 2) / (k - 1)])
+                .collect()
+        })
+        .collect();
+    let count = columns.iter().try_fold(1usize, |acc, c| acc.checked_mul(c.len()));
+    if !matches!(count, Some(c) if c <= limit) {
+        return Err(format!(
+            "the max backup tries every action, and {} has more than {limit} (lower backup_actions)",
+            sys.name()
+        ));
+    }
+    let mut table: Vec<Vec<f64>> = vec![vec![]];
+    for c in &columns {
+        table = table
+            .iter()
+            .flat_map(|row| {
+                c.iter().map(move |&x| {
+                    let mut r = row.clone();
+                    r.push(x);
+                    r
+                })
+            })
+            .collect();
+    }
+    Ok(table.concat())
+}
+
+/// Bellman optimality backup: `out[p] = max_a R(s_p, a) + gamma V(f(s_p, a))` over the
+/// rows of `table` (from [`action_table`]), i.e. one value-iteration step with the exact
+/// greedy action instead of a policy's. O(N n_a (step + d r^2)). Returns the seconds spent
+/// in the system's `step`, summed over threads.
+pub fn backup_max(
+    sys: &dyn System,
+    value: &TtFunction,
+    table: &[f64],
+    states: &[f64],
+    out: &mut [f64],
+) -> f64 {
+    let (ds, da) = (sys.state_dim(), sys.action_dim());
+    assert_eq!(
+        states.len(),
+        out.len() * ds,
+        "states buffer does not match the output length"
+    );
+    assert!(
+        da > 0 && table.len().is_multiple_of(da),
+        "action table does not match the action dimension"
+    );
+    let na = table.len() / da;
+    let gamma = sys.gamma();
+    let step_nanos = AtomicU64::new(0);
+    // Fewer states per chunk: each one costs n_a steps.
+    let chunk = (CHUNK / na.max(1)).max(1);
+    out.par_chunks_mut(chunk).enumerate().for_each(|(c, o)| {
+        let mut here = vec![0.0; na * ds];
+        let mut next = vec![0.0; na * ds];
+        let mut reward = vec![0.0; na];
+        let mut scratch = EvalScratch::default();
+        for (q, op) in o.iter_mut().enumerate() {
+            let p = c * chunk + q;
+            let s = &states[p * ds..(p + 1) * ds];
+            for row in here.chunks_exact_mut(ds) {
+                row.copy_from_slice(s);
+            }
+            let t0 = Instant::now();
+            sys.step(&here, table, &mut next, &mut reward);
+            step_nanos.fetch_add(t0.elapsed().as_nanos() as u64, Ordering::Relaxed);
+            let mut best = f64::NEG_INFINITY;
+            for (r, nx) in reward.iter().zip(next.chunks_exact(ds)) {
+                let v = r + gamma * value.eval_with(nx, &mut scratch);
+                // NaN never wins; an all-NaN row gives NaN, which the cross reports.
+                if v > best {
+                    best = v;
+                }
+            }
+            *op = if best == f64::NEG_INFINITY { f64::NAN } else { best };
+        }
+    });
+    step_nanos.into_inner() as f64 * 1e-9
+}

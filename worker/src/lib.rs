@@ -14,6 +14,7 @@
 //!   request handling, its zenoh loop, and the session configuration shared with `ttpi`.
 
 pub mod guard;
+pub mod held;
 pub mod kernels;
 pub mod lookahead;
 #[cfg(feature = "serve")]

@@ -18,6 +18,7 @@
 use tt::function::EvalScratch;
 use tt::{Grid, TtFunction};
 
+use crate::held::Held;
 use crate::system::System;
 
 /// The polish: the value function and the action grids.
@@ -26,6 +27,9 @@ pub struct Lookahead {
     value: TtFunction,
     nodes: Vec<Vec<f64>>,
     passes: usize,
+    /// Steps each trial action is held for ([`crate::held::Held`]): the model V was
+    /// trained on. 1 = one step.
+    hold: usize,
 }
 
 /// Reusable buffers of [`Lookahead::polish`].
@@ -46,7 +50,16 @@ impl Lookahead {
             value,
             nodes: action_grids.iter().map(Grid::nodes).collect(),
             passes,
+            hold: 1,
         }
+    }
+
+    /// This polish on the `hold`-step model: `Q(s, a) = R_m(s, a) + gamma^m V(f^m(s, a))`
+    /// with the action held for `m = hold` steps, for a V trained with `action_hold = m`.
+    /// Cost per trial: `m` steps instead of one.
+    pub fn with_hold(mut self, hold: usize) -> Self {
+        self.hold = hold.max(1);
+        self
     }
 
     /// Improves `actions` (N x da, row-major) for `states` (N x ds) in place.
@@ -111,6 +124,8 @@ impl Lookahead {
         k: usize,
         b: &'b mut Buffers,
     ) -> &'b [f64] {
+        let held = Held::new(sys, self.hold);
+        let sys: &dyn System = &held;
         let (ds, m) = (s.len(), xs.len());
         b.states.clear();
         b.actions.clear();

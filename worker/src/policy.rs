@@ -61,10 +61,12 @@ impl GreedyPolicy {
         })
     }
 
-    /// This policy with `passes` of one-step lookahead polish on `value` after TTGO
-    /// (before the box guard; see [`crate::lookahead`]); 0 passes: unchanged. O(sum n_i).
-    pub fn with_lookahead(mut self, value: &TtFunction, passes: usize) -> Self {
-        self.lookahead = (passes > 0).then(|| Lookahead::new(value.clone(), &self.action_grids, passes));
+    /// This policy with `passes` of lookahead polish on `value` after TTGO, each trial
+    /// action held for `hold` steps (before the box guard; see [`crate::lookahead`]);
+    /// 0 passes: unchanged. O(sum n_i).
+    pub fn with_lookahead(mut self, value: &TtFunction, passes: usize, hold: usize) -> Self {
+        self.lookahead =
+            (passes > 0).then(|| Lookahead::new(value.clone(), &self.action_grids, passes).with_hold(hold));
         self
     }
 

@@ -2,9 +2,8 @@
 
 #![allow(dead_code)] // each test binary uses its own part
 
-use coordinator::policy::GreedyPolicy;
 use coordinator::run::{evaluate_policy, parse_sets, Run};
-use coordinator::ttpi::TrainState;
+use coordinator::ttpi::{acting_policy, TrainState};
 use worker::rollout::EvalReport;
 
 /// point-mass-acc on a grid small enough for a debug-build test: 15 x 15 x 9 x 9 states,
@@ -24,7 +23,8 @@ pub fn sets(base: &[&'static str], extra: &[&'static str]) -> Vec<&'static str> 
 }
 
 /// Trains `system` in process, exactly as `ttpi train` does (the system's training
-/// defaults, then the `key=value` strings `sets`), and evaluates the greedy policy on
+/// defaults, then the `key=value` strings `sets`), and evaluates its acting policy (as
+/// `ttpi eval`: TTGO, then any lookahead polish of the configuration) on
 /// `episodes` episodes of its protocol (seed 0). Returns the run too (its system carries
 /// the parameters of `sets`).
 pub fn train_and_evaluate(system: &str, sets: &[&str], episodes: usize) -> (Run, TrainState, EvalReport) {
@@ -32,7 +32,7 @@ pub fn train_and_evaluate(system: &str, sets: &[&str], episodes: usize) -> (Run,
     let mut run = Run::prepare(system, &pairs, None, None).unwrap();
     let (st, _) = run.train(&mut |_, _, _| Ok(())).unwrap();
     let sys = run.sys.as_ref();
-    let policy = GreedyPolicy::new(&st.advantage, sys, &run.cfg.policy_options()).unwrap();
+    let policy = acting_policy(&st, sys, &run.cfg).unwrap();
     let report = evaluate_policy(sys, Some(&policy), episodes, 0).unwrap();
     (run, st, report)
 }

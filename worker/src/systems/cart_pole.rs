@@ -151,21 +151,35 @@ impl System for CartPole {
     fn baseline_action(&self, _state: &[f64], action: &mut [f64]) {
         action.fill(0.0);
     }
-    /// Not yet trainable to the target (90 %): measured (release, 2 cores, shared) 0 %
-    /// after 5 iterations in 146 s with these settings. Under the greedy policy the value
-    /// crosses' ranks climb within each iteration (1e-3: to the cap of 100, every cross
-    /// stopping at the 2e6-evaluation budget; capped at 30: 4.8e6 evaluations and 3.3e6
-    /// TTGO queries in iteration 5, and by iteration 8 the advantage's hold-out error was
-    /// 1.9 and the value change 2.5, i.e. diverging). These settings at least stop within
-    /// the 300 s budget.
+    /// Value iteration on the 10-step held model, acting by exact lookahead on V.
+    ///
+    /// - `action_hold = 10`: a backup on the grid interpolates V once per step, and one
+    ///   step (0.01 s) moves the pole by about a tenth of a node, so the interpolation
+    ///   error is paid 200 times over the horizon `1/(1 - gamma)`. Measured by dense value
+    ///   iteration on a 20^4 grid (21 forces, converged): 16 % success with one step, 100 %
+    ///   with the action held for 5 or 10 steps.
+    /// - `backup = "max"` over 21 forces (`backup_actions`; 11 gave 0 %): the policy
+    ///   backup of a TTGO policy is rough, and under it the value crosses' ranks reached
+    ///   the cap every time (0 % in all earlier settings). The optimal V is smooth: the
+    ///   dense 40^4 V has TT ranks 3/5/18 at 3e-2.
+    /// - One iteration of 60 updates (release, 2 cores): 100 % in 220 s; 40 gave 81 %, 80
+    ///   gave 100 % in 388 s.
+    /// - `lookahead = 1`: TTGO on A alone reached 1 % with the same V; one pass of the
+    ///   polish on the held model is exact over the 101 forces.
+    /// - `round_tol` 3e-2 above `value_tol` 1e-2: with both at 1e-2 the ranks climbed to
+    ///   80 and a cross took 1 min; with both at 3e-2 V was wrong (0 %).
     fn training_defaults(&self) -> Vec<(&'static str, &'static str)> {
         vec![
-            ("value_tol", "1e-3"),
-            ("round_tol", "1e-3"),
+            ("action_hold", "10"),
+            ("backup", "max"),
+            ("backup_actions", "21"),
+            ("value_updates", "60"),
+            ("max_iterations", "1"),
+            ("value_tol", "1e-2"),
+            ("round_tol", "3e-2"),
             ("advantage_tol", "1e-3"),
-            ("value_updates", "10"),
-            ("max_iterations", "5"),
-            ("max_rank", "30"),
+            ("max_rank", "40"),
+            ("lookahead", "1"),
         ]
     }
 }
