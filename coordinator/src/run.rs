@@ -208,13 +208,13 @@ impl Run {
     ) -> Result<(TrainState, f64), String> {
         let t0 = Instant::now();
         // The held model and the max backup exist in process only: the wire protocol
-        // names a system and its parameters, not a training model.
-        let in_process_only = self.cfg.action_hold > 1 || self.cfg.max_backup()?;
-        if in_process_only && (self.cfg.stochastic || eval.is_some()) {
-            return Err(
-                "action_hold > 1 and backup = max train in process on the nominal model; drop --workers and stochastic"
-                    .into(),
-            );
+        // names a system and its parameters, not a training model. (The stochastic
+        // trainer refuses the max backup itself; `Held` has no noise model.)
+        if eval.is_some() && (self.cfg.action_hold > 1 || self.cfg.max_backup()?) {
+            return Err("action_hold > 1 and backup = max train in process only; drop --workers".into());
+        }
+        if self.cfg.stochastic && self.cfg.action_hold > 1 {
+            return Err("action_hold > 1 is not implemented for stochastic training".into());
         }
         let held = worker::held::Held::new(self.sys.as_ref(), self.cfg.action_hold);
         let model: &dyn System = if self.cfg.action_hold > 1 {

@@ -13,10 +13,18 @@
 //! `1/(1 - gamma)` backups are needed to see that far. Holding for `m` steps divides both
 //! by `m`; the price is a policy that is coarser in time during training.
 
+use std::cell::RefCell;
+
 use tt::rng::Rng;
 use tt::Grid;
 
 use crate::system::{EpisodeMonitor, System};
+
+thread_local! {
+    /// The intermediate states and rewards of [`Held::step`], reused across calls: the
+    /// kernels call it once per state and batch.
+    static BUFFERS: RefCell<(Vec<f64>, Vec<f64>)> = const { RefCell::new((Vec::new(), Vec::new())) };
+}
 
 /// `inner` with every action held for `m >= 1` steps (see the module doc).
 pub struct Held<'a> {
@@ -50,15 +58,19 @@ impl System for Held<'_> {
     fn dt(&self) -> f64 {
         self.inner.dt() * self.m as f64
     }
-    /// `m` inner steps. O(m N) plus two buffers of the batch's size.
+    /// `m` inner steps. O(m N); allocates only while this thread's buffers grow.
     fn step(&self, states: &[f64], actions: &[f64], next: &mut [f64], reward: &mut [f64]) {
         self.inner.step(states, actions, next, reward);
         if self.m == 1 {
             return;
         }
+        // Taken out of the thread-local and put back, so that a nested `Held` (whose inner
+        // step runs in between) finds its own.
+        let (mut here, mut r) = BUFFERS.with(|b| std::mem::take(&mut *b.borrow_mut()));
+        here.clear();
+        here.extend_from_slice(next);
+        r.resize(reward.len(), 0.0);
         let gamma = self.inner.gamma();
-        let mut here = next.to_vec();
-        let mut r = vec![0.0; reward.len()];
         let mut discount = 1.0;
         for _ in 1..self.m {
             discount *= gamma;
@@ -68,6 +80,7 @@ impl System for Held<'_> {
             }
             here.copy_from_slice(next);
         }
+        BUFFERS.with(|b| *b.borrow_mut() = (here, r));
     }
     fn episodes(&self) -> usize {
         self.inner.episodes()

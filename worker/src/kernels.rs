@@ -156,6 +156,46 @@ pub fn action_table(sys: &dyn System, per_variable: usize, limit: usize) -> Resu
     Ok(table.concat())
 }
 
+/// Reusable buffers of [`q_at_state`]; they grow to the largest batch and stay.
+#[derive(Default)]
+pub struct QBuffers {
+    states: Vec<f64>,
+    next: Vec<f64>,
+    reward: Vec<f64>,
+    scratch: EvalScratch,
+    /// Nanoseconds spent in the system's `step`, summed over calls.
+    pub step_nanos: u64,
+}
+
+/// `Q(s, a_j) = R(s, a_j) + gamma V(f(s, a_j))` at one state `s` for every row `a_j` of
+/// `actions` (`n x da`, row-major), returned in a slice of `b`. The one-state kernel of
+/// the max backup and of the lookahead polish. O(n (step + d r^2)); allocates only while
+/// the buffers grow.
+pub fn q_at_state<'b>(
+    sys: &dyn System,
+    value: &TtFunction,
+    s: &[f64],
+    actions: &[f64],
+    b: &'b mut QBuffers,
+) -> &'b [f64] {
+    let (ds, da) = (s.len(), sys.action_dim());
+    let n = actions.len() / da;
+    b.states.clear();
+    for _ in 0..n {
+        b.states.extend_from_slice(s);
+    }
+    b.next.resize(n * ds, 0.0);
+    b.reward.resize(n, 0.0);
+    let t0 = Instant::now();
+    sys.step(&b.states, actions, &mut b.next, &mut b.reward);
+    b.step_nanos += t0.elapsed().as_nanos() as u64;
+    let gamma = sys.gamma();
+    for (r, nx) in b.reward.iter_mut().zip(b.next.chunks_exact(ds)) {
+        *r += gamma * value.eval_with(nx, &mut b.scratch);
+    }
+    &b.reward
+}
+
 /// Bellman optimality backup: `out[p] = max_a R(s_p, a) + gamma V(f(s_p, a))` over the
 /// rows of `table` (from [`action_table`]), i.e. one value-iteration step with the exact
 /// greedy action instead of a policy's. O(N n_a (step + d r^2)). Returns the seconds spent
@@ -178,34 +218,22 @@ pub fn backup_max(
         "action table does not match the action dimension"
     );
     let na = table.len() / da;
-    let gamma = sys.gamma();
     let step_nanos = AtomicU64::new(0);
     // Fewer states per chunk: each one costs n_a steps.
     let chunk = (CHUNK / na.max(1)).max(1);
     out.par_chunks_mut(chunk).enumerate().for_each(|(c, o)| {
-        let mut here = vec![0.0; na * ds];
-        let mut next = vec![0.0; na * ds];
-        let mut reward = vec![0.0; na];
-        let mut scratch = EvalScratch::default();
+        let mut b = QBuffers::default();
         for (q, op) in o.iter_mut().enumerate() {
             let p = c * chunk + q;
-            let s = &states[p * ds..(p + 1) * ds];
-            for row in here.chunks_exact_mut(ds) {
-                row.copy_from_slice(s);
-            }
-            let t0 = Instant::now();
-            sys.step(&here, table, &mut next, &mut reward);
-            step_nanos.fetch_add(t0.elapsed().as_nanos() as u64, Ordering::Relaxed);
-            let mut best = f64::NEG_INFINITY;
-            for (r, nx) in reward.iter().zip(next.chunks_exact(ds)) {
-                let v = r + gamma * value.eval_with(nx, &mut scratch);
-                // NaN never wins; an all-NaN row gives NaN, which the cross reports.
-                if v > best {
-                    best = v;
-                }
-            }
+            let qs = q_at_state(sys, value, &states[p * ds..(p + 1) * ds], table, &mut b);
+            // NaN never wins; an all-NaN row gives NaN, which the cross reports.
+            let best = qs
+                .iter()
+                .copied()
+                .fold(f64::NEG_INFINITY, |m, v| if v > m { v } else { m });
             *op = if best == f64::NEG_INFINITY { f64::NAN } else { best };
         }
+        step_nanos.fetch_add(b.step_nanos, Ordering::Relaxed);
     });
     step_nanos.into_inner() as f64 * 1e-9
 }

@@ -15,10 +15,10 @@
 //! Cost per state and pass: sum(n_i) system steps and V evaluations, O(sum(n_i) (step +
 //! d r^2)); buffers are allocated once per batch.
 
-use tt::function::EvalScratch;
 use tt::{Grid, TtFunction};
 
 use crate::held::Held;
+use crate::kernels::{q_at_state, QBuffers};
 use crate::system::System;
 
 /// The polish: the value function and the action grids.
@@ -32,14 +32,11 @@ pub struct Lookahead {
     hold: usize,
 }
 
-/// Reusable buffers of [`Lookahead::polish`].
+/// Reusable buffers of [`Lookahead::polish`]: the trial actions and the Q kernel's.
 #[derive(Default)]
 struct Buffers {
-    states: Vec<f64>,
     actions: Vec<f64>,
-    next: Vec<f64>,
-    reward: Vec<f64>,
-    scratch: EvalScratch,
+    q: QBuffers,
 }
 
 impl Lookahead {
@@ -76,14 +73,7 @@ impl Lookahead {
 
     fn polish_serial(&self, sys: &dyn System, states: &[f64], actions: &mut [f64]) {
         let (ds, da) = (sys.state_dim(), sys.action_dim());
-        let n_max = self.nodes.iter().map(Vec::len).max().unwrap_or(0);
-        let mut b = Buffers {
-            states: Vec::with_capacity(n_max * ds),
-            actions: Vec::with_capacity(n_max * da),
-            next: vec![0.0; n_max * ds],
-            reward: vec![0.0; n_max],
-            ..Buffers::default()
-        };
+        let mut b = Buffers::default();
         for (s, a) in states.chunks_exact(ds).zip(actions.chunks_exact_mut(da)) {
             self.polish_one(sys, s, a, &mut b);
         }
@@ -114,7 +104,7 @@ impl Lookahead {
         }
     }
 
-    /// Q(s, a with a_k = x) for every x of `xs`, in `b.reward`. O(|xs| (step + V)).
+    /// Q(s, a with a_k = x) for every x of `xs` (on the held model). O(|xs| (step + V)).
     fn q_values<'b>(
         &self,
         sys: &dyn System,
@@ -124,25 +114,13 @@ impl Lookahead {
         k: usize,
         b: &'b mut Buffers,
     ) -> &'b [f64] {
-        let held = Held::new(sys, self.hold);
-        let sys: &dyn System = &held;
-        let (ds, m) = (s.len(), xs.len());
-        b.states.clear();
         b.actions.clear();
         for &x in xs {
-            b.states.extend_from_slice(s);
             b.actions.extend_from_slice(a);
             let row = b.actions.len() - a.len();
             b.actions[row + k] = x;
         }
-        sys.step(&b.states, &b.actions, &mut b.next[..m * ds], &mut b.reward[..m]);
-        let gamma = sys.gamma();
-        for p in 0..m {
-            let v = self
-                .value
-                .eval_with(&b.next[p * ds..(p + 1) * ds], &mut b.scratch);
-            b.reward[p] += gamma * v;
-        }
-        &b.reward[..m]
+        let held = Held::new(sys, self.hold);
+        q_at_state(&held, &self.value, s, &b.actions, &mut b.q)
     }
 }
