@@ -89,6 +89,12 @@ pub struct TtpiConfig {
     /// (0 = all). The acting policy still searches the whole grid.
     #[serde(default)]
     pub backup_actions: usize,
+    /// Acting: before the lookahead's coordinate search, also try every action of the
+    /// table of this many evenly spaced nodes per action variable (as `backup_actions`)
+    /// and start from the best of them and TTGO's action; 0 = TTGO's action only. Needs
+    /// `lookahead` > 0. Costs `n^da` steps and V evaluations per state.
+    #[serde(default)]
+    pub lookahead_table: usize,
 }
 
 /// At most this many actions are tried per state by the max backup.
@@ -138,6 +144,7 @@ impl Default for TtpiConfig {
             action_hold: 1,
             backup: policy_backup(),
             backup_actions: 0,
+            lookahead_table: 0,
         }
     }
 }
@@ -212,6 +219,10 @@ pub const CONFIG_KEYS: &[(&str, &str)] = &[
     (
         "backup_actions",
         "max backup: evenly spaced nodes tried per action variable (0 = all)",
+    ),
+    (
+        "lookahead_table",
+        "acting: the lookahead also tries a table of this many nodes per action variable first (0 = off)",
     ),
 ];
 

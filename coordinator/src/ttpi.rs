@@ -177,7 +177,13 @@ pub fn acting_policy(
 ) -> Result<worker::policy::GreedyPolicy, String> {
     let p = worker::policy::GreedyPolicy::new(&st.advantage, sys, &cfg.policy_options())
         .map_err(|e| format!("policy: {e}"))?;
-    Ok(p.with_lookahead(&st.value, cfg.lookahead, cfg.action_hold))
+    let p = p.with_lookahead(&st.value, cfg.lookahead, cfg.action_hold);
+    if cfg.lookahead_table == 0 {
+        return Ok(p);
+    }
+    let table = worker::kernels::action_table(sys, cfg.lookahead_table, crate::config::MAX_BACKUP_ACTIONS)
+        .map_err(|e| format!("lookahead_table: {e}"))?;
+    Ok(p.with_lookahead_starts(table))
 }
 
 /// The trainer: a system, its grids and a configuration.

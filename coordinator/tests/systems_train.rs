@@ -94,18 +94,13 @@ fn cart_pole_swings_up_and_balances() {
 
 #[test]
 fn pivoting_reaches_the_desired_angle() {
-    // 12 nodes per state, 7 per action, 3 iterations: 42 % within 0.05 rad at 2 s.
-    let sets = [
-        "state_nodes=12",
-        "action_nodes=7",
-        "max_iterations=3",
-        "value_updates=20",
-        "value_tol=1e-3",
-        "round_tol=1e-3",
-        "advantage_tol=1e-2",
-    ];
+    // 12 nodes per state, 7 per action, the system's own recipe otherwise (10-step held
+    // model, max backup over 5 nodes per action variable, the table and one lookahead
+    // pass when acting): 100 % of 30 episodes within 0.05 rad at 2 s (baseline 0 %);
+    // 6.2 s in a release build with the evaluation.
+    let sets = ["state_nodes=12", "action_nodes=7"];
     let (t, b) = train_and_compare("pivoting", &sets, 30);
-    assert_beats("pivoting", &t, &b, 0.2);
+    assert_beats("pivoting", &t, &b, 0.6);
 }
 
 #[test]

@@ -136,7 +136,7 @@ pub fn action_table(sys: &dyn System, per_variable: usize, limit: usize) -> Resu
     let count = columns.iter().try_fold(1usize, |acc, c| acc.checked_mul(c.len()));
     if !matches!(count, Some(c) if c <= limit) {
         return Err(format!(
-            "the max backup tries every action, and {} has more than {limit} (lower backup_actions)",
+            "an action table of {per_variable} nodes per variable for {} has more than {limit} actions (choose fewer nodes)",
             sys.name()
         ));
     }

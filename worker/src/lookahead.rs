@@ -30,6 +30,9 @@ pub struct Lookahead {
     /// Steps each trial action is held for ([`crate::held::Held`]): the model V was
     /// trained on. 1 = one step.
     hold: usize,
+    /// Starting actions tried before the coordinate search (`n x da`, row-major); empty
+    /// = start from the proposal alone.
+    starts: Vec<f64>,
 }
 
 /// Reusable buffers of [`Lookahead::polish`]: the trial actions and the Q kernel's.
@@ -48,7 +51,18 @@ impl Lookahead {
             nodes: action_grids.iter().map(Grid::nodes).collect(),
             passes,
             hold: 1,
+            starts: Vec::new(),
         }
+    }
+
+    /// This polish starting from the best of the proposal and every row of `table`
+    /// (`n x da`, row-major, e.g. [`crate::kernels::action_table`]): a global search on a
+    /// coarse table before the local one, for when the proposal is in the wrong basin
+    /// (measured on pivoting: TTGO's action alone 96 %, with the max backup's own 5^3
+    /// table first 100 %). Cost per state: `n` more trials.
+    pub fn with_starts(mut self, table: Vec<f64>) -> Self {
+        self.starts = table;
+        self
     }
 
     /// This polish on the `hold`-step model: `Q(s, a) = R_m(s, a) + gamma^m V(f^m(s, a))`
@@ -82,6 +96,20 @@ impl Lookahead {
     fn polish_one(&self, sys: &dyn System, s: &[f64], a: &mut [f64], b: &mut Buffers) {
         let da = a.len();
         let mut best = self.q_values(sys, s, a, &[a[0]], 0, b)[0];
+        if !self.starts.is_empty() {
+            let held = Held::new(sys, self.hold);
+            let q = q_at_state(&held, &self.value, s, &self.starts, &mut b.q);
+            // Strictly better only: ties keep the proposal (deterministic).
+            let mut arg = None;
+            for (i, &qi) in q.iter().enumerate() {
+                if qi > best {
+                    (arg, best) = (Some(i), qi);
+                }
+            }
+            if let Some(i) = arg {
+                a.copy_from_slice(&self.starts[i * da..(i + 1) * da]);
+            }
+        }
         for _ in 0..self.passes {
             let mut improved = false;
             for k in 0..da {

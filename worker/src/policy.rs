@@ -70,6 +70,16 @@ impl GreedyPolicy {
         self
     }
 
+    /// This policy's lookahead also trying every row of `table` (`n x da`) before its
+    /// coordinate search ([`Lookahead::with_starts`]); no effect without a lookahead or
+    /// with an empty table. O(1).
+    pub fn with_lookahead_starts(mut self, table: Vec<f64>) -> Self {
+        if !table.is_empty() {
+            self.lookahead = self.lookahead.take().map(|l| l.with_starts(table));
+        }
+        self
+    }
+
     /// Number of action variables.
     pub fn action_dim(&self) -> usize {
         self.action_grids.len()

@@ -101,3 +101,39 @@ fn polish_keeps_the_brute_force_optimum_and_zero_passes_change_nothing() {
     Lookahead::new(v, &grids, 0).polish(sys.as_ref(), &s, &mut a);
     assert_eq!(a, start);
 }
+
+#[test]
+fn a_start_table_of_every_action_gives_the_brute_force_optimum() {
+    let (sys, v) = setup();
+    let grids = sys.action_grids();
+    let table = worker::kernels::action_table(sys.as_ref(), 0, 1000).unwrap();
+    assert_eq!(table.len(), 81 * 2);
+    let s: Vec<f64> = STATES.concat();
+    // A poor proposal (the corner), no coordinate passes: the table alone decides.
+    let mut a: Vec<f64> = [-0.25, -0.25].repeat(STATES.len());
+    Lookahead::new(v.clone(), &grids, 0)
+        .with_starts(table.clone())
+        .polish(sys.as_ref(), &s, &mut a);
+    for (p, st) in STATES.iter().enumerate() {
+        let best = table
+            .chunks_exact(2)
+            .map(|row| q(sys.as_ref(), &v, st, row))
+            .fold(f64::NEG_INFINITY, f64::max);
+        assert_eq!(q(sys.as_ref(), &v, st, &a[2 * p..2 * p + 2]), best, "state {p}");
+    }
+    // A coarse table (3 x 3) never makes the proposal worse.
+    let coarse = worker::kernels::action_table(sys.as_ref(), 3, 1000).unwrap();
+    assert_eq!(coarse.len(), 9 * 2);
+    let start: Vec<f64> = [0.1, -0.2].repeat(STATES.len());
+    let mut b = start.clone();
+    Lookahead::new(v.clone(), &grids, 0)
+        .with_starts(coarse)
+        .polish(sys.as_ref(), &s, &mut b);
+    for (p, st) in STATES.iter().enumerate() {
+        let (qb, q0) = (
+            q(sys.as_ref(), &v, st, &b[2 * p..2 * p + 2]),
+            q(sys.as_ref(), &v, st, &start[2 * p..2 * p + 2]),
+        );
+        assert!(qb >= q0, "state {p}: {qb} < {q0}");
+    }
+}

@@ -70,7 +70,7 @@ enum Cmd {
         #[arg(long)]
         baseline: bool,
         /// Override a system parameter or an acting key (beam, ttgo_refine, box_guard,
-        /// lookahead) for the evaluation only, key=value (repeatable), e.g. `fail_prob=0.2`
+        /// lookahead, lookahead_table) for the evaluation only, key=value (repeatable), e.g. `fail_prob=0.2`
         /// to evaluate under noise the policy was not trained for, or `lookahead=1`.
         /// Training hyperparameters and parameters that change the grids are refused.
         #[arg(long = "set", value_name = "KEY=VALUE")]
@@ -329,7 +329,7 @@ fn print_table(name: &str, r: &EvalReport) {
 
 /// The hyperparameters that only shape the acting policy (not the trained V and A), so
 /// `eval --set` may change them.
-const ACTING_KEYS: &[&str] = &["beam", "ttgo_refine", "box_guard", "lookahead"];
+const ACTING_KEYS: &[&str] = &["beam", "ttgo_refine", "box_guard", "lookahead", "lookahead_table"];
 
 /// The policy's system with `set` over the policy's parameters, and its configuration
 /// with the acting keys of `set` applied. Errors (one line) on a training hyperparameter,

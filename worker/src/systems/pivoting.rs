@@ -183,22 +183,32 @@ impl System for Pivoting {
     fn baseline_action(&self, _state: &[f64], action: &mut [f64]) {
         action.fill(0.0);
     }
-    /// Measured (release, 2 cores, shared): 29 % success in 0.7 s after one iteration of
-    /// 40 value updates (target 95 %). The first iteration's policy (from A_0 = R) keeps
-    /// the value crosses at rank <= 5; from the second iteration on, the greedy policy is
-    /// bang-bang in (f1, f2) with the friction-cone switch, B^pi V jumps along its switching
-    /// surfaces, and the value crosses reached rank 77-100 (1e6 evaluations each): 40
-    /// updates x 2 iterations did not finish in 100 s even with max_rank 40; 10 updates x
-    /// 4 iterations took 124 s for 26 % (A at the cap of 40, 2e6 TTGO queries in the
-    /// 4th iteration). 80 or 200 updates in one iteration gave 21 % and 25 %.
+    /// Why this recipe (release, 2 cores): with `dt` = 1 ms one step moves theta by at most
+    /// a tenth of a node, and the paper's policy backup from `A_0 = R` evaluated the
+    /// zero-force policy (the box falls), then one greedy step on it: 29 %, the acting
+    /// policy full-speed back and forth through theta_des. Later iterations made the
+    /// policy bang-bang with friction-cone switches, and B^pi V rank 77-100. Here instead:
+    /// a 10-step held model ([`crate::held::Held`]), the max backup over 5 nodes per
+    /// action variable (125 actions), 10 updates (0.1 s ahead, the discount's horizon)
+    /// keep V at rank 12 and A at the cap of 40; acting is TTGO on A, then the best of
+    /// the same 125-action table on the held model, then one lookahead pass over the
+    /// whole grid. Measured: 100 % of 1000 episodes after 21 s of training (TTGO alone
+    /// 59 %, without the table 96-100 % by seed). Dense value iteration on a 50 x 50 x 9
+    /// grid per theta_des reaches 100 % with holds of 1, 5 or 10, so the hold buys speed
+    /// (10x fewer updates), not accuracy.
     fn training_defaults(&self) -> Vec<(&'static str, &'static str)> {
         vec![
+            ("action_hold", "10"),
+            ("backup", "max"),
+            ("backup_actions", "5"),
+            ("value_updates", "10"),
+            ("max_iterations", "1"),
             ("value_tol", "1e-3"),
             ("round_tol", "1e-3"),
             ("advantage_tol", "1e-2"),
-            ("value_updates", "40"),
-            ("max_iterations", "1"),
             ("max_rank", "40"),
+            ("lookahead", "1"),
+            ("lookahead_table", "5"),
         ]
     }
 }
