@@ -143,7 +143,10 @@ impl Ttgo {
         );
         let mut value = out.best;
         if self.opts.refine_passes > 0 {
-            value = scratch.refine.maximize(cores, row, idx, self.opts.refine_passes);
+            let first = Some(scratch.beam.first_product());
+            value = scratch
+                .refine
+                .maximize(cores, row, idx, self.opts.refine_passes, first);
         }
         for (o, &i) in out_idx.iter_mut().zip(idx.iter()) {
             *o = i as u32;

@@ -33,6 +33,9 @@ pub(crate) struct Beam {
     /// Per site and beam slot: the parent slot and the chosen index (backtracking).
     parent: Vec<u32>,
     choice: Vec<u32>,
+    /// `v0 G_1` of the last run (`n_1 x r_1`, column-major: `[i + n_1 b]`), kept for the
+    /// refinement's first site, whose left vector is always `v0`.
+    first: Vec<f64>,
 }
 
 /// Best and worst exact values among the final candidates of one search.
@@ -91,6 +94,10 @@ impl Beam {
                 let rhs = MatRef::from_column_major_slice(&c.data, r0, n * r1);
                 let dst = MatMut::from_column_major_slice_mut(&mut self.prod[..ks * n * r1], ks, n * r1);
                 matmul(dst, Accum::Replace, lhs, rhs, 1.0, Par::Seq);
+            }
+            if s == 0 {
+                self.first.clear();
+                self.first.extend_from_slice(&self.prod[..n * r1]);
             }
             if s + 1 == len {
                 // Exact values: prod[b + ks * i] (r1 = 1). Ties keep the first child.
@@ -171,6 +178,11 @@ impl Beam {
     }
 
     /// Writes the indices of final child `child` (of a beam of `ks` items) into `idx`.
+    /// `v0 G_1` of the last [`Self::run`] (`n_1 x r_1`, `[i + n_1 b]`). O(1).
+    pub fn first_product(&self) -> &[f64] {
+        &self.first
+    }
+
     fn backtrack(&self, len: usize, ks: usize, beam: usize, child: usize, idx: &mut [usize]) {
         idx[len - 1] = child / ks;
         let mut slot = child % ks;

@@ -214,7 +214,7 @@ pub fn maximize(tt: &TensorTrain, opts: &TtgoOptions) -> Result<Optimum> {
     let mut best = ext.max;
     if opts.refine_passes > 0 {
         let mut r = Refine::default();
-        best.value = r.maximize(tt.cores(), &[1.0], &mut best.index, opts.refine_passes);
+        best.value = r.maximize(tt.cores(), &[1.0], &mut best.index, opts.refine_passes, None);
     }
     Ok(best)
 }

@@ -21,7 +21,19 @@ impl Refine {
     /// Improves `idx` (indices of `cores`, starting from the row vector `v0`) to a point
     /// whose value `v0 G_1[i_1] ... G_L[i_L]` no single coordinate change increases, for at
     /// most `passes` sweeps. Returns the final value. O(passes sum_k n_k r_{k-1} r_k).
-    pub fn maximize(&mut self, cores: &[Core], v0: &[f64], idx: &mut [usize], passes: usize) -> f64 {
+    ///
+    /// `first`, when given, is `v0 G_1` (`n_1 x r_1`, `[i + n_1 b]`, e.g. the beam's
+    /// [`super::beam::Beam::first_product`]): the first site's left vector is always `v0`,
+    /// so its candidates cost O(n_1 r_1) instead of O(n_1 r_0 r_1), the largest term when
+    /// the first free core carries the state's full rank (policy queries).
+    pub fn maximize(
+        &mut self,
+        cores: &[Core],
+        v0: &[f64],
+        idx: &mut [usize],
+        passes: usize,
+        first: Option<&[f64]>,
+    ) -> f64 {
         let len = cores.len();
         let rmax = cores.iter().map(|c| c.r0.max(c.r1)).max().unwrap_or(1);
         let stride = rmax;
@@ -54,11 +66,22 @@ impl Refine {
                 }
                 let vals = &mut self.tmp[..c.n];
                 vals.fill(0.0);
-                let left = &self.left[..c.r0];
-                for (b, &w) in rc.iter().enumerate() {
-                    let block = &c.data[c.r0 * c.n * b..c.r0 * c.n * (b + 1)];
-                    for (v, col) in vals.iter_mut().zip(block.chunks_exact(c.r0)) {
-                        *v += w * dot(left, col);
+                match first {
+                    Some(p) if k == 0 && p.len() == c.n * c.r1 => {
+                        for (b, &w) in rc.iter().enumerate() {
+                            for (v, &x) in vals.iter_mut().zip(&p[c.n * b..c.n * (b + 1)]) {
+                                *v += w * x;
+                            }
+                        }
+                    }
+                    _ => {
+                        let left = &self.left[..c.r0];
+                        for (b, &w) in rc.iter().enumerate() {
+                            let block = &c.data[c.r0 * c.n * b..c.r0 * c.n * (b + 1)];
+                            for (v, col) in vals.iter_mut().zip(block.chunks_exact(c.r0)) {
+                                *v += w * dot(left, col);
+                            }
+                        }
                     }
                 }
                 // Move only on a strict gain over the current index, so passes terminate.
@@ -90,5 +113,56 @@ impl Refine {
             std::mem::swap(&mut self.left, &mut self.next_left);
         }
         self.left[0]
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::rng::Rng;
+
+    /// The first site's candidates from a precomputed `v0 G_1` give the same refinement as
+    /// contracting the core each pass, and the result is a coordinatewise maximum of the
+    /// brute-force values.
+    #[test]
+    fn a_precomputed_first_product_changes_nothing() {
+        let mut rng = Rng::new(11);
+        for case in 0..20 {
+            let (r0, r1, r2) = (1 + rng.below(5), 1 + rng.below(4), 1 + rng.below(3));
+            let (n1, n2, n3) = (2 + rng.below(9), 2 + rng.below(6), 2 + rng.below(4));
+            let mut core = |a, n, b| Core::from_fn(a, n, b, |_, _, _| rng.range(-1.0, 1.0));
+            let cores = vec![core(r0, n1, r1), core(r1, n2, r2), core(r2, n3, 1)];
+            let v0: Vec<f64> = (0..r0).map(|i| 0.3 + 0.1 * i as f64).collect();
+            let mut first = vec![0.0; n1 * r1];
+            let mut col = vec![0.0; r1];
+            for i in 0..n1 {
+                cores[0].row_times_slice(&v0, i, &mut col);
+                for (b, &x) in col.iter().enumerate() {
+                    first[i + n1 * b] = x;
+                }
+            }
+            let start = vec![case % n1, 0, n3 - 1];
+            let (mut a, mut b) = (start.clone(), start.clone());
+            let mut r = Refine::default();
+            let va = r.maximize(&cores, &v0, &mut a, 5, None);
+            let vb = r.maximize(&cores, &v0, &mut b, 5, Some(&first));
+            assert_eq!(a, b, "case {case}");
+            assert!(
+                (va - vb).abs() <= 1e-12 * va.abs().max(1.0),
+                "case {case}: {va} vs {vb}"
+            );
+            // No single coordinate change improves it (brute force on the full product).
+            let value = |idx: &[usize]| r.clone().value(&cores, &v0, idx);
+            for k in 0..3 {
+                for i in 0..cores[k].n {
+                    let mut c = b.clone();
+                    c[k] = i;
+                    assert!(
+                        value(&c) <= vb + 1e-12,
+                        "case {case}: coordinate {k} = {i} is better"
+                    );
+                }
+            }
+        }
     }
 }
