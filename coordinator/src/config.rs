@@ -92,7 +92,7 @@ pub struct TtpiConfig {
     /// Acting: before the lookahead's coordinate search, also try every action of the
     /// table of this many evenly spaced nodes per action variable (as `backup_actions`)
     /// and start from the best of them and TTGO's action; 0 = TTGO's action only. Needs
-    /// `lookahead` > 0. Costs `n^da` steps and V evaluations per state.
+    /// `lookahead` > 0 (validated). Costs `n^da` held steps and V evaluations per state.
     #[serde(default)]
     pub lookahead_table: usize,
 }
@@ -356,6 +356,12 @@ impl TtpiConfig {
                 return Err(format!("config key '{k}' = {v} must be at least {lo}"));
             }
         }
+        if self.lookahead_table > 0 && self.lookahead == 0 {
+            return Err(format!(
+                "config key 'lookahead_table' = {} needs lookahead >= 1 (or set lookahead_table=0)",
+                self.lookahead_table
+            ));
+        }
         self.interp_kind()?;
         self.advantage_interp_kind()?;
         self.max_backup()?;
@@ -460,15 +466,28 @@ mod tests {
         assert_eq!(e, "config key 'action_hold' = 0 must be at least 1");
         c.apply(&set("action_hold", "10")).unwrap();
         assert_eq!(c.action_hold, 10);
+        let e = c.apply(&set("lookahead_table", "5")).unwrap_err();
+        assert_eq!(
+            e,
+            "config key 'lookahead_table' = 5 needs lookahead >= 1 (or set lookahead_table=0)"
+        );
+        c.apply(&set("lookahead", "1")).unwrap();
+        c.apply(&set("lookahead_table", "5")).unwrap();
+        assert_eq!((c.lookahead, c.lookahead_table), (1, 5));
         // A policy file written before these keys existed reads as the paper's trainer.
         let mut table = toml::Table::try_from(TtpiConfig::default()).unwrap();
-        for k in ["action_hold", "backup", "backup_actions"] {
+        for k in ["action_hold", "backup", "backup_actions", "lookahead_table"] {
             table.remove(k);
         }
         let old: TtpiConfig = table.try_into().unwrap();
         assert_eq!(
-            (old.action_hold, old.backup.as_str(), old.backup_actions),
-            (1, "policy", 0)
+            (
+                old.action_hold,
+                old.backup.as_str(),
+                old.backup_actions,
+                old.lookahead_table
+            ),
+            (1, "policy", 0, 0)
         );
     }
 }

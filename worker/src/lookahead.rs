@@ -58,8 +58,9 @@ impl Lookahead {
     /// This polish starting from the best of the proposal and every row of `table`
     /// (`n x da`, row-major, e.g. [`crate::kernels::action_table`]): a global search on a
     /// coarse table before the local one, for when the proposal is in the wrong basin
-    /// (measured on pivoting: TTGO's action alone 96 %, with the max backup's own 5^3
-    /// table first 100 %). Cost per state: `n` more trials.
+    /// (measured on pivoting, 100 episodes: TTGO then one coordinate pass 96-100 % by
+    /// evaluation seed, with the max backup's own 5^3 table first 100 %). Cost per state:
+    /// `n` more trials.
     pub fn with_starts(mut self, table: Vec<f64>) -> Self {
         self.starts = table;
         self
@@ -99,28 +100,16 @@ impl Lookahead {
         if !self.starts.is_empty() {
             let held = Held::new(sys, self.hold);
             let q = q_at_state(&held, &self.value, s, &self.starts, &mut b.q);
-            // Strictly better only: ties keep the proposal (deterministic).
-            let mut arg = None;
-            for (i, &qi) in q.iter().enumerate() {
-                if qi > best {
-                    (arg, best) = (Some(i), qi);
-                }
-            }
-            if let Some(i) = arg {
+            if let Some((i, top)) = strictly_better(q, best) {
                 a.copy_from_slice(&self.starts[i * da..(i + 1) * da]);
+                best = top;
             }
         }
         for _ in 0..self.passes {
             let mut improved = false;
             for k in 0..da {
                 let q = self.q_values(sys, s, a, &self.nodes[k], k, b);
-                let (mut arg, mut top) = (None, best);
-                for (i, &qi) in q.iter().enumerate() {
-                    if qi > top {
-                        (arg, top) = (Some(i), qi);
-                    }
-                }
-                if let Some(i) = arg {
+                if let Some((i, top)) = strictly_better(q, best) {
                     a[k] = self.nodes[k][i];
                     best = top;
                     improved = true;
@@ -151,4 +140,17 @@ impl Lookahead {
         let held = Held::new(sys, self.hold);
         q_at_state(&held, &self.value, s, &b.actions, &mut b.q)
     }
+}
+
+/// The first index of the largest of `q` and its value, if it is strictly above `best`:
+/// ties keep the current action, so the polish is deterministic and terminates. O(|q|).
+fn strictly_better(q: &[f64], best: f64) -> Option<(usize, f64)> {
+    let mut arg = None;
+    let mut top = best;
+    for (i, &qi) in q.iter().enumerate() {
+        if qi > top {
+            (arg, top) = (Some(i), qi);
+        }
+    }
+    arg.map(|i| (i, top))
 }

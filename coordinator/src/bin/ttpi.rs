@@ -70,8 +70,9 @@ enum Cmd {
         #[arg(long)]
         baseline: bool,
         /// Override a system parameter or an acting key (beam, ttgo_refine, box_guard,
-        /// lookahead, lookahead_table) for the evaluation only, key=value (repeatable), e.g. `fail_prob=0.2`
-        /// to evaluate under noise the policy was not trained for, or `lookahead=1`.
+        /// lookahead, lookahead_table) for the evaluation only, key=value (repeatable),
+        /// e.g. `fail_prob=0.2` to evaluate under noise the policy was not trained for, or
+        /// `lookahead=1`.
         /// Training hyperparameters and parameters that change the grids are refused.
         #[arg(long = "set", value_name = "KEY=VALUE")]
         set: Vec<String>,

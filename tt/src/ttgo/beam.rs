@@ -177,12 +177,12 @@ impl Beam {
         out
     }
 
-    /// Writes the indices of final child `child` (of a beam of `ks` items) into `idx`.
     /// `v0 G_1` of the last [`Self::run`] (`n_1 x r_1`, `[i + n_1 b]`). O(1).
     pub fn first_product(&self) -> &[f64] {
         &self.first
     }
 
+    /// Writes the indices of final child `child` (of a beam of `ks` items) into `idx`.
     fn backtrack(&self, len: usize, ks: usize, beam: usize, child: usize, idx: &mut [usize]) {
         idx[len - 1] = child / ks;
         let mut slot = child % ks;

@@ -393,8 +393,8 @@ impl System for PointMassAcc {
     /// 54.5 s median for 8 iterations (V rank 16, A rank 30; target 60 s): value 10.2 s,
     /// advantage 8.3 s, the TTGO policy queries 35.8 s (1.2e6 per iteration, about 4 us
     /// each, most of it the 1 x 30 by 30 x 3000 product of the first action core; it was
-    /// 47 s, 66 s in all, before the refinement reused the beam's first product). The failures of coarser settings
-    /// stop 0.05-0.07 from the origin, just outside the 0.05 goal, when V is not accurate
+    /// 47 s, 66 s in all, before the refinement reused the beam's first product). The
+    /// failures of coarser settings stop 0.05-0.07 from the origin, just outside the 0.05 goal, when V is not accurate
     /// enough there: V's TT error is relative to max |V| (far corners) and largest at the
     /// cone tip of the reward |(p, v)|, i.e. at the goal; tolerances 1e-3 (V rank 8) gave
     /// 52 % in 24 s, and exact one-step lookahead over all 10^4 grid actions with that V
