@@ -20,7 +20,7 @@ use worker::System;
 pub struct Model {
     pub function: TtFunction,
     serial: u64,
-    hash: OnceLock<u64>,
+    hash: OnceLock<[u8; 32]>,
 }
 
 static NEXT_SERIAL: AtomicU64 = AtomicU64::new(1);
@@ -40,9 +40,10 @@ impl Model {
         self.serial
     }
 
-    /// The content hash, computed by `f` on first use and remembered (`f` is the wire
-    /// encoder's hash; the cost is that of encoding the model once).
-    pub fn hash_with(&self, f: impl FnOnce(&TtFunction) -> u64) -> u64 {
+    /// The content hash (SHA3-256 of the wire blob), computed by `f` on first use and
+    /// remembered (`f` is the wire encoder's hash; the cost is that of encoding the
+    /// model once).
+    pub fn hash_with(&self, f: impl FnOnce(&TtFunction) -> [u8; 32]) -> [u8; 32] {
         *self.hash.get_or_init(|| f(&self.function))
     }
 }

@@ -15,8 +15,8 @@
 //! +4.8e-5 +- 0.7e-5, +8.9e-5 +- 1.0e-5 (stochastic better, growing with p), but mu lower
 //! (0.922/0.906/0.894 vs 0.934/0.927/0.922); hard-move(4) fail_prob 0.1/0.2/0.3: -2.1e-5,
 //! -4.3e-5, -2.0e-4 (each > 10 se: deterministic better), mu lower too; point-mass
-//! gust_prob 0.2: -0.08 +- 0.04 (collisions 0.30 vs 0.08), 0.3: +0.05 +- 0.02, 0.5:
-//! -0.51 +- 0.04 (but success 98.9 % vs 97.7 %, collisions 0.13 vs 0.19). All
+//! gust_prob 0.2: -0.08 +- 0.04 (collision steps per episode 0.30 vs 0.08), 0.3: +0.05 +- 0.02, 0.5:
+//! -0.51 +- 0.04 (but success 98.9 % vs 97.7 %, collision steps 0.13 vs 0.19). All
 //! differences are below 0.1 % of the return: the expectation adds little the nominal
 //! policy lacks (see the interpolation caveat in [`crate::stochastic`]).
 
@@ -141,8 +141,9 @@ pub struct PolicyFigures {
     /// Mean discounted return over the episodes, and its standard error.
     pub return_mean: f64,
     pub return_se: f64,
-    /// Mean collisions per episode, where the system reports them.
-    pub collisions: Option<f64>,
+    /// Mean number of steps per episode spent inside an obstacle (`collision_steps`),
+    /// where the system reports it.
+    pub collision_steps: Option<f64>,
     pub iterations: usize,
     /// Training wall time (s), one run.
     pub train_seconds: f64,
@@ -220,7 +221,7 @@ fn figures(rep: &EvalReport, iterations: usize, train_seconds: f64) -> Result<Po
         mu: rep.mu,
         return_mean,
         return_se,
-        collisions: rep.extras.get("collisions").copied(),
+        collision_steps: rep.extras.get("collision_steps").copied(),
         iterations,
         train_seconds,
     })
@@ -330,7 +331,7 @@ pub fn table_lines(r: &NoiseRow) -> [String; 2] {
             100.0 * f.success_rate,
             f.mu,
             format!("{:.5} +- {:.5}", f.return_mean, f.return_se),
-            f.collisions.map_or("-".to_string(), |c| format!("{c:.3}")),
+            f.collision_steps.map_or("-".to_string(), |c| format!("{c:.3}")),
             f.iterations,
             diff,
             f.train_seconds,
@@ -397,7 +398,7 @@ mod tests {
         for f in [&row.deterministic, &row.stochastic] {
             assert!((0.0..=1.0).contains(&f.success_rate));
             assert!(f.iterations >= 1 && f.iterations <= 3 && f.train_seconds > 0.0);
-            assert!(f.return_se > 0.0 && f.collisions.is_none());
+            assert!(f.return_se > 0.0 && f.collision_steps.is_none());
         }
         let d = row.stochastic.return_mean - row.deterministic.return_mean;
         assert!((row.return_diff - d).abs() < 1e-12, "{} vs {d}", row.return_diff);
@@ -438,7 +439,9 @@ mod tests {
         assert!(paired_diff(&a, &short, "return")
             .unwrap_err()
             .contains("episodes"));
-        assert!(per_episode(&a, "collisions").unwrap_err().contains("collisions"));
+        assert!(per_episode(&a, "collision_steps")
+            .unwrap_err()
+            .contains("collision_steps"));
         let bad = ["stochastic=true".to_string()];
         assert!(run_noise_case(&case, 2, 0, &bad)
             .unwrap_err()

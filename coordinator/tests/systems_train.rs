@@ -49,7 +49,7 @@ fn point_mass_reaches_the_goal_around_the_obstacle() {
     let (t, b) = train_and_compare("point-mass", &sets, 30);
     assert_beats("point-mass", &t, &b, 0.9);
     assert_eq!(
-        t.extras["collisions"], 0.0,
+        t.extras["collision_episodes"], 0.0,
         "a trained rollout entered the obstacle"
     );
 }

@@ -76,7 +76,7 @@ pub fn load(worker: &str) -> Result<String> {
     Ok(format!("{ROOT}/load/{worker}"))
 }
 
-/// `ttpi/models/<16 hex digits>`: a model blob by content hash. O(1).
+/// `ttpi/models/<64 hex digits>`: a model blob by content hash. O(1).
 pub fn model(hash: ModelHash) -> String {
     format!("{ROOT}/models/{hash}")
 }
@@ -116,12 +116,11 @@ mod tests {
         assert_eq!(work("w7").unwrap(), "ttpi/work/w7");
         assert_eq!(load("w7").unwrap(), "ttpi/load/w7");
         assert_eq!(policy("hard_move").unwrap(), "ttpi/policy/hard_move");
-        assert_eq!(model(ModelHash(0xab)), "ttpi/models/00000000000000ab");
+        let h = ModelHash::of(b"m");
+        assert_eq!(model(h), format!("ttpi/models/{h}"));
         assert_eq!(parse_worker_token("ttpi/workers/node-1.a").unwrap(), "node-1.a");
-        assert_eq!(
-            parse_model("ttpi/models/00000000000000ab").unwrap(),
-            ModelHash(0xab)
-        );
+        assert_eq!(parse_model(&model(h)).unwrap(), h);
+        assert!(parse_model("ttpi/models/00000000000000ab").is_err());
         assert!(parse_worker_token("ttpi/work/w7").is_err());
         assert!(parse_worker_token("ttpi/workers/a/b").is_err());
         assert!(parse_worker_token("ttpi/workers/").is_err());

@@ -3,7 +3,7 @@
 //! Messages between the coordinator, its workers and policy clients; their key
 //! expressions; their encoding. Pure data and bytes: no network, no zenoh. Everything
 //! that turns messages into bytes lives in [`codec`]; [`message`] holds the plain types,
-//! [`keys`] the key expressions, [`hash`] the model content hash, [`limits`] the bounds
+//! [`keys`] the key expressions, [`hash`] the content identities (SHA3-256) of models and jobs, [`limits`] the bounds
 //! a decoder enforces.
 //!
 //! Decoding never panics and never allocates more than a length it has checked against
@@ -19,7 +19,7 @@
 //! | `ttpi/workers/<worker>` | worker: liveliness token, declared after its queryable | nothing; alive means ready |
 //! | `ttpi/work/<worker>` | worker: queryable (one key per worker: zenoh does not load-balance) | request frames; reply frames |
 //! | `ttpi/load/<worker>` | worker: put | `Hello` frames as load reports |
-//! | `ttpi/models/<hash>` | coordinator: queryable | the model blob whose FNV-1a 64 is `<hash>` (16 lower-case hex digits) |
+//! | `ttpi/models/<hash>` | coordinator: queryable | the model blob whose SHA3-256 is `<hash>` (64 lower-case hex digits) |
 //! | `ttpi/cancel` | coordinator: put (congestion control `Block`) | `Cancel` frames, to every worker |
 //! | `ttpi/policy/<name>` | policy server: queryable | JSON `{"state":[..]}` -> `{"action":[..]}` or `{"error":".."}`; or a `PolicyQuery` frame -> `PolicyReply` frame |
 //!
@@ -38,8 +38,20 @@
 //! mismatch is refused before any batch; job parameters whose key starts with `ttpi.`
 //! are job settings, not system parameters (`ttpi.beam`: TTGO beam width of the Policy
 //! kernel, 1..=1024, default 10); a Backup / Advantage batch names a role-1 (value)
-//! model, a Policy batch a role-2 (advantage) model; the job id the coordinator uses is
-//! the FNV-1a 64 of `system`, then `\0key=value` per parameter in key order.
+//! model, a Policy batch a role-2 (advantage) model.
+//!
+//! ## Identities
+//!
+//! Ids are 32-byte SHA3-256 digests (`id` below), written as 64 lower-case hex digits in
+//! keys and logs ([`Digest`]):
+//! - a model's hash is the digest of its blob's bytes;
+//! - a job's id is the digest of `system`, then `\0key=value` for each parameter in key
+//!   order, UTF-8 ([`JobSpec::content_id`]); its model list is not part of it.
+//!
+//! A receiver recomputes both: a `JobPut` or `ModelPut` whose id does not match its
+//! content is refused (`Error`, code 1), so a peer on a shared network cannot put other
+//! content under an id that a coordinator uses. An `Error` about no particular job (a
+//! frame that could not be read) carries the all-zero id.
 //!
 //! ## Frame layout
 //!
@@ -48,7 +60,7 @@
 //! | offset | size | field |
 //! | --- | --- | --- |
 //! | 0 | 4 | magic, ASCII `TTPI` (`54 54 50 49`) |
-//! | 4 | 2 | protocol version, u16 (= [`PROTOCOL_VERSION`], 1); any other value is refused |
+//! | 4 | 2 | protocol version, u16 (= [`PROTOCOL_VERSION`], 2); any other value is refused (`Error` code 2, naming both versions) |
 //! | 6 | 1 | kind, u8 (table below) |
 //! | 7 | 1 | flags, u8, must be 0 |
 //! | 8 | 4 | `H`, header length in bytes, u32 |
@@ -58,26 +70,26 @@
 //!
 //! Header field encoding (bincode 2.0.1, `standard()` with fixed-int little-endian):
 //! `u8`/`bool` 1 byte (`bool` is 0 or 1); `u16`/`u32`/`u64` 2/4/8 bytes; `f64` 8 bytes
-//! IEEE-754; `str` = u64 byte length + UTF-8 bytes; `list<T>` = u64 count + items;
+//! IEEE-754; `id` 32 raw bytes (no length); `str` = u64 byte length + UTF-8 bytes; `list<T>` = u64 count + items;
 //! `opt<T>` = u8 0 (absent) or u8 1 + `T`; a tuple `(A, B)` = `A` then `B`. A header must
 //! be consumed exactly by its fields.
 //!
 //! Bulk `f64[r x c]` is `r * c` IEEE-754 doubles, 8 bytes each, row-major.
-//! Model references `ref` are `(u8 role, u64 hash)`; roles: 1 value function, 2
+//! Model references `ref` are `(u8 role, id hash)`; roles: 1 value function, 2
 //! normalised advantage (policy). Kernel codes: 1 Backup, 2 Advantage, 3 Dynamics,
 //! 4 Policy.
 //!
 //! | kind | message | header fields, in order | bulk |
 //! | --- | --- | --- | --- |
 //! | 1 | `Hello` (worker hello / load report) | `str worker_id, u16 protocol, u32 threads, u32 in_flight, u32 capacity` | none |
-//! | 2 | `JobPut` | `u64 job_id, str system` (an id, as for keys), `list<(str key, str value)> params` (keys non-empty, no `=`, strictly ascending), `list<ref> models` | none |
-//! | 3 | `ModelPut` | `u64 hash, u64 blob_len` | `blob_len` bytes of model blob; FNV-1a 64 must equal `hash` |
-//! | 4 | `Batch` | `u64 job_id, u64 batch_id, u8 kernel, list<ref> models` (one per role), `u64 n, u32 dim, u32 action_dim` | points `f64[n x dim]`, then actions `f64[n x action_dim]` unless `action_dim` = 0 |
-//! | 5 | `Cancel` | `u64 job_id, opt<u64> batch_id` (absent: the whole job) | none |
-//! | 6 | `Values` | `u64 job_id, u64 batch_id, u64 rows, u32 cols` | `f64[rows x cols]` |
-//! | 7 | `Missing` | `u64 job_id, bool job` (job spec unknown), `list<u64> models` (hashes) | none |
-//! | 8 | `Error` | `u64 job_id, u64 batch_id, u16 code, str message` (one line) | none |
-//! | 9 | `Ack` | `u64 id` (job id or model hash acknowledged) | none |
+//! | 2 | `JobPut` | `id job_id, str system` (a name, as for keys), `list<(str key, str value)> params` (keys non-empty, no `=`, strictly ascending), `list<ref> models`; `job_id` must be the job's content id | none |
+//! | 3 | `ModelPut` | `id hash, u64 blob_len` | `blob_len` bytes of model blob; its SHA3-256 must equal `hash` |
+//! | 4 | `Batch` | `id job_id, u64 batch_id, u8 kernel, list<ref> models` (one per role), `u64 n, u32 dim, u32 action_dim` | points `f64[n x dim]`, then actions `f64[n x action_dim]` unless `action_dim` = 0 |
+//! | 5 | `Cancel` | `id job_id, opt<u64> batch_id` (absent: the whole job) | none |
+//! | 6 | `Values` | `id job_id, u64 batch_id, u64 rows, u32 cols` | `f64[rows x cols]` |
+//! | 7 | `Missing` | `id job_id, bool job` (job spec unknown), `list<id> models` (hashes) | none |
+//! | 8 | `Error` | `id job_id, u64 batch_id, u16 code, str message` (one line) | none |
+//! | 9 | `Ack` | `id id` (job id or model hash acknowledged) | none |
 //! | 10 | `PolicyQuery` | `u64 rows, u32 cols` | states `f64[rows x cols]` |
 //! | 11 | `PolicyReply` | `u64 rows, u32 cols` | actions `f64[rows x cols]` |
 //!
@@ -85,21 +97,23 @@
 //! 5 unknown job, 6 kernel failed, 7 overloaded, 8 cancelled, 9 internal; others are kept
 //! as [`ErrorCode::Other`].
 //!
-//! Example, `Ack { id: 7 }` (24 bytes: 12 prefix, 8 header, 4 padding):
+//! Example, `Cancel` of a whole job (48 bytes: 12 prefix, 33 header, 3 padding):
 //!
 //! ```
-//! let bytes = proto::encode(&proto::Message::Ack(proto::Ack { id: 7 })).unwrap();
-//! assert_eq!(bytes, [
-//!     0x54, 0x54, 0x50, 0x49, 1, 0, 9, 0, 8, 0, 0, 0, // TTPI, v1, kind 9, flags, H = 8
-//!     7, 0, 0, 0, 0, 0, 0, 0,                         // u64 id
-//!     0, 0, 0, 0,                                     // padding to 24
-//! ]);
+//! let job = proto::Digest([7; 32]);
+//! let msg = proto::Message::Cancel(proto::Cancel { job_id: job, batch_id: None });
+//! let bytes = proto::encode(&msg).unwrap();
+//! let mut want = vec![0x54, 0x54, 0x50, 0x49, 2, 0, 5, 0, 33, 0, 0, 0]; // TTPI, v2, kind 5, flags, H = 33
+//! want.extend([7; 32]); // id job_id: 32 raw bytes
+//! want.push(0); // opt<u64> batch_id: absent
+//! want.extend([0; 3]); // padding to 48
+//! assert_eq!(bytes, want);
 //! ```
 //!
 //! ## Model blob layout
 //!
 //! A `tt::TtFunction` travels as an opaque blob ([`encode_model`], [`decode_model`]); the
-//! encoding is canonical, so [`ModelHash::of`] its bytes (FNV-1a 64, see [`hash`]) names
+//! encoding is canonical, so [`Digest::of`] its bytes (SHA3-256, see [`hash`]) names
 //! the version.
 //!
 //! | offset | size | field |
@@ -133,12 +147,12 @@ pub mod message;
 
 pub use codec::{
     decode, decode_model, decode_model_with, decode_policy_json_query, decode_policy_json_reply,
-    decode_policy_request, decode_with, encode, encode_model, encode_model_with, encode_policy_json_error,
-    encode_policy_json_query, encode_policy_json_reply, encode_with, model_hash, PolicyRequest, MAGIC,
-    MODEL_MAGIC, MODEL_VERSION, PROTOCOL_VERSION,
+    decode_policy_json_states, decode_policy_request, decode_with, encode, encode_model, encode_model_with,
+    encode_policy_json_actions, encode_policy_json_error, encode_policy_json_query, encode_policy_json_reply,
+    encode_with, model_hash, JsonStates, PolicyRequest, MAGIC, MODEL_MAGIC, MODEL_VERSION, PROTOCOL_VERSION,
 };
 pub use error::{ProtoError, Result};
-pub use hash::{fnv1a64, ModelHash};
+pub use hash::{Digest, JobId, ModelHash};
 pub use limits::{Limits, HEADER_HARD_LIMIT};
 pub use message::{
     Ack, Array2, Batch, Cancel, ErrorCode, ErrorReply, JobSpec, KernelKind, Message, Missing, ModelPut,

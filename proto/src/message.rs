@@ -7,7 +7,7 @@
 use std::collections::BTreeMap;
 
 use crate::error::{check_limit, ProtoError, Result};
-use crate::hash::ModelHash;
+use crate::hash::{Digest, JobId, ModelHash};
 use crate::keys::validate_id;
 use crate::limits::Limits;
 
@@ -221,17 +221,43 @@ pub struct WorkerHello {
 /// (a hint to prefetch; each [`Batch`] names the models it must use).
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub struct JobSpec {
-    pub job_id: u64,
+    /// [`JobSpec::content_id`] of `system` and `params`; a decoder refuses any other.
+    pub job_id: JobId,
     pub system: String,
     /// `key=value` parameters of the system (encoded sorted by key, so canonically).
     pub params: BTreeMap<String, String>,
     pub models: Vec<ModelRef>,
 }
 
+impl JobSpec {
+    /// A job with its id computed from its content. O(size of the parameters).
+    pub fn new(system: &str, params: BTreeMap<String, String>, models: Vec<ModelRef>) -> Self {
+        JobSpec {
+            job_id: Self::content_id(system, &params),
+            system: system.to_string(),
+            params,
+            models,
+        }
+    }
+
+    /// The identity of a job: SHA3-256 of the system name, then `\0key=value` for each
+    /// parameter in key order (UTF-8). Neither names nor parameters may hold a control
+    /// character and keys hold no `=`, so distinct jobs have distinct byte strings. The
+    /// models are not part of it: they are a prefetch hint, and each batch names its own.
+    /// O(size of the parameters).
+    pub fn content_id(system: &str, params: &BTreeMap<String, String>) -> JobId {
+        let mut parts: Vec<&[u8]> = vec![system.as_bytes()];
+        for (k, v) in params {
+            parts.extend([&b"\0"[..], k.as_bytes(), b"=", v.as_bytes()]);
+        }
+        Digest::of_parts(parts)
+    }
+}
+
 /// A model blob (see [`crate::codec::encode_model`]) sent once per version.
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub struct ModelPut {
-    /// FNV-1a 64 of `blob`; checked on decoding.
+    /// SHA3-256 of `blob`; checked on decoding.
     pub hash: ModelHash,
     pub blob: Vec<u8>,
 }
@@ -249,7 +275,7 @@ impl ModelPut {
 /// One batch of kernel evaluations.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Batch {
-    pub job_id: u64,
+    pub job_id: JobId,
     pub batch_id: u64,
     pub kernel: KernelKind,
     /// At most one model per role.
@@ -263,14 +289,14 @@ pub struct Batch {
 /// Stop a whole job (`batch_id: None`) or one batch of it.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct Cancel {
-    pub job_id: u64,
+    pub job_id: JobId,
     pub batch_id: Option<u64>,
 }
 
 /// Kernel results: one row per point of the batch.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Values {
-    pub job_id: u64,
+    pub job_id: JobId,
     pub batch_id: u64,
     pub values: Array2,
 }
@@ -278,7 +304,7 @@ pub struct Values {
 /// The worker cannot run a batch until it is sent the job and/or these models.
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub struct Missing {
-    pub job_id: u64,
+    pub job_id: JobId,
     /// True when the job spec itself is unknown to the worker.
     pub job: bool,
     pub models: Vec<ModelHash>,
@@ -287,7 +313,7 @@ pub struct Missing {
 /// A failure: code and a one-line message.
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub struct ErrorReply {
-    pub job_id: u64,
+    pub job_id: JobId,
     pub batch_id: u64,
     pub code: ErrorCode,
     pub message: String,
@@ -295,8 +321,9 @@ pub struct ErrorReply {
 
 impl ErrorReply {
     /// An error reply whose message is made one line (control characters become spaces)
-    /// and cut at a character boundary to `max_string` of the default limits. O(len).
-    pub fn new(job_id: u64, batch_id: u64, code: ErrorCode, message: &str) -> Self {
+    /// and cut at a character boundary to `max_string` of the default limits. `job_id` is
+    /// [`Digest::NONE`] when the request named no job (or could not be read). O(len).
+    pub fn new(job_id: JobId, batch_id: u64, code: ErrorCode, message: &str) -> Self {
         let max = Limits::default().max_string;
         let mut m: String = message
             .chars()
@@ -318,10 +345,10 @@ impl ErrorReply {
     }
 }
 
-/// Acknowledges a job put (`id` = job id) or a model put (`id` = model hash).
+/// Acknowledges a job put or cancel (`id` = job id) or a model put (`id` = model hash).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct Ack {
-    pub id: u64,
+    pub id: Digest,
 }
 
 /// Binary policy query: many states at once, `(n_states, state_dim)`.
@@ -397,6 +424,13 @@ impl Message {
                             "parameter key {k:?} is empty or contains '='"
                         )));
                     }
+                }
+                let id = JobSpec::content_id(&j.system, &j.params);
+                if id != j.job_id {
+                    return Err(ProtoError::Inconsistent(format!(
+                        "job id {} does not match its content (which hashes to {})",
+                        j.job_id, id
+                    )));
                 }
                 check_models(&j.models, limits)
             }

@@ -58,22 +58,33 @@ fn lying_lengths_allocate_nothing_large() {
         b
     };
     let inputs: Vec<(&str, Vec<u8>)> = vec![
-        ("string of 2^62 bytes", raw_frame(2, &u64s(&[9, 1 << 62]), &[])),
-        ("string of 2^19 bytes", raw_frame(2, &u64s(&[9, 1 << 19]), &[])),
+        (
+            "string of 2^62 bytes",
+            raw_frame(2, &[vec![9; 32], u64s(&[1 << 62])].concat(), &[]),
+        ),
+        (
+            "string of 2^19 bytes",
+            raw_frame(2, &[vec![9; 32], u64s(&[1 << 19])].concat(), &[]),
+        ),
         (
             "params list of 2^60",
-            raw_frame(2, &[u64s(&[9, 1]), b"s".to_vec(), u64s(&[1 << 60])].concat(), &[]),
+            raw_frame(
+                2,
+                &[vec![9; 32], u64s(&[1]), b"s".to_vec(), u64s(&[1 << 60])].concat(),
+                &[],
+            ),
         ),
         (
             "missing list of 2^40",
-            raw_frame(7, &[u64s(&[9]), vec![0], u64s(&[1 << 40])].concat(), &[]),
+            raw_frame(7, &[vec![9; 32], vec![0], u64s(&[1 << 40])].concat(), &[]),
         ),
         (
             "batch of 2^40 points",
             raw_frame(
                 4,
                 &[
-                    u64s(&[1, 2]),
+                    vec![1; 32],
+                    u64s(&[2]),
                     vec![1],
                     u64s(&[0, 1 << 40]),
                     vec![1, 0, 0, 0, 0, 0, 0, 0],
@@ -86,17 +97,22 @@ fn lying_lengths_allocate_nothing_large() {
             "values 2^33 x 2^31",
             raw_frame(
                 6,
-                &[u64s(&[1, 2, 1 << 33]), (1u32 << 31).to_le_bytes().to_vec()].concat(),
+                &[
+                    vec![1; 32],
+                    u64s(&[2, 1 << 33]),
+                    (1u32 << 31).to_le_bytes().to_vec(),
+                ]
+                .concat(),
                 &[0; 64],
             ),
         ),
         (
             "model put of 2^50 bytes",
-            raw_frame(3, &u64s(&[0, 1 << 50]), &[0; 16]),
+            raw_frame(3, &[vec![0; 32], u64s(&[1 << 50])].concat(), &[0; 16]),
         ),
         (
             "model put of 2^25 bytes",
-            raw_frame(3, &u64s(&[0, 1 << 25]), &[0; 16]),
+            raw_frame(3, &[vec![0; 32], u64s(&[1 << 25])].concat(), &[0; 16]),
         ),
         ("model blob with 2^40 grids", model_header),
     ];
@@ -117,7 +133,7 @@ fn lying_lengths_allocate_nothing_large() {
     }
     // A real 1 MB batch allocates what it holds, as a sanity check of the counter.
     let big = Message::Values(Values {
-        job_id: 1,
+        job_id: Digest([1; 32]),
         batch_id: 1,
         values: arr(1 << 17, 1, 0.0),
     });

@@ -30,7 +30,7 @@ fn refs() -> impl Strategy<Value = Vec<ModelRef>> {
             .filter_map(|(role, h)| {
                 h.map(|h| ModelRef {
                     role,
-                    hash: ModelHash(h),
+                    hash: common::dg(h),
                 })
             })
             .collect();
@@ -67,12 +67,11 @@ fn message() -> impl Strategy<Value = Message> {
             prop::collection::btree_map("[a-z][a-z0-9_]{0,8}", "[ -~]{0,30}", 0..8),
             refs()
         )
-            .prop_map(|(j, s, p, m)| Message::JobPut(JobSpec {
-                job_id: j,
-                system: s,
-                params: p.into_iter().collect::<BTreeMap<_, _>>(),
-                models: m,
-            })),
+            .prop_map(|(_, s, p, m)| Message::JobPut(JobSpec::new(
+                &s,
+                p.into_iter().collect::<BTreeMap<_, _>>(),
+                m
+            ))),
         prop::collection::vec(any::<u8>(), 0..200).prop_map(|b| Message::ModelPut(ModelPut::new(b))),
         (
             any::<u64>(),
@@ -94,7 +93,7 @@ fn message() -> impl Strategy<Value = Message> {
                 };
                 actions.prop_map(move |a| {
                     Message::Batch(Batch {
-                        job_id: j,
+                        job_id: common::dg(j),
                         batch_id: b,
                         kernel: k,
                         models: m.clone(),
@@ -104,11 +103,11 @@ fn message() -> impl Strategy<Value = Message> {
                 })
             }),
         (any::<u64>(), any::<Option<u64>>()).prop_map(|(j, b)| Message::Cancel(Cancel {
-            job_id: j,
+            job_id: common::dg(j),
             batch_id: b
         })),
         (any::<u64>(), any::<u64>(), array(8, 1..4)).prop_map(|(j, b, v)| Message::Values(Values {
-            job_id: j,
+            job_id: common::dg(j),
             batch_id: b,
             values: v
         })),
@@ -119,14 +118,15 @@ fn message() -> impl Strategy<Value = Message> {
         )
             .prop_map(|(j, b, m)| {
                 Message::Missing(Missing {
-                    job_id: j,
+                    job_id: common::dg(j),
                     job: b,
-                    models: m.into_iter().map(ModelHash).collect(),
+                    models: m.into_iter().map(common::dg).collect(),
                 })
             }),
-        (any::<u64>(), any::<u64>(), any::<u16>(), "[ -~é]{0,60}")
-            .prop_map(|(j, b, c, m)| { Message::Error(ErrorReply::new(j, b, ErrorCode::from_code(c), &m)) }),
-        any::<u64>().prop_map(|id| Message::Ack(Ack { id })),
+        (any::<u64>(), any::<u64>(), any::<u16>(), "[ -~é]{0,60}").prop_map(|(j, b, c, m)| {
+            Message::Error(ErrorReply::new(common::dg(j), b, ErrorCode::from_code(c), &m))
+        }),
+        any::<u64>().prop_map(|id| Message::Ack(Ack { id: common::dg(id) })),
         array(5, 1..6).prop_map(|s| Message::PolicyQuery(PolicyQuery { states: s })),
         array(5, 1..3).prop_map(|a| Message::PolicyReply(PolicyReply { actions: a })),
     ]

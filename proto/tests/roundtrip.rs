@@ -22,7 +22,7 @@ fn every_message_round_trips() {
 
 #[test]
 fn error_reply_is_one_line_and_bounded() {
-    let e = ErrorReply::new(1, 2, ErrorCode::Internal, &"é\n".repeat(5000));
+    let e = ErrorReply::new(dg(1), 2, ErrorCode::Internal, &"é\n".repeat(5000));
     assert!(!e.message.contains('\n'));
     assert!(e.message.len() <= Limits::default().max_string);
     assert_eq!(
@@ -31,7 +31,7 @@ fn error_reply_is_one_line_and_bounded() {
     );
     // A hand-made error with a newline is refused both ways.
     let bad = Message::Error(ErrorReply {
-        job_id: 0,
+        job_id: Digest::NONE,
         batch_id: 0,
         code: ErrorCode::Internal,
         message: "two\nlines".into(),
@@ -79,15 +79,17 @@ fn truncated_at_every_offset_is_an_error() {
 fn wrong_magic_and_version_are_named() {
     let bytes = encode(&samples()[0]).unwrap();
     let mut v = bytes.clone();
-    v[4] = 2;
+    // A version-1 peer (FNV-1a 64 ids) is refused with both versions named.
+    v[4] = 1;
     assert_eq!(
         decode(&v),
         Err(ProtoError::Version {
-            found: 2,
-            expected: 1
+            found: 1,
+            expected: 2
         })
     );
-    assert!(decode(&v).unwrap_err().to_string().contains("version"));
+    let msg = decode(&v).unwrap_err().to_string();
+    assert!(msg.contains("version 1") && msg.contains("version 2"), "{msg}");
     let mut m = bytes.clone();
     m[0] = b'X';
     assert!(matches!(decode(&m), Err(ProtoError::BadMagic { .. })));
@@ -146,16 +148,16 @@ fn model_put_hash_is_checked() {
     let Message::ModelPut(mut m) = samples()[2].clone() else {
         panic!("sample 2 is a model put")
     };
-    m.hash = ModelHash(m.hash.0 ^ 1);
+    m.hash.0[31] ^= 1;
     assert!(matches!(
         encode(&Message::ModelPut(m.clone())),
         Err(ProtoError::Inconsistent(_))
     ));
     // Hand-made frame with a wrong hash: refused on decoding too.
-    let mut header = u64s(&[m.hash.0, m.blob.len() as u64]);
+    let mut header = [m.hash.0.to_vec(), u64s(&[m.blob.len() as u64])].concat();
     let bytes = raw_frame(3, &header, &m.blob);
     assert!(matches!(decode(&bytes), Err(ProtoError::Inconsistent(_))));
-    header = u64s(&[ModelHash::of(&m.blob).0, m.blob.len() as u64]);
+    header = [ModelHash::of(&m.blob).0.to_vec(), u64s(&[m.blob.len() as u64])].concat();
     assert!(decode(&raw_frame(3, &header, &m.blob)).is_ok());
 }
 
@@ -238,7 +240,7 @@ fn inconsistent_batches_are_refused() {
     assert!(Array2::new(usize::MAX, 2, vec![]).is_err());
     // Hand-made: 5 points of dim 3 declared, 4 points of data, no actions.
     let header = [
-        u64s(&[1, 2]),
+        job_and_batch(),
         vec![1],
         u64s(&[0, 5]),
         3u32.to_le_bytes().to_vec(),
@@ -253,14 +255,14 @@ fn inconsistent_batches_are_refused() {
     let bulk = vec![0u8; 8 * 15];
     assert!(decode(&raw_frame(4, &header, &bulk)).is_ok());
     // Dimension 0 declared.
-    let header = [u64s(&[1, 2]), vec![1], u64s(&[0, 5]), vec![0; 8]].concat();
+    let header = [job_and_batch(), vec![1], u64s(&[0, 5]), vec![0; 8]].concat();
     assert!(matches!(
         decode(&raw_frame(4, &header, &[])),
         Err(ProtoError::Inconsistent(_))
     ));
     // Unknown kernel and role codes.
     let header = [
-        u64s(&[1, 2]),
+        job_and_batch(),
         vec![9],
         u64s(&[0, 1]),
         1u32.to_le_bytes().to_vec(),
@@ -272,11 +274,12 @@ fn inconsistent_batches_are_refused() {
         Err(ProtoError::Malformed(_))
     ));
     let header = [
-        u64s(&[1, 2]),
+        job_and_batch(),
         vec![1],
         u64s(&[1]),
         vec![7],
-        u64s(&[5, 1]),
+        vec![5; 32],
+        u64s(&[1]),
         1u32.to_le_bytes().to_vec(),
         vec![0; 4],
     ]
@@ -287,8 +290,24 @@ fn inconsistent_batches_are_refused() {
     ));
 }
 
+/// A batch header's first fields: a job id, then batch id 2.
+fn job_and_batch() -> Vec<u8> {
+    [vec![1; 32], u64s(&[2])].concat()
+}
+
+/// A `JobPut` header whose job id is the content id of `system` and `params` (taken in
+/// the order given, as a hostile peer may send them).
 fn job_header(system: &str, params: &[(&str, &str)]) -> Vec<u8> {
-    let mut h = u64s(&[9, system.len() as u64]);
+    let map = params
+        .iter()
+        .map(|(k, v)| (k.to_string(), v.to_string()))
+        .collect();
+    job_header_with_id(JobSpec::content_id(system, &map), system, params)
+}
+
+fn job_header_with_id(id: Digest, system: &str, params: &[(&str, &str)]) -> Vec<u8> {
+    let mut h = id.0.to_vec();
+    h.extend(u64s(&[system.len() as u64]));
     h.extend_from_slice(system.as_bytes());
     h.extend(u64s(&[params.len() as u64]));
     for (k, v) in params {
@@ -321,9 +340,28 @@ fn job_fields_are_validated() {
     let long = "v".repeat(5000);
     let f = raw_frame(2, &job_header("s", &[("k", &long)]), &[]);
     assert!(matches!(decode(&f), Err(ProtoError::TooLarge { .. })));
+    // A job id that is not the content's: refused (a peer cannot put another spec
+    // under a job id that a coordinator uses).
+    let other = JobSpec::content_id("sys", &Default::default());
+    let f = raw_frame(2, &job_header_with_id(other, "sys", &[("actuators", "4")]), &[]);
+    match decode(&f) {
+        Err(ProtoError::Inconsistent(m)) => assert!(m.contains("does not match its content"), "{m}"),
+        r => panic!("a job with a foreign id decoded: {r:?}"),
+    }
+    let spec = JobSpec::new("sys", [("actuators".to_string(), "4".to_string())].into(), vec![]);
+    let mut forged = spec.clone();
+    forged.params.insert("actuators".into(), "3".into());
+    assert!(matches!(
+        encode(&Message::JobPut(forged)),
+        Err(ProtoError::Inconsistent(_))
+    ));
+    assert_eq!(
+        decode(&encode(&Message::JobPut(spec.clone())).unwrap()).unwrap(),
+        Message::JobPut(spec)
+    );
     // Invalid UTF-8 in the system name.
     let mut h = job_header("sys", &[]);
-    h[16] = 0xff;
+    h[40] = 0xff;
     assert!(matches!(
         decode(&raw_frame(2, &h, &[])),
         Err(ProtoError::Malformed(_))
@@ -349,17 +387,17 @@ fn oversized_declared_lengths_are_refused() {
     f[8..12].copy_from_slice(&1000u32.to_le_bytes());
     assert!(matches!(decode(&f), Err(ProtoError::Truncated { .. })));
     // A string claiming 2^62 bytes.
-    let h = u64s(&[9, 1 << 62]);
+    let h = [vec![9; 32], u64s(&[1 << 62])].concat();
     assert!(decode(&raw_frame(2, &h, &[])).is_err());
     // A list of params claiming 2^60 entries.
-    let h = [u64s(&[9, 1]), b"s".to_vec(), u64s(&[1 << 60])].concat();
+    let h = [vec![9; 32], u64s(&[1]), b"s".to_vec(), u64s(&[1 << 60])].concat();
     assert!(matches!(
         decode(&raw_frame(2, &h, &[])),
         Err(ProtoError::Malformed(_))
     ));
     // A batch of 2^40 points: over max_points; with max_points lifted, over the bytes.
     let h = [
-        u64s(&[1, 2]),
+        job_and_batch(),
         vec![1],
         u64s(&[0, 1 << 40]),
         1u32.to_le_bytes().to_vec(),
@@ -378,7 +416,7 @@ fn oversized_declared_lengths_are_refused() {
     ));
     // Points x dim overflowing u64.
     let h = [
-        u64s(&[1, 2]),
+        job_and_batch(),
         vec![1],
         u64s(&[0, u64::MAX]),
         u32::MAX.to_le_bytes().to_vec(),
@@ -395,7 +433,7 @@ fn oversized_declared_lengths_are_refused() {
         Err(ProtoError::Truncated { .. })
     ));
     // A model blob of 2^50 bytes declared.
-    let h = u64s(&[0, 1 << 50]);
+    let h = [vec![0; 32], u64s(&[1 << 50])].concat();
     assert!(matches!(
         decode(&raw_frame(3, &h, &[0; 16])),
         Err(ProtoError::TooLarge { .. })
@@ -417,9 +455,9 @@ fn oversized_declared_lengths_are_refused() {
     ));
     // Too many missing models.
     let many = Message::Missing(Missing {
-        job_id: 1,
+        job_id: dg(1),
         job: false,
-        models: (0..300).map(ModelHash).collect(),
+        models: (0..300).map(dg).collect(),
     });
     assert!(matches!(encode(&many), Err(ProtoError::TooLarge { .. })));
 }
@@ -471,7 +509,7 @@ fn policy_json_and_binary_forms() {
         decode_policy_request(&bq, &lim).unwrap(),
         PolicyRequest::Binary(states)
     );
-    let other = encode(&Message::Ack(Ack { id: 1 })).unwrap();
+    let other = encode(&Message::Ack(Ack { id: dg(1) })).unwrap();
     assert!(matches!(
         decode_policy_request(&other, &lim),
         Err(ProtoError::Malformed(_))
@@ -485,18 +523,74 @@ fn densest_valid_headers_still_decode() {
     // leave room for it at every header size.
     for n in [1usize, 10, 40, 100, 256] {
         let params = (0..n).map(|k| (format!("{k:02x}"), String::new())).collect();
-        let m = Message::JobPut(JobSpec {
-            job_id: 1,
-            system: "s".into(),
-            params,
-            models: vec![],
-        });
+        let m = Message::JobPut(JobSpec::new("s", params, vec![]));
         assert_eq!(decode(&encode(&m).unwrap()).unwrap(), m, "{n} params");
     }
     let m = Message::Missing(Missing {
-        job_id: 1,
+        job_id: dg(1),
         job: false,
-        models: (0..256).map(ModelHash).collect(),
+        models: (0..256).map(dg).collect(),
     });
     assert_eq!(decode(&encode(&m).unwrap()).unwrap(), m);
+}
+
+#[test]
+fn json_states_are_read_typed_and_bounded() {
+    let lim = Limits::default();
+    let read = |s: &str, dim, max| decode_policy_json_states(s.as_bytes(), dim, max, &lim);
+    let one = read(r#"{"state": [1, 2.5], "id": {"x": [1, 2, 3]}}"#, 2, 10).unwrap();
+    assert_eq!((one.values, one.rows, one.many), (vec![1.0, 2.5], 1, false));
+    let many = read(r#" {"states": [[1, 2], [3, 4], [5, 6]]} "#, 2, 3).unwrap();
+    assert_eq!(
+        (many.values, many.rows, many.many),
+        (vec![1.0, 2.0, 3.0, 4.0, 5.0, 6.0], 3, true)
+    );
+    let err = |s: &str, dim, max| read(s, dim, max).unwrap_err().to_string();
+    // Each refusal names its problem.
+    assert!(err(r#"{"states": [[1, 2], [3, 4], [5, 6]]}"#, 2, 2).contains("more than 2 states"));
+    assert!(err(r#"{"states": [[1, 2], [3]]}"#, 2, 9).contains("state 1 has 1 values, 2 expected"));
+    assert!(err(r#"{"states": [[1, 2, 3]]}"#, 2, 9).contains("state 0 has more than 2 values"));
+    assert!(err(r#"{"state": [1]}"#, 2, 9).contains("the state has 1 values"));
+    assert!(err(r#"{"states": []}"#, 2, 9).contains("empty"));
+    assert!(err(r#"{"state": [1, 2], "states": [[1, 2]]}"#, 2, 9).contains("one \"state\""));
+    assert!(err(r#"{"other": 1}"#, 2, 9).contains("no \"state\""));
+    assert!(err(r#"{"state": [1e999, 0]}"#, 2, 9).contains("JSON query"));
+    assert!(err(r#"{"state": [1, 2]} x"#, 2, 9).contains("trailing"));
+    assert!(err(r#"[1, 2]"#, 2, 9).contains("JSON query"));
+    // A huge payload is refused at the state cap, having read only that far: the cap
+    // bounds the memory, not the payload (50 MB of one-value states here).
+    let huge = format!("{{\"states\":[{}[0]]}}", "[0],".repeat(12_500_000));
+    let e = decode_policy_json_states(huge.as_bytes(), 1, 1 << 16, &lim).unwrap_err();
+    assert!(e.to_string().contains("more than 65536 states"), "{e}");
+    let small = Limits {
+        max_payload: 1000,
+        ..Limits::default()
+    };
+    assert!(matches!(
+        decode_policy_json_states(huge.as_bytes(), 1, 1 << 16, &small),
+        Err(ProtoError::TooLarge { .. })
+    ));
+    let a = encode_policy_json_actions(&[1.0, 2.0, 3.0, 4.0], 2).unwrap();
+    assert_eq!(
+        std::str::from_utf8(&a).unwrap(),
+        r#"{"actions":[[1.0,2.0],[3.0,4.0]]}"#
+    );
+    assert!(encode_policy_json_actions(&[1.0, 2.0, 3.0], 2).is_err());
+}
+
+#[test]
+fn a_model_with_a_descending_discrete_grid_is_refused() {
+    let blob = encode_model(&sample_function()).unwrap();
+    // The sample's discrete grid [0, 1, 3.5], as it stands in the header.
+    let asc: Vec<u8> = [0.0f64, 1.0, 3.5].iter().flat_map(|v| v.to_le_bytes()).collect();
+    let at = blob
+        .windows(asc.len())
+        .position(|w| w == asc)
+        .expect("grid values in the header");
+    let mut desc = blob.clone();
+    let rev: Vec<u8> = [3.5f64, 1.0, 0.0].iter().flat_map(|v| v.to_le_bytes()).collect();
+    desc[at..at + rev.len()].copy_from_slice(&rev);
+    let e = decode_model(&desc).unwrap_err().to_string();
+    assert!(e.contains("strictly ascending"), "{e}");
+    assert!(decode_model(&blob).is_ok());
 }

@@ -84,15 +84,21 @@ impl Grid {
         Ok(Grid::Periodic { lo, hi, n })
     }
 
-    /// A discrete grid; errors unless the values are finite, distinct and non-empty.
+    /// A discrete grid; errors unless the values are finite, strictly ascending and
+    /// non-empty.
     pub fn discrete(values: Vec<f64>) -> Result<Self> {
         ensure_arg!(!values.is_empty(), "a discrete grid needs at least one value");
         ensure_arg!(
             values.iter().all(|v| v.is_finite()),
             "discrete grid values must be finite"
         );
-        for (i, a) in values.iter().enumerate() {
-            ensure_arg!(!values[..i].contains(a), "discrete grid value {a} appears twice");
+        // One order only: the same set in another order would be another grid (and
+        // another model blob) with the same meaning.
+        if let Some(w) = values.windows(2).find(|w| w[0] >= w[1]) {
+            return Err(crate::error::TtError::InvalidArgument(format!(
+                "discrete grid values must be strictly ascending: {} then {}",
+                w[0], w[1]
+            )));
         }
         Ok(Grid::Discrete { values })
     }
@@ -279,6 +285,13 @@ mod tests {
         assert!(Grid::uniform(1.0, 1.0, 3).is_err());
         assert!(Grid::uniform(0.0, 1.0, 1).is_err());
         assert!(Grid::discrete(vec![0.0, 0.0]).is_err());
+        assert!(Grid::discrete(vec![1.0, 0.0]).is_err());
+        assert!(Grid::discrete(vec![0.0, 2.0, 1.0]).is_err());
+        assert!(Grid::Discrete {
+            values: vec![1.0, 0.0]
+        }
+        .validate()
+        .is_err());
         assert!(Grid::discrete(vec![]).is_err());
     }
 

@@ -86,7 +86,9 @@ impl Lookahead {
         });
     }
 
-    fn polish_serial(&self, sys: &dyn System, states: &[f64], actions: &mut [f64]) {
+    /// [`Lookahead::polish`] on this thread (each state independently, so the same
+    /// result as in parallel).
+    pub fn polish_serial(&self, sys: &dyn System, states: &[f64], actions: &mut [f64]) {
         let (ds, da) = (sys.state_dim(), sys.action_dim());
         let mut b = Buffers::default();
         for (s, a) in states.chunks_exact(ds).zip(actions.chunks_exact_mut(da)) {

@@ -5,6 +5,11 @@
 //! network (parallel tests on one machine above all) find and join each other. Peers
 //! then meet only through the endpoints they are given (`listen` / `connect`), and a
 //! router, when there is one, is just another endpoint to connect to.
+//!
+//! A configuration that asks for what this binary cannot do is refused before the
+//! session opens ([`check_supported`]): zenoh itself silently ignores sections whose
+//! feature is not compiled in (an authentication section that then authenticates
+//! nobody) and retries endpoints of a transport it lacks forever.
 
 use std::path::Path;
 
@@ -81,7 +86,140 @@ impl NetArgs {
         if file.is_none() || !connect.is_empty() {
             set(&mut c, "connect/endpoints", &json_list(&connect))?;
         }
+        check_supported(&c).map_err(|e| match file {
+            Some(p) => format!("zenoh config {}: {e}", p.display()),
+            None => e,
+        })?;
         Ok(c)
+    }
+}
+
+/// The zenoh transports compiled into this binary.
+pub fn transports() -> &'static [&'static str] {
+    if cfg!(feature = "tls") {
+        &["tcp", "tls"]
+    } else {
+        &["tcp"]
+    }
+}
+
+/// The security features compiled into this binary, as an operator would name them.
+pub fn security_features() -> Vec<&'static str> {
+    let mut f = vec![
+        "user/password authentication (transport/auth/usrpwd)",
+        "access control (access_control)",
+    ];
+    if cfg!(feature = "tls") {
+        f.push("TLS with certificates (tls/ endpoints, transport/link/tls)");
+    }
+    f
+}
+
+const TLS_HINT: &str =
+    "TLS is not compiled into this binary: build with --features coordinator/tls,worker/tls";
+
+/// Refuses a configuration that asks for a transport or a security feature this binary
+/// does not have: endpoints and `transport/link/protocols` of another transport; TLS
+/// settings or ACL subjects by certificate name without TLS; public-key authentication;
+/// compression; plugins. One line naming the key. O(config size).
+pub fn check_supported(c: &zenoh::Config) -> Result<(), String> {
+    let get = |k: &str| -> serde_json::Value {
+        c.get_json(k)
+            .ok()
+            .and_then(|s| serde_json::from_str(&s).ok())
+            .unwrap_or(serde_json::Value::Null)
+    };
+    let have = transports();
+    let refuse_transport = |key: &str, what: &str, proto: &str| -> Result<(), String> {
+        if have.contains(&proto) {
+            return Ok(());
+        }
+        let hint = if proto == "tls" && !cfg!(feature = "tls") {
+            format!("; {TLS_HINT}")
+        } else {
+            String::new()
+        };
+        Err(format!(
+            "{key}: {what} needs the {proto:?} transport, which this binary does not have (it has {}){hint}",
+            have.join(", ")
+        ))
+    };
+    for key in ["listen/endpoints", "connect/endpoints"] {
+        let mut eps = Vec::new();
+        strings(&get(key), &mut eps);
+        for e in eps {
+            let proto = e.split('/').next().unwrap_or_default();
+            refuse_transport(key, &format!("endpoint {e}"), proto)?;
+        }
+    }
+    let mut protocols = Vec::new();
+    strings(&get("transport/link/protocols"), &mut protocols);
+    for p in protocols {
+        refuse_transport("transport/link/protocols", "the list", &p)?;
+    }
+    let set = |v: &serde_json::Value| !v.is_null();
+    if !cfg!(feature = "tls") {
+        for f in [
+            "root_ca_certificate",
+            "listen_private_key",
+            "listen_certificate",
+            "enable_mtls",
+            "connect_private_key",
+            "connect_certificate",
+            "verify_name_on_connect",
+        ] {
+            if set(&get(&format!("transport/link/tls/{f}"))) {
+                return Err(format!("transport/link/tls/{f} is set, but {TLS_HINT}"));
+            }
+        }
+        if let serde_json::Value::Array(subjects) = get("access_control/subjects") {
+            if subjects.iter().any(|s| set(&s["cert_common_names"])) {
+                return Err(format!(
+                    "access_control/subjects names certificate common names, but {TLS_HINT}"
+                ));
+            }
+        }
+    }
+    for f in [
+        "public_key_pem",
+        "private_key_pem",
+        "public_key_file",
+        "private_key_file",
+        "key_size",
+        "known_keys_file",
+    ] {
+        if set(&get(&format!("transport/auth/pubkey/{f}"))) {
+            return Err(format!(
+                "transport/auth/pubkey/{f} is set, but public-key authentication is not compiled into this binary (use transport/auth/usrpwd, or TLS certificates)"
+            ));
+        }
+    }
+    for k in [
+        "transport/unicast/compression/enabled",
+        "transport/multicast/compression/enabled",
+    ] {
+        if get(k) == serde_json::Value::Bool(true) {
+            return Err(format!(
+                "{k} is true, but compression is not compiled into this binary"
+            ));
+        }
+    }
+    if get("plugins_loading/enabled") == serde_json::Value::Bool(true) {
+        return Err("plugins_loading/enabled is true, but this binary loads no zenoh plugins".into());
+    }
+    if matches!(get("plugins"), serde_json::Value::Object(m) if !m.is_empty()) {
+        return Err("plugins: this binary loads no zenoh plugins (run them in a zenohd router)".into());
+    }
+    Ok(())
+}
+
+/// Every string inside `v` (a list, or a per-mode map of lists).
+fn strings(v: &serde_json::Value, out: &mut Vec<String>) {
+    match v {
+        serde_json::Value::String(s) => out.push(s.clone()),
+        serde_json::Value::Array(a) => a.iter().for_each(|x| strings(x, out)),
+        serde_json::Value::Object(m) => m.values().for_each(|x| strings(x, out)),
+        _ => {}
     }
 }
 

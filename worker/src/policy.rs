@@ -86,7 +86,10 @@ impl GreedyPolicy {
     }
 
     /// Actions of `sys` (the system the policy was built for) for a batch of states
-    /// (row-major), in parallel chunks; the result does not depend on the chunking.
+    /// (row-major), in parallel chunks; the result does not depend on the chunking. A
+    /// batch of one chunk or less runs on the calling thread, never queued behind other
+    /// work in the rayon pool (a policy server answers one-state queries that way while
+    /// a large query keeps the pool busy).
     pub fn act(&self, sys: &dyn System, states: &[f64], actions: &mut [f64]) -> tt::Result<()> {
         let (ds, da) = (self.state_dim, self.action_dim());
         let n = states.len() / ds;
@@ -95,27 +98,36 @@ impl GreedyPolicy {
             n * da,
             "actions buffer does not match the number of states"
         );
+        if n <= CHUNK {
+            return self.act_chunk(sys, states, actions);
+        }
         actions
             .par_chunks_mut(CHUNK * da)
             .enumerate()
             .try_for_each(|(c, out)| {
                 let m = out.len() / da;
-                let s = &states[c * CHUNK * ds..(c * CHUNK + m) * ds];
-                let mut idx = vec![0u32; m * da];
-                let mut val = vec![0.0; m];
-                self.ttgo.argmax_batch(s, &mut idx, &mut val)?;
-                for p in 0..m {
-                    for k in 0..da {
-                        out[p * da + k] = self.action_grids[k].node(idx[p * da + k] as usize);
-                    }
-                }
-                if let Some(l) = &self.lookahead {
-                    l.polish(sys, s, out);
-                }
-                if let Some(g) = &self.guard {
-                    g.apply(sys, s, out);
-                }
-                Ok(())
+                self.act_chunk(sys, &states[c * CHUNK * ds..(c * CHUNK + m) * ds], out)
             })
+    }
+
+    /// [`GreedyPolicy::act`] on at most [`CHUNK`] states, on this thread.
+    fn act_chunk(&self, sys: &dyn System, s: &[f64], out: &mut [f64]) -> tt::Result<()> {
+        let da = self.action_dim();
+        let m = out.len() / da.max(1);
+        let mut idx = vec![0u32; m * da];
+        let mut val = vec![0.0; m];
+        self.ttgo.argmax_batch(s, &mut idx, &mut val)?;
+        for p in 0..m {
+            for k in 0..da {
+                out[p * da + k] = self.action_grids[k].node(idx[p * da + k] as usize);
+            }
+        }
+        if let Some(l) = &self.lookahead {
+            l.polish_serial(sys, s, out);
+        }
+        if let Some(g) = &self.guard {
+            g.apply(sys, s, out);
+        }
+        Ok(())
     }
 }

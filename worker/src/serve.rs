@@ -168,7 +168,12 @@ pub async fn serve(
             Err(e) => break Err(format!("queryable closed: {e}")),
         };
         let Ok(permit) = permits.clone().try_acquire_owned() else {
-            let e = ErrorReply::new(0, 0, ErrorCode::Overloaded, "worker overloaded, try later");
+            let e = ErrorReply::new(
+                proto::Digest::NONE,
+                0,
+                ErrorCode::Overloaded,
+                "worker overloaded, try later",
+            );
             let b = proto::encode(&Message::Error(e)).unwrap_or_default();
             let _ = query.reply(query.key_expr().clone(), b).await;
             continue;
@@ -197,7 +202,12 @@ pub async fn serve(
                     h.reply
                 }
                 Err(e) => {
-                    let e = ErrorReply::new(0, 0, ErrorCode::Internal, &format!("request task failed: {e}"));
+                    let e = ErrorReply::new(
+                        proto::Digest::NONE,
+                        0,
+                        ErrorCode::Internal,
+                        &format!("request task failed: {e}"),
+                    );
                     proto::encode(&Message::Error(e)).unwrap_or_default()
                 }
             };

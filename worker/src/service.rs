@@ -17,8 +17,8 @@ use std::sync::atomic::{AtomicU32, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 
 use proto::{
-    Ack, Array2, Batch, ErrorCode, ErrorReply, JobSpec, KernelKind, Limits, Message, Missing, ModelRole,
-    ProtoError, Values, WorkerHello,
+    Ack, Array2, Batch, Digest, ErrorCode, ErrorReply, JobSpec, KernelKind, Limits, Message, Missing,
+    ModelRole, ProtoError, Values, WorkerHello,
 };
 use tt::TtFunction;
 
@@ -103,10 +103,10 @@ pub struct Service {
     threads: u32,
     capacity: u32,
     limits: Limits,
-    jobs: Mutex<Lru<u64, Arc<Job>>>,
-    models: Mutex<Lru<u64, Arc<TtFunction>>>,
+    jobs: Mutex<Lru<Digest, Arc<Job>>>,
+    models: Mutex<Lru<Digest, Arc<TtFunction>>>,
     /// TTGO set-ups by (advantage hash, beam): building one costs a pass over the TT.
-    policies: Mutex<Lru<(u64, PolicyOptions), Arc<GreedyPolicy>>>,
+    policies: Mutex<Lru<(Digest, PolicyOptions), Arc<GreedyPolicy>>>,
     /// Public counters.
     pub stats: ServiceStats,
 }
@@ -123,7 +123,7 @@ pub struct Handled {
     pub notable: bool,
 }
 
-fn error_frame(job: u64, batch: u64, code: ErrorCode, msg: &str) -> Vec<u8> {
+fn error_frame(job: Digest, batch: u64, code: ErrorCode, msg: &str) -> Vec<u8> {
     let e = ErrorReply::new(job, batch, code, msg);
     // An error reply made by ErrorReply::new always encodes (its message is bounded and
     // one line); fall back to an empty reply rather than panic if it ever did not.
@@ -166,7 +166,7 @@ impl Service {
                     ProtoError::Version { .. } => ErrorCode::Version,
                     _ => ErrorCode::Malformed,
                 };
-                Err((0, 0, code, e.to_string()))
+                Err((Digest::NONE, 0, code, e.to_string()))
             }
             Ok(msg) => self.dispatch(msg),
         };
@@ -179,7 +179,7 @@ impl Service {
                     error: false,
                 },
                 Err(e) => self.failed(
-                    0,
+                    Digest::NONE,
                     0,
                     ErrorCode::Internal,
                     &format!("cannot encode the reply: {e}"),
@@ -189,7 +189,7 @@ impl Service {
         }
     }
 
-    fn failed(&self, job: u64, batch: u64, code: ErrorCode, msg: &str) -> Handled {
+    fn failed(&self, job: Digest, batch: u64, code: ErrorCode, msg: &str) -> Handled {
         self.stats.errors.fetch_add(1, Ordering::Relaxed);
         Handled {
             reply: error_frame(job, batch, code, msg),
@@ -207,20 +207,26 @@ impl Service {
             )),
             Message::JobPut(j) => {
                 let id = j.job_id;
-                let summary = format!("job {id}: {} {:?}", j.system, j.params);
+                let summary = format!("job {}: {} {:?}", id.short(), j.system, j.params);
                 let job = build_job(&j).map_err(|(c, m)| (id, 0, c, m))?;
                 self.jobs.lock().map_err(poisoned(id))?.put(id, Arc::new(job));
                 Ok((Message::Ack(Ack { id }), summary))
             }
             Message::ModelPut(m) => {
-                let f = proto::decode_model_with(&m.blob, &self.limits)
-                    .map_err(|e| (0, 0, ErrorCode::Malformed, format!("model {}: {e}", m.hash)))?;
-                let summary = format!("model {} ({} bytes)", m.hash, m.blob.len());
+                let f = proto::decode_model_with(&m.blob, &self.limits).map_err(|e| {
+                    (
+                        Digest::NONE,
+                        0,
+                        ErrorCode::Malformed,
+                        format!("model {}: {e}", m.hash),
+                    )
+                })?;
+                let summary = format!("model {} ({} bytes)", m.hash.short(), m.blob.len());
                 self.models
                     .lock()
-                    .map_err(poisoned(0))?
-                    .put(m.hash.0, Arc::new(f));
-                Ok((Message::Ack(Ack { id: m.hash.0 }), summary))
+                    .map_err(poisoned(Digest::NONE))?
+                    .put(m.hash, Arc::new(f));
+                Ok((Message::Ack(Ack { id: m.hash }), summary))
             }
             Message::Batch(b) => self.batch(b),
             Message::Cancel(c) => {
@@ -229,11 +235,11 @@ impl Service {
                 }
                 Ok((
                     Message::Ack(Ack { id: c.job_id }),
-                    format!("cancel job {}", c.job_id),
+                    format!("cancel job {}", c.job_id.short()),
                 ))
             }
             other => Err((
-                0,
+                Digest::NONE,
                 0,
                 ErrorCode::Malformed,
                 format!(
@@ -256,7 +262,7 @@ impl Service {
                     format!("a {:?} batch needs a {role:?} model", b.kernel),
                 ));
             };
-            let got = self.models.lock().map_err(poisoned(jid))?.get(r.hash.0);
+            let got = self.models.lock().map_err(poisoned(jid))?.get(r.hash);
             if got.is_none() {
                 missing.push(r.hash);
             }
@@ -273,7 +279,11 @@ impl Service {
             }
         };
         let f = model(role)?;
-        let hash = b.models.iter().find(|m| m.role == role).map_or(0, |m| m.hash.0);
+        let hash = b
+            .models
+            .iter()
+            .find(|m| m.role == role)
+            .map_or(Digest::NONE, |m| m.hash);
         let (Some(job), Some(f)) = (job.clone(), f) else {
             let m = Missing {
                 job_id: jid,
@@ -281,8 +291,10 @@ impl Service {
                 models: missing,
             };
             let summary = format!(
-                "batch {bid} of job {jid}: missing job {} models {:?}",
-                m.job, m.models
+                "batch {bid} of job {}: missing job {} models {:?}",
+                jid.short(),
+                m.job,
+                m.models
             );
             return Ok((Message::Missing(m), summary));
         };
@@ -349,6 +361,20 @@ impl Service {
             KernelKind::Dynamics => unreachable!("refused above"),
         };
         let cols = res.map_err(|m| err(ErrorCode::KernelFailed, m))?;
+        // Finite points far outside the system's range (1e308) overflow in the dynamics:
+        // that is the request's fault, so it is a bad-input error naming the first such
+        // point, not a reply that cannot be encoded.
+        if let Some(k) = out.iter().position(|v| !v.is_finite()) {
+            let row = k / cols.max(1);
+            let shown: Vec<f64> = b.points.row(row).iter().copied().take(8).collect();
+            return Err(err(
+                ErrorCode::Malformed,
+                format!(
+                    "point {row} {shown:?} gives a non-finite {:?} value: it is outside the range this system can be evaluated on",
+                    b.kernel
+                ),
+            ));
+        }
         self.stats.batches.fetch_add(1, Ordering::Relaxed);
         self.stats.points.fetch_add(n as u64, Ordering::Relaxed);
         let values = Array2::new(n, cols, out).map_err(|e| err(ErrorCode::Internal, e.to_string()))?;
@@ -358,14 +384,14 @@ impl Service {
                 batch_id: bid,
                 values,
             }),
-            format!("batch {bid} of job {jid}: {:?} on {n} points", b.kernel),
+            format!("batch {bid} of job {}: {:?} on {n} points", jid.short(), b.kernel),
         ))
     }
 
     fn policy(
         &self,
         f: &TtFunction,
-        hash: u64,
+        hash: Digest,
         sys: &dyn System,
         opts: &PolicyOptions,
     ) -> Result<Arc<GreedyPolicy>, String> {
@@ -383,9 +409,9 @@ impl Service {
     }
 }
 
-type Failure = (u64, u64, ErrorCode, String);
+type Failure = (Digest, u64, ErrorCode, String);
 
-fn poisoned<T>(job: u64) -> impl Fn(std::sync::PoisonError<T>) -> Failure {
+fn poisoned<T>(job: Digest) -> impl Fn(std::sync::PoisonError<T>) -> Failure {
     move |_| (job, 0, ErrorCode::Internal, "worker cache poisoned".into())
 }
 
@@ -489,21 +515,20 @@ mod tests {
         let svc = Service::new("t", 1, 2);
         let mut p = params.clone();
         p.insert(BEAM_PARAM.into(), "4".into());
-        let job = JobSpec {
-            job_id: 5,
-            system: "hard-move".into(),
-            params: p,
-            models: vec![],
-        };
-        assert_eq!(reply(&svc, Message::JobPut(job)), Message::Ack(Ack { id: 5 }));
+        let job = JobSpec::new("hard-move", p, vec![]);
+        let job_id = job.job_id;
+        assert_eq!(
+            reply(&svc, Message::JobPut(job)),
+            Message::Ack(Ack { id: job_id })
+        );
         assert_eq!(
             reply(&svc, Message::ModelPut(put)),
-            Message::Ack(Ack { id: hash.0 })
+            Message::Ack(Ack { id: hash })
         );
         let n = 9;
         let states: Vec<f64> = (0..n * ds).map(|k| ((k * 13 % 11) as f64 / 11.0) - 0.5).collect();
         let b = Batch {
-            job_id: 5,
+            job_id,
             batch_id: 1,
             kernel: KernelKind::Policy,
             models: vec![ModelRef {
@@ -534,12 +559,11 @@ mod tests {
         assert_eq!(svc.stats.batches.load(Ordering::Relaxed), 1);
         assert_eq!(svc.stats.in_flight.load(Ordering::Relaxed), 0);
         // A beam out of range is refused with the key named.
-        let bad = JobSpec {
-            job_id: 6,
-            system: "hard-move".into(),
-            params: BTreeMap::from([("actuators".into(), "3".into()), (BEAM_PARAM.into(), "0".into())]),
-            models: vec![],
-        };
+        let bad = JobSpec::new(
+            "hard-move",
+            BTreeMap::from([("actuators".into(), "3".into()), (BEAM_PARAM.into(), "0".into())]),
+            vec![],
+        );
         match reply(&svc, Message::JobPut(bad)) {
             Message::Error(e) => {
                 assert_eq!(e.code, ErrorCode::BadParams);

@@ -241,27 +241,36 @@ impl Params {
 
 fn parse_value(key: &str, default: &ParamValue, text: &str) -> Result<ParamValue, SystemError> {
     let bad = |what: &str| SystemError(format!("parameter '{key}': '{text}' is not {what}"));
-    Ok(match default {
-        ParamValue::Int(_) => ParamValue::Int(text.trim().parse().map_err(|_| bad("an integer"))?),
-        ParamValue::Float(_) => {
-            let v: f64 = text.trim().parse().map_err(|_| bad("a number"))?;
-            if !v.is_finite() {
-                return Err(bad("a finite number"));
-            }
-            ParamValue::Float(v)
+    // One spelling per value: a parameter's text is part of a job's identity on the wire
+    // (its content id), so " 3", "+3" and "03" must not silently mean 3.
+    if text.trim() != text {
+        return Err(bad("a value without leading or trailing spaces"));
+    }
+    let number = |t: &str| -> Result<f64, SystemError> {
+        if t.starts_with('+') {
+            return Err(bad("a number without a '+' sign"));
         }
-        ParamValue::Bool(_) => ParamValue::Bool(text.trim().parse().map_err(|_| bad("true or false"))?),
+        let v: f64 = t.parse().map_err(|_| bad("a number"))?;
+        if !v.is_finite() {
+            return Err(bad("a finite number"));
+        }
+        Ok(v)
+    };
+    Ok(match default {
+        ParamValue::Int(_) => {
+            let v: i64 = text.parse().map_err(|_| bad("an integer"))?;
+            if v.to_string() != text {
+                return Err(bad("an integer written plainly (no '+' sign, no leading zeros)"));
+            }
+            ParamValue::Int(v)
+        }
+        ParamValue::Float(_) => ParamValue::Float(number(text)?),
+        ParamValue::Bool(_) => ParamValue::Bool(text.parse().map_err(|_| bad("true or false"))?),
         ParamValue::List(_) => {
-            let t = text.trim().trim_start_matches('[').trim_end_matches(']');
+            let t = text.trim_start_matches('[').trim_end_matches(']');
             let mut out = Vec::new();
             for part in t.split(',').map(str::trim).filter(|p| !p.is_empty()) {
-                let v: f64 = part
-                    .parse()
-                    .map_err(|_| bad("a comma-separated list of numbers"))?;
-                if !v.is_finite() {
-                    return Err(bad("a list of finite numbers"));
-                }
-                out.push(v);
+                out.push(number(part).map_err(|_| bad("a comma-separated list of finite numbers"))?);
             }
             ParamValue::List(out)
         }
@@ -326,5 +335,23 @@ mod tests {
         g.insert("p".to_string(), "NaN".to_string());
         assert!(Params::resolve(&specs(), &g).is_err());
         assert!(check_int_range("n", 2, 3, 32).is_err());
+        // One spelling per value (the text is part of a job's content id).
+        for (k, v) in [
+            ("n", " 3"),
+            ("n", "3 "),
+            ("n", "+3"),
+            ("n", "03"),
+            ("n", "-0"),
+            ("p", "+0.5"),
+            ("p", " 0.5"),
+        ] {
+            let g = BTreeMap::from([(k.to_string(), v.to_string())]);
+            let e = Params::resolve(&specs(), &g).unwrap_err().0;
+            assert!(e.contains(&format!("'{v}'")), "{k}={v:?}: {e}");
+        }
+        for (k, v) in [("n", "3"), ("n", "-2"), ("n", "0"), ("p", "-0.25"), ("p", "1e-3")] {
+            let g = BTreeMap::from([(k.to_string(), v.to_string())]);
+            assert!(Params::resolve(&specs(), &g).is_ok(), "{k}={v:?}");
+        }
     }
 }

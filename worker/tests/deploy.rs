@@ -46,7 +46,31 @@ fn every_deploy_config_loads() {
         assert_eq!(mode, want, "{name}");
         // The same text through the string parser (what an embedding program would use).
         zenoh::Config::from_json5(&std::fs::read_to_string(f).unwrap()).unwrap();
+        // What this build can do: everything but the TLS example, which needs the tls
+        // feature and is refused at startup without it.
+        let supported = worker::net::check_supported(&c);
+        if f.to_str().unwrap().contains("/tls/") && !cfg!(feature = "tls") {
+            let e = supported.expect_err(name);
+            assert!(e.contains("TLS is not compiled"), "{name}: {e}");
+        } else {
+            supported.unwrap_or_else(|e| panic!("{name}: {e}"));
+        }
     }
+}
+
+#[test]
+fn the_password_recipe_pairs_a_router_and_a_client() {
+    let r = zenoh::Config::from_file(deploy().join("zenoh/router-password.json5")).unwrap();
+    assert!(r
+        .get_json("transport/auth/usrpwd/dictionary_file")
+        .unwrap()
+        .contains("credentials"));
+    let c = zenoh::Config::from_file(deploy().join("zenoh/client-password.json5")).unwrap();
+    assert_eq!(c.get_json("transport/auth/usrpwd/user").unwrap(), "\"worker\"");
+    assert_eq!(
+        c.get_json("transport/auth/usrpwd/password").unwrap(),
+        "\"change-me-worker\""
+    );
 }
 
 #[test]

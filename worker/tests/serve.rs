@@ -126,8 +126,9 @@ async fn bad_requests_get_error_replies_and_the_worker_keeps_serving() {
     let blob = proto::encode_model(&v).unwrap();
     let put = ModelPut::new(blob);
     let hash = put.hash;
-    let job_id = 42;
-    let batch = |kernel, actions: Option<Array2>| {
+    let job_params = BTreeMap::from([("actuators".to_string(), "3".to_string())]);
+    let job_id = JobSpec::content_id("hard-move", &job_params);
+    let batch_at = |kernel, points: &[f64], actions: Option<Array2>| {
         proto::encode(&Message::Batch(Batch {
             job_id,
             batch_id: 7,
@@ -136,11 +137,12 @@ async fn bad_requests_get_error_replies_and_the_worker_keeps_serving() {
                 role: ModelRole::Value,
                 hash,
             }],
-            points: Array2::new(n, ds, states.clone()).unwrap(),
+            points: Array2::new(n, ds, points.to_vec()).unwrap(),
             actions,
         }))
         .unwrap()
     };
+    let batch = |kernel, actions: Option<Array2>| batch_at(kernel, &states, actions);
     let good = batch(
         KernelKind::Backup,
         Some(Array2::new(n, da, actions.clone()).unwrap()),
@@ -151,7 +153,7 @@ async fn bad_requests_get_error_replies_and_the_worker_keeps_serving() {
         "truncated",
     );
     let mut v2 = good.clone();
-    v2[4] = 2;
+    v2[4] = 1; // a version-1 peer
     expect_error(&ask_msg(&s, key, v2).await, ErrorCode::Version, "wrong version");
     // Oversized: a header declaring 2^40 points (the bytes are not there either).
     let mut big = good.clone();
@@ -161,12 +163,11 @@ async fn bad_requests_get_error_replies_and_the_worker_keeps_serving() {
     big[at..at + 8].copy_from_slice(&(1u64 << 40).to_le_bytes());
     expect_error(&ask_msg(&s, key, big).await, ErrorCode::Malformed, "oversized");
     // A system name over the string limit.
-    let long = proto::encode(&Message::JobPut(JobSpec {
-        job_id,
-        system: "x".repeat(100),
-        params: BTreeMap::new(),
-        models: vec![],
-    }))
+    let long = proto::encode(&Message::JobPut(JobSpec::new(
+        &"x".repeat(100),
+        BTreeMap::new(),
+        vec![],
+    )))
     .unwrap();
     expect_error(
         &ask_msg(&s, key, long).await,
@@ -174,7 +175,7 @@ async fn bad_requests_get_error_replies_and_the_worker_keeps_serving() {
         "unknown system",
     );
     // A frame a worker does not take.
-    let reply_frame = proto::encode(&Message::Ack(proto::Ack { id: 1 })).unwrap();
+    let reply_frame = proto::encode(&Message::Ack(proto::Ack { id: job_id })).unwrap();
     expect_error(
         &ask_msg(&s, key, reply_frame).await,
         ErrorCode::Malformed,
@@ -191,13 +192,7 @@ async fn bad_requests_get_error_replies_and_the_worker_keeps_serving() {
     }
     // Bad parameters, then the real job and model.
     let job = |params: BTreeMap<String, String>| {
-        proto::encode(&Message::JobPut(JobSpec {
-            job_id,
-            system: "hard-move".into(),
-            params,
-            models: vec![],
-        }))
-        .unwrap()
+        proto::encode(&Message::JobPut(JobSpec::new("hard-move", params, vec![]))).unwrap()
     };
     let bad = job(BTreeMap::from([("actuators".into(), "lots".into())]));
     expect_error(
@@ -205,10 +200,19 @@ async fn bad_requests_get_error_replies_and_the_worker_keeps_serving() {
         ErrorCode::BadParams,
         "bad parameters",
     );
-    let ok = job(BTreeMap::from([("actuators".into(), "3".into())]));
+    let ok = job(job_params.clone());
     assert_eq!(
         ask_msg(&s, key, ok).await,
         Message::Ack(proto::Ack { id: job_id })
+    );
+    // Another client re-sends the job id with other parameters (4 actuators): the id is
+    // the digest of the content, so the worker refuses it and keeps the real job.
+    let mut forged = job(BTreeMap::from([("actuators".into(), "4".into())]));
+    forged[12..44].copy_from_slice(&job_id.0);
+    expect_error(
+        &ask_msg(&s, key, forged).await,
+        ErrorCode::Malformed,
+        "forged job id",
     );
     // A model blob cut short (its hash announced right), and one whose hash is wrong.
     let short = put.blob[..put.blob.len() - 8].to_vec();
@@ -226,7 +230,7 @@ async fn bad_requests_get_error_replies_and_the_worker_keeps_serving() {
         "model hash mismatch",
     );
     let m = proto::encode(&Message::ModelPut(put)).unwrap();
-    assert_eq!(ask_msg(&s, key, m).await, Message::Ack(proto::Ack { id: hash.0 }));
+    assert_eq!(ask_msg(&s, key, m).await, Message::Ack(proto::Ack { id: hash }));
     // Inconsistent with the job: wrong action width; a Policy batch with a value model.
     let wrong = batch(KernelKind::Backup, Some(Array2::new(n, 1, vec![0.0; n]).unwrap()));
     expect_error(
@@ -249,6 +253,20 @@ async fn bad_requests_get_error_replies_and_the_worker_keeps_serving() {
             assert_eq!(got.values.data(), &want[..]);
         }
         other => panic!("expected values, got {other:?}"),
+    }
+    // Finite points far out of range overflow the dynamics: a bad-input error naming
+    // the point, not an internal one.
+    for x in [1e308, -1e308] {
+        let far = vec![x; n * ds];
+        let f = batch_at(
+            KernelKind::Backup,
+            &far,
+            Some(Array2::new(n, da, actions.clone()).unwrap()),
+        );
+        let reply = ask_msg(&s, key, f).await;
+        expect_error(&reply, ErrorCode::Malformed, "points at 1e308");
+        let Message::Error(e) = reply else { unreachable!() };
+        assert!(e.message.contains("point 0"), "{}", e.message);
     }
     let _ = tokio::time::timeout(Duration::from_secs(3), s.close()).await;
 }

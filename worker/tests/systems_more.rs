@@ -75,7 +75,8 @@ fn point_mass_monitor_success_and_collisions() {
     assert_eq!(out.steps, 3);
     // mu = (|p0| / path length)^2 = (0.5 / 0.46)^2 capped at 1.
     assert_eq!(out.mu, Some(1.0));
-    assert_eq!(out.extras["collisions"], 0.0);
+    assert_eq!(out.extras["collision_steps"], 0.0);
+    assert_eq!(out.extras["collision_episodes"], 0.0);
     assert_eq!(out.extras["reached"], 1.0);
     // A detour: path length 0.5 + 2 sqrt(0.125) for |p0| = 0.5.
     let path = [[0.5, 0.0], [0.5, 0.25], [0.5, 0.5], [0.25, 0.25], [0.0, 0.0]];
@@ -92,13 +93,18 @@ fn point_mass_monitor_success_and_collisions() {
     assert_eq!(steps, 8);
     assert!(!out.success);
     assert_eq!(out.mu, None);
-    assert_eq!(out.extras["collisions"], 5.0);
+    assert_eq!(out.extras["collision_steps"], 5.0);
+    assert_eq!(
+        out.extras["collision_episodes"], 1.0,
+        "one colliding episode, not 5"
+    );
     assert_eq!(out.extras["reached"], 1.0);
     // Never reaching the goal: failure without collisions.
     let (out, _) = run_monitor(&*sys, &[[0.9, 0.9], [0.8, 0.8], [0.7, 0.7]]);
     assert!(!out.success);
     assert_eq!(out.extras["reached"], 0.0);
-    assert_eq!(out.extras["collisions"], 0.0);
+    assert_eq!(out.extras["collision_steps"], 0.0);
+    assert_eq!(out.extras["collision_episodes"], 0.0);
 }
 
 #[test]

@@ -323,6 +323,9 @@ fn print_table(name: &str, r: &EvalReport) {
         100.0 * r.success_rate,
         r.mu
     );
+    if !r.extras.is_empty() {
+        println!("  per episode, mean over the {} episodes:", r.episodes);
+    }
     for (k, v) in &r.extras {
         println!("  {k}: {v:.4}");
     }

@@ -200,12 +200,30 @@ pub struct ServeCmd {
     /// Policy threads (0 = all cores).
     #[arg(long, default_value_t = 1)]
     pub threads: usize,
+    /// Largest query payload in bytes (JSON or binary); larger ones are refused unread.
+    #[arg(long, default_value_t = super::serve::MAX_QUERY_BYTES)]
+    pub max_query_bytes: usize,
+    /// Most states in one query.
+    #[arg(long, default_value_t = super::serve::MAX_STATES)]
+    pub max_states: usize,
+    /// Large queries (over 64 states or 4 KiB) answered at once; more are refused as busy.
+    #[arg(long, default_value_t = super::serve::MAX_LARGE)]
+    pub max_large: usize,
 }
 
 impl ServeCmd {
     /// Serves until killed. Prints `serving <key>` on stdout once ready.
     pub fn run(&self) -> Result<(), String> {
+        if self.max_query_bytes == 0 || self.max_states == 0 || self.max_large == 0 {
+            return Err("--max-query-bytes, --max-states and --max-large must be at least 1".into());
+        }
+        let limits = super::serve::ServeLimits {
+            max_query_bytes: self.max_query_bytes,
+            max_states: self.max_states,
+            max_large: self.max_large,
+        };
         let (_, server) = load_policy(&self.policy)?;
+        let server = server.with_limits(limits);
         init_threads(self.threads);
         let key = self
             .key

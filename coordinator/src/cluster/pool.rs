@@ -18,7 +18,7 @@ use std::sync::mpsc::{channel, RecvTimeoutError, Sender};
 use std::sync::{Arc, Condvar, Mutex};
 use std::time::{Duration, Instant};
 
-use proto::{keys, Message};
+use proto::{keys, Digest, Message};
 
 use super::counters::add;
 pub use super::counters::{CounterSnapshot, Counters};
@@ -65,20 +65,20 @@ struct WorkerState {
     in_flight: usize,
     slots: usize,
     /// Jobs and models the worker acknowledged.
-    jobs: HashSet<u64>,
-    models: HashSet<u64>,
+    jobs: HashSet<Digest>,
+    models: HashSet<Digest>,
     batches: u64,
 }
 
 /// A job's identity on the wire and its spec frame.
 pub struct JobWire {
-    pub job_id: u64,
+    pub job_id: Digest,
     pub frame: Vec<u8>,
 }
 
 /// A model version ready to send: its hash and its `ModelPut` frame.
 pub struct ModelWire {
-    pub hash: u64,
+    pub hash: Digest,
     pub frame: Vec<u8>,
 }
 
@@ -309,7 +309,7 @@ impl Pool {
                 s.models.contains(&model.hash),
             )
         };
-        let put = |frame: &[u8], id: u64, what: &str, model_bytes: bool| -> bool {
+        let put = |frame: &[u8], id: Digest, what: &str, model_bytes: bool| -> bool {
             if model_bytes {
                 add(&self.counters.model_bytes_sent, frame.len() as u64);
                 add(&counters.model_bytes_sent, frame.len() as u64);
@@ -382,7 +382,7 @@ impl Pool {
         self.changed.notify_all();
     }
 
-    fn forget(&self, worker: &str, job: u64, model: u64) {
+    fn forget(&self, worker: &str, job: Digest, model: Digest) {
         if let Some(s) = self.workers.lock().expect("pool lock").get_mut(worker) {
             s.jobs.remove(&job);
             s.models.remove(&model);

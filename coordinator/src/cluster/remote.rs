@@ -5,14 +5,15 @@
 //! from the same kernel functions whichever way it went, so the result is bit-identical
 //! to [`crate::dispatch::InProcess`] whatever the split, the workers or the faults.
 //!
-//! The job id is the FNV-1a 64 of the job's canonical spec (system, sorted parameters,
-//! policy options): two coordinators sharing workers and running the same job agree on it, and
-//! different jobs differ.
+//! The job id is the SHA3-256 of the job's canonical spec (system, sorted parameters,
+//! policy options; [`JobSpec::content_id`]): two coordinators sharing workers and running
+//! the same job agree on it, different jobs differ, and a worker checks it against the
+//! spec it is sent, so nobody can put another spec under it.
 
 use std::collections::BTreeMap;
 use std::sync::{Arc, Mutex};
 
-use proto::{Array2, Batch, JobSpec, KernelKind, Message, ModelHash, ModelPut, ModelRef, ModelRole};
+use proto::{Array2, Batch, Digest, JobSpec, KernelKind, Message, ModelPut, ModelRef, ModelRole};
 use worker::kernels;
 use worker::policy::PolicyOptions;
 use worker::service::{BEAM_PARAM, DEFAULT_BEAM, GUARD_PARAM, REFINE_PARAM};
@@ -79,21 +80,9 @@ impl RemoteEvaluator {
         params.insert(BEAM_PARAM.into(), key.0.to_string());
         params.insert(REFINE_PARAM.into(), key.1.to_string());
         params.insert(GUARD_PARAM.into(), key.2.to_string());
-        let mut canon = self.system.clone().into_bytes();
-        for (k, v) in &params {
-            canon.push(0);
-            canon.extend_from_slice(k.as_bytes());
-            canon.push(b'=');
-            canon.extend_from_slice(v.as_bytes());
-        }
-        let job_id = proto::fnv1a64(&canon);
-        let frame = proto::encode(&Message::JobPut(JobSpec {
-            job_id,
-            system: self.system.clone(),
-            params,
-            models: vec![],
-        }))
-        .map_err(|e| format!("job spec: {e}"))?;
+        let spec = JobSpec::new(&self.system, params, vec![]);
+        let job_id = spec.job_id;
+        let frame = proto::encode(&Message::JobPut(spec)).map_err(|e| format!("job spec: {e}"))?;
         let j = Arc::new(JobWire { job_id, frame });
         jobs.insert(key, j.clone());
         Ok(j)
@@ -109,9 +98,9 @@ impl RemoteEvaluator {
         }
         let blob = proto::encode_model(&m.function).map_err(|e| format!("model: {e}"))?;
         let put = ModelPut::new(blob);
-        let hash = put.hash.0;
+        let hash = put.hash;
         // The wire hash is the Model's content hash: remember it there too.
-        let _ = m.hash_with(|_| hash);
+        let _ = m.hash_with(|_| hash.0);
         let frame = proto::encode(&Message::ModelPut(put)).map_err(|e| format!("model frame: {e}"))?;
         let w = Arc::new(ModelWire { hash, frame });
         if blobs.len() >= BLOB_CACHE {
@@ -148,7 +137,7 @@ impl RemoteEvaluator {
             kernel,
             model: ModelRef {
                 role: ModelRole::Value,
-                hash: ModelHash(model.hash),
+                hash: model.hash,
             },
             states,
             ds,
@@ -175,7 +164,7 @@ type LocalFn<'a> = &'a (dyn Fn(usize, usize, &mut [f64]) -> Result<(), String> +
 
 /// One request as the pool sees it.
 struct Source<'a> {
-    job_id: u64,
+    job_id: Digest,
     kernel: KernelKind,
     model: ModelRef,
     states: &'a [f64],
@@ -291,7 +280,7 @@ impl Evaluator for RemoteEvaluator {
             kernel: KernelKind::Policy,
             model: ModelRef {
                 role: ModelRole::Advantage,
-                hash: ModelHash(model.hash),
+                hash: model.hash,
             },
             states,
             ds,

@@ -6,14 +6,16 @@ use bincode::{Decode, Encode};
 
 use super::bytes::{put_f64s, start, Reader};
 use crate::error::{check_limit, ProtoError, Result};
-use crate::hash::ModelHash;
+use crate::hash::Digest;
 use crate::limits::Limits;
 use crate::message::*;
 
 /// Magic of every frame: ASCII `TTPI`.
 pub const MAGIC: [u8; 4] = *b"TTPI";
 /// Protocol version written in every frame; a frame of another version is refused.
-pub const PROTOCOL_VERSION: u16 = 1;
+/// Version 2: job ids and model hashes are SHA3-256 digests (32 bytes), checked against
+/// the content by the receiver (version 1 used FNV-1a 64).
+pub const PROTOCOL_VERSION: u16 = 2;
 
 // Header layouts, one per kind. Field order is the wire order (documented in lib.rs).
 
@@ -28,24 +30,24 @@ struct HelloH {
 
 #[derive(Encode, Decode)]
 struct JobH {
-    job_id: u64,
+    job_id: [u8; 32],
     system: String,
     params: Vec<(String, String)>,
-    models: Vec<(u8, u64)>,
+    models: Vec<(u8, [u8; 32])>,
 }
 
 #[derive(Encode, Decode)]
 struct ModelPutH {
-    hash: u64,
+    hash: [u8; 32],
     blob_len: u64,
 }
 
 #[derive(Encode, Decode)]
 struct BatchH {
-    job_id: u64,
+    job_id: [u8; 32],
     batch_id: u64,
     kernel: u8,
-    models: Vec<(u8, u64)>,
+    models: Vec<(u8, [u8; 32])>,
     n_points: u64,
     dim: u32,
     /// 0 when the batch has no actions.
@@ -54,13 +56,13 @@ struct BatchH {
 
 #[derive(Encode, Decode)]
 struct CancelH {
-    job_id: u64,
+    job_id: [u8; 32],
     batch_id: Option<u64>,
 }
 
 #[derive(Encode, Decode)]
 struct ValuesH {
-    job_id: u64,
+    job_id: [u8; 32],
     batch_id: u64,
     rows: u64,
     cols: u32,
@@ -68,14 +70,14 @@ struct ValuesH {
 
 #[derive(Encode, Decode)]
 struct MissingH {
-    job_id: u64,
+    job_id: [u8; 32],
     job: bool,
-    models: Vec<u64>,
+    models: Vec<[u8; 32]>,
 }
 
 #[derive(Encode, Decode)]
 struct ErrorH {
-    job_id: u64,
+    job_id: [u8; 32],
     batch_id: u64,
     code: u16,
     message: String,
@@ -83,7 +85,7 @@ struct ErrorH {
 
 #[derive(Encode, Decode)]
 struct AckH {
-    id: u64,
+    id: [u8; 32],
 }
 
 #[derive(Encode, Decode)]
@@ -106,11 +108,11 @@ mod kind {
     pub const POLICY_REPLY: u8 = 11;
 }
 
-fn refs_to_wire(models: &[ModelRef]) -> Vec<(u8, u64)> {
+fn refs_to_wire(models: &[ModelRef]) -> Vec<(u8, [u8; 32])> {
     models.iter().map(|m| (m.role.code(), m.hash.0)).collect()
 }
 
-fn refs_from_wire(models: Vec<(u8, u64)>, limits: &Limits) -> Result<Vec<ModelRef>> {
+fn refs_from_wire(models: Vec<(u8, [u8; 32])>, limits: &Limits) -> Result<Vec<ModelRef>> {
     check_limit(
         "model reference count",
         models.len() as u64,
@@ -121,7 +123,7 @@ fn refs_from_wire(models: Vec<(u8, u64)>, limits: &Limits) -> Result<Vec<ModelRe
         .map(|(r, h)| {
             Ok(ModelRef {
                 role: ModelRole::from_code(r)?,
-                hash: ModelHash(h),
+                hash: Digest(h),
             })
         })
         .collect()
@@ -158,7 +160,7 @@ pub fn encode_with(msg: &Message, limits: &Limits) -> Result<Vec<u8>> {
         Message::JobPut(j) => f(
             kind::JOB_PUT,
             &JobH {
-                job_id: j.job_id,
+                job_id: j.job_id.0,
                 system: j.system.clone(),
                 params: j.params.iter().map(|(k, v)| (k.clone(), v.clone())).collect(),
                 models: refs_to_wire(&j.models),
@@ -178,7 +180,7 @@ pub fn encode_with(msg: &Message, limits: &Limits) -> Result<Vec<u8>> {
         Message::Batch(b) => {
             let (action_dim, action_len) = b.actions.as_ref().map_or((0, 0), |a| (a.cols(), a.data().len()));
             let h = BatchH {
-                job_id: b.job_id,
+                job_id: b.job_id.0,
                 batch_id: b.batch_id,
                 kernel: b.kernel.code(),
                 models: refs_to_wire(&b.models),
@@ -197,7 +199,7 @@ pub fn encode_with(msg: &Message, limits: &Limits) -> Result<Vec<u8>> {
         Message::Cancel(c) => f(
             kind::CANCEL,
             &CancelH {
-                job_id: c.job_id,
+                job_id: c.job_id.0,
                 batch_id: c.batch_id,
             },
             0,
@@ -205,7 +207,7 @@ pub fn encode_with(msg: &Message, limits: &Limits) -> Result<Vec<u8>> {
         )?,
         Message::Values(v) => {
             let h = ValuesH {
-                job_id: v.job_id,
+                job_id: v.job_id.0,
                 batch_id: v.batch_id,
                 rows: v.values.rows() as u64,
                 cols: dim_u32("value dimension", v.values.cols())?,
@@ -215,7 +217,7 @@ pub fn encode_with(msg: &Message, limits: &Limits) -> Result<Vec<u8>> {
         Message::Missing(m) => f(
             kind::MISSING,
             &MissingH {
-                job_id: m.job_id,
+                job_id: m.job_id.0,
                 job: m.job,
                 models: m.models.iter().map(|h| h.0).collect(),
             },
@@ -225,7 +227,7 @@ pub fn encode_with(msg: &Message, limits: &Limits) -> Result<Vec<u8>> {
         Message::Error(e) => f(
             kind::ERROR,
             &ErrorH {
-                job_id: e.job_id,
+                job_id: e.job_id.0,
                 batch_id: e.batch_id,
                 code: e.code.code(),
                 message: e.message.clone(),
@@ -233,7 +235,7 @@ pub fn encode_with(msg: &Message, limits: &Limits) -> Result<Vec<u8>> {
             0,
             limits,
         )?,
-        Message::Ack(a) => f(kind::ACK, &AckH { id: a.id }, 0, limits)?,
+        Message::Ack(a) => f(kind::ACK, &AckH { id: a.id.0 }, 0, limits)?,
         Message::PolicyQuery(q) => array_message(kind::POLICY_QUERY, &q.states, limits)?,
         Message::PolicyReply(r) => array_message(kind::POLICY_REPLY, &r.actions, limits)?,
     };
@@ -282,7 +284,7 @@ pub fn decode_with(bytes: &[u8], limits: &Limits) -> Result<Message> {
                 )));
             }
             Message::JobPut(JobSpec {
-                job_id: h.job_id,
+                job_id: Digest(h.job_id),
                 system: h.system,
                 params: h.params.into_iter().collect::<BTreeMap<_, _>>(),
                 models: refs_from_wire(h.models, limits)?,
@@ -293,7 +295,7 @@ pub fn decode_with(bytes: &[u8], limits: &Limits) -> Result<Message> {
             check_limit("model blob", h.blob_len, limits.max_payload as u64)?;
             let blob = r.take(h.blob_len as usize, "model blob")?.to_vec();
             Message::ModelPut(ModelPut {
-                hash: ModelHash(h.hash),
+                hash: Digest(h.hash),
                 blob,
             })
         }
@@ -307,7 +309,7 @@ pub fn decode_with(bytes: &[u8], limits: &Limits) -> Result<Message> {
                 d => Some(r.f64_array("actions", h.n_points, d.into(), limits)?),
             };
             Message::Batch(Batch {
-                job_id: h.job_id,
+                job_id: Digest(h.job_id),
                 batch_id: h.batch_id,
                 kernel,
                 models,
@@ -318,7 +320,7 @@ pub fn decode_with(bytes: &[u8], limits: &Limits) -> Result<Message> {
         kind::CANCEL => {
             let h: CancelH = r.header(limits)?;
             Message::Cancel(Cancel {
-                job_id: h.job_id,
+                job_id: Digest(h.job_id),
                 batch_id: h.batch_id,
             })
         }
@@ -326,7 +328,7 @@ pub fn decode_with(bytes: &[u8], limits: &Limits) -> Result<Message> {
             let h: ValuesH = r.header(limits)?;
             let values = r.f64_array("values", h.rows, h.cols.into(), limits)?;
             Message::Values(Values {
-                job_id: h.job_id,
+                job_id: Digest(h.job_id),
                 batch_id: h.batch_id,
                 values,
             })
@@ -334,15 +336,15 @@ pub fn decode_with(bytes: &[u8], limits: &Limits) -> Result<Message> {
         kind::MISSING => {
             let h: MissingH = r.header(limits)?;
             Message::Missing(Missing {
-                job_id: h.job_id,
+                job_id: Digest(h.job_id),
                 job: h.job,
-                models: h.models.into_iter().map(ModelHash).collect(),
+                models: h.models.into_iter().map(Digest).collect(),
             })
         }
         kind::ERROR => {
             let h: ErrorH = r.header(limits)?;
             Message::Error(ErrorReply {
-                job_id: h.job_id,
+                job_id: Digest(h.job_id),
                 batch_id: h.batch_id,
                 code: ErrorCode::from_code(h.code),
                 message: h.message,
@@ -350,7 +352,7 @@ pub fn decode_with(bytes: &[u8], limits: &Limits) -> Result<Message> {
         }
         kind::ACK => {
             let h: AckH = r.header(limits)?;
-            Message::Ack(Ack { id: h.id })
+            Message::Ack(Ack { id: Digest(h.id) })
         }
         kind::POLICY_QUERY => {
             let h: ArrayH = r.header(limits)?;

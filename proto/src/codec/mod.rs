@@ -11,8 +11,9 @@ mod model;
 
 pub use frame::{decode, decode_with, encode, encode_with, MAGIC, PROTOCOL_VERSION};
 pub use json::{
-    decode_policy_json_query, decode_policy_json_reply, decode_policy_request, encode_policy_json_error,
-    encode_policy_json_query, encode_policy_json_reply, PolicyRequest,
+    decode_policy_json_query, decode_policy_json_reply, decode_policy_json_states, decode_policy_request,
+    encode_policy_json_actions, encode_policy_json_error, encode_policy_json_query, encode_policy_json_reply,
+    JsonStates, PolicyRequest,
 };
 pub use model::{
     decode_model, decode_model_with, encode_model, encode_model_with, model_hash, MODEL_MAGIC, MODEL_VERSION,

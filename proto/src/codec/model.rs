@@ -1,6 +1,6 @@
 //! Model blobs: a `tt::TtFunction` as `prefix | bincode header | padding | core data`.
 //!
-//! The bytes are canonical (one encoding per function, bit for bit), so their FNV-1a 64
+//! The bytes are canonical (one encoding per function, bit for bit), so their SHA3-256
 //! names the model version.
 
 use bincode::{Decode, Encode};
@@ -108,7 +108,7 @@ pub fn encode_model(f: &TtFunction) -> Result<Vec<u8>> {
     encode_model_with(f, &Limits::default())
 }
 
-/// The content hash of a function: FNV-1a 64 of its model blob. O(parameters).
+/// The content hash of a function: SHA3-256 of its model blob. O(parameters).
 pub fn model_hash(f: &TtFunction) -> Result<ModelHash> {
     encode_model(f).map(|b| ModelHash::of(&b))
 }

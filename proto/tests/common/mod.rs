@@ -7,6 +7,13 @@ use std::collections::BTreeMap;
 use proto::*;
 use tt::{Core, Grid, Interp, TensorTrain, TtFunction};
 
+/// A digest made from a number, for tests that need many distinct ids.
+pub fn dg(n: u64) -> Digest {
+    let mut b = [0xa5; 32];
+    b[..8].copy_from_slice(&n.to_le_bytes());
+    Digest(b)
+}
+
 pub fn arr(rows: usize, cols: usize, seed: f64) -> Array2 {
     let data = (0..rows * cols).map(|k| seed + k as f64 * 0.25 - 1.0).collect();
     Array2::new(rows, cols, data).unwrap()
@@ -45,7 +52,7 @@ pub fn samples() -> Vec<Message> {
     };
     let a = ModelRef {
         role: ModelRole::Advantage,
-        hash: ModelHash(0x0123_4567_89ab_cdef),
+        hash: dg(0x0123_4567_89ab_cdef),
     };
     let mut params = BTreeMap::new();
     params.insert("gamma".to_string(), "0.99".to_string());
@@ -59,15 +66,10 @@ pub fn samples() -> Vec<Message> {
             in_flight: 2,
             capacity: 4,
         }),
-        Message::JobPut(JobSpec {
-            job_id: 17,
-            system: "hard_move".into(),
-            params,
-            models: vec![v, a],
-        }),
+        Message::JobPut(JobSpec::new("hard_move", params, vec![v, a])),
         Message::ModelPut(ModelPut::new(blob)),
         Message::Batch(Batch {
-            job_id: 17,
+            job_id: dg(17),
             batch_id: 3,
             kernel: KernelKind::Backup,
             models: vec![v],
@@ -75,7 +77,7 @@ pub fn samples() -> Vec<Message> {
             actions: Some(arr(5, 2, -3.0)),
         }),
         Message::Batch(Batch {
-            job_id: 17,
+            job_id: dg(17),
             batch_id: 4,
             kernel: KernelKind::Policy,
             models: vec![a, v],
@@ -83,31 +85,36 @@ pub fn samples() -> Vec<Message> {
             actions: None,
         }),
         Message::Cancel(Cancel {
-            job_id: 17,
+            job_id: dg(17),
             batch_id: Some(3),
         }),
         Message::Cancel(Cancel {
-            job_id: 18,
+            job_id: dg(18),
             batch_id: None,
         }),
         Message::Values(Values {
-            job_id: 17,
+            job_id: dg(17),
             batch_id: 3,
             values: arr(5, 1, 2.0),
         }),
         Message::Missing(Missing {
-            job_id: 17,
+            job_id: dg(17),
             job: true,
             models: vec![v.hash, a.hash],
         }),
         Message::Error(ErrorReply::new(
-            17,
+            dg(17),
             3,
             ErrorCode::KernelFailed,
             "dynamics diverged\nat step 4",
         )),
-        Message::Error(ErrorReply::new(1, 2, ErrorCode::Other(999), "from a newer peer")),
-        Message::Ack(Ack { id: v.hash.0 }),
+        Message::Error(ErrorReply::new(
+            dg(1),
+            2,
+            ErrorCode::Other(999),
+            "from a newer peer",
+        )),
+        Message::Ack(Ack { id: v.hash }),
         Message::PolicyQuery(PolicyQuery {
             states: arr(3, 4, 0.0),
         }),

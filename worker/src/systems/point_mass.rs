@@ -10,8 +10,11 @@
 //! - evaluation: p0 uniform in [-1, 1]^2 outside every obstacle (rejection sampling),
 //!   v0 = 0, horizon 10 s; the episode ends when `|p| <= 0.05` (checked on each next
 //!   state); success = the goal was reached and no visited state was inside an obstacle.
-//!   Extras: `collisions` (number of visited states inside an obstacle) and `reached`
-//!   (1 if the goal was reached). **(defined here)** mu = (|p0| / path length)^2 capped
+//!   Extras, per episode (`ttpi eval` reports their means over the episodes):
+//!   `collision_episodes` (1 if any visited state was inside an obstacle: its mean is
+//!   the fraction of episodes that collided), `collision_steps` (the number of visited
+//!   states inside an obstacle: its mean is steps per episode, not a fraction of
+//!   episodes) and `reached` (1 if the goal was reached). **(defined here)** mu = (|p0| / path length)^2 capped
 //!   at 1, as for Hard-Move (the spec names no metric for this system).
 //!
 //! Rewards are evaluated at the current state and action, `R = r * dt`, no
@@ -472,7 +475,11 @@ impl EpisodeMonitor for ReachMonitor {
             }
         });
         let mut extras = BTreeMap::new();
-        extras.insert("collisions".to_string(), self.collisions as f64);
+        extras.insert(
+            "collision_episodes".to_string(),
+            f64::from(u8::from(self.collisions > 0)),
+        );
+        extras.insert("collision_steps".to_string(), self.collisions as f64);
         extras.insert("reached".to_string(), f64::from(u8::from(self.reached)));
         EpisodeOutcome {
             success,

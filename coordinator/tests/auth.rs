@@ -1,0 +1,355 @@
+//! A password-protected cluster, multi-process on loopback: a `ttpi serve --mode router`
+//! whose zenoh config holds a user/password dictionary refuses a client, a worker and a
+//! coordinator that bring no credentials or wrong ones, and serves and routes for those
+//! that bring the right ones (the recipe of `deploy/README.md`, section 4). A config that
+//! asks for what the binary lacks (a transport, public-key authentication) is refused at
+//! startup with one line, never retried.
+//!
+//! Every process gets its own free port and multicast scouting is off.
+
+use std::io::{BufRead, BufReader};
+use std::net::TcpListener;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Output, Stdio};
+use std::time::{Duration, Instant};
+
+/// hard-move, 3 actuators, small grids: a training of about a second that still sends
+/// some hundred batches.
+const SMALL: &[&str] = &[
+    "--set",
+    "actuators=3",
+    "--set",
+    "state_nodes=16",
+    "--set",
+    "acc_nodes=9",
+    "--set",
+    "holdout=50",
+    "--set",
+    "value_updates=3",
+    "--set",
+    "value_tol=1e-3",
+    "--set",
+    "round_tol=1e-3",
+    "--set",
+    "advantage_tol=1e-3",
+    "--set",
+    "max_iterations=2",
+];
+
+fn ttpi() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_ttpi"))
+}
+
+fn dir(name: &str) -> PathBuf {
+    let d = Path::new(env!("CARGO_TARGET_TMPDIR")).join("auth").join(name);
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+fn free_port() -> u16 {
+    TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+/// A child process killed when dropped (a failing test leaves nothing running).
+struct Proc(Child);
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+/// Waits for `child` at most `timeout`; kills it then (and says so in the output).
+fn finish(mut child: Child, timeout: Duration) -> (Output, bool) {
+    let t0 = Instant::now();
+    loop {
+        if child.try_wait().unwrap().is_some() {
+            return (child.wait_with_output().unwrap(), false);
+        }
+        if t0.elapsed() > timeout {
+            let _ = child.kill();
+            return (child.wait_with_output().unwrap(), true);
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+fn text(o: &Output) -> String {
+    format!(
+        "stdout: {} stderr: {}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    )
+}
+
+/// A client config (JSON5) connecting to `port`, with `creds` as (user, password).
+fn client_config(d: &Path, name: &str, port: u16, creds: Option<(&str, &str)>) -> PathBuf {
+    let auth = match creds {
+        Some((u, p)) => {
+            format!("transport: {{ auth: {{ usrpwd: {{ user: \"{u}\", password: \"{p}\" }} }} }},")
+        }
+        None => String::new(),
+    };
+    let text = format!(
+        "{{ mode: \"client\", connect: {{ endpoints: [\"tcp/127.0.0.1:{port}\"] }},
+           scouting: {{ multicast: {{ enabled: false }} }}, {auth} }}"
+    );
+    let p = d.join(format!("{name}.json5"));
+    std::fs::write(&p, text).unwrap();
+    p
+}
+
+/// The router: `ttpi serve` of a small policy, in router mode, with the accounts of
+/// `dictionary` (`user:password` lines). Returns it once it serves.
+fn router(d: &Path, port: u16) -> Proc {
+    let dict = d.join("credentials.txt");
+    std::fs::write(&dict, "worker:w-secret\ncoordinator:c-secret\nclient:q-secret\n").unwrap();
+    let cfg = d.join("router.json5");
+    std::fs::write(
+        &cfg,
+        format!(
+            "{{ mode: \"router\", listen: {{ endpoints: [\"tcp/127.0.0.1:{port}\"] }},
+               scouting: {{ multicast: {{ enabled: false }} }},
+               transport: {{ auth: {{ usrpwd: {{ dictionary_file: \"{}\" }} }} }} }}",
+            dict.display()
+        ),
+    )
+    .unwrap();
+    // A policy to serve, trained in process.
+    let policy = d.join("policy.json");
+    let o = ttpi()
+        .args(["train", "hard-move"])
+        .args(SMALL)
+        .args(["--eval-episodes", "0", "--out", policy.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", text(&o));
+    let mut srv = ttpi()
+        .args([
+            "serve",
+            policy.to_str().unwrap(),
+            "--key",
+            "ttpi/policy/auth",
+            "--zenoh-config",
+            cfg.to_str().unwrap(),
+        ])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut line = String::new();
+    BufReader::new(srv.stdout.take().unwrap())
+        .read_line(&mut line)
+        .unwrap();
+    assert!(line.starts_with("serving ttpi/policy/auth"), "{line}");
+    Proc(srv)
+}
+
+fn query(config: Option<&Path>, port: u16) -> Output {
+    let mut c = ttpi();
+    c.args([
+        "query",
+        r#"{"state":[0.5,-0.3,0,0]}"#,
+        "--key",
+        "ttpi/policy/auth",
+        "--timeout",
+        "3",
+    ]);
+    match config {
+        Some(p) => c.args(["--zenoh-config", p.to_str().unwrap()]),
+        None => c.args(["--mode", "client", "--connect", &format!("tcp/127.0.0.1:{port}")]),
+    };
+    finish(
+        c.stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().unwrap(),
+        Duration::from_secs(60),
+    )
+    .0
+}
+
+fn worker(d: &Path, id: &str, config: &Path) -> (Proc, PathBuf) {
+    let log = d.join(format!("{id}.log"));
+    let child = ttpi()
+        .args([
+            "worker",
+            "--id",
+            id,
+            "--threads",
+            "1",
+            "--config",
+            config.to_str().unwrap(),
+        ])
+        .env("RUST_LOG", "info,worker=debug")
+        .stdout(Stdio::null())
+        .stderr(std::fs::File::create(&log).unwrap())
+        .spawn()
+        .unwrap();
+    (Proc(child), log)
+}
+
+fn train(config: &Path, out: &Path) -> Child {
+    ttpi()
+        .args(["train", "hard-move"])
+        .args(SMALL)
+        .args([
+            "--eval-episodes",
+            "0",
+            "--workers",
+            "zenoh",
+            "--min-workers",
+            "1",
+            "--batch-size",
+            "64",
+            "--zenoh-config",
+            config.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+        ])
+        .env("RUST_LOG", "warn,coordinator=info")
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap()
+}
+
+#[test]
+fn a_password_router_refuses_the_wrong_credentials_and_serves_the_right_ones() {
+    let d = dir("usrpwd");
+    let port = free_port();
+    let _router = router(&d, port);
+
+    // Clients: none, wrong, unknown user; then the right ones.
+    let none = query(None, port);
+    assert!(!none.status.success(), "no credentials answered: {}", text(&none));
+    assert!(
+        !String::from_utf8_lossy(&none.stdout).contains("action"),
+        "{}",
+        text(&none)
+    );
+    let wrong = client_config(&d, "wrong", port, Some(("client", "guess")));
+    let o = query(Some(&wrong), port);
+    assert!(!o.status.success(), "a wrong password answered: {}", text(&o));
+    let stranger = client_config(&d, "stranger", port, Some(("mallory", "q-secret")));
+    assert!(!query(Some(&stranger), port).status.success());
+    let right = client_config(&d, "client", port, Some(("client", "q-secret")));
+    let o = query(Some(&right), port);
+    assert!(
+        o.status.success(),
+        "the right credentials were refused: {}",
+        text(&o)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(v["action"].as_array().map(Vec::len), Some(6), "{v}");
+
+    // A coordinator without credentials cannot open its session: it exits, one line.
+    let anon = client_config(&d, "anon", port, None);
+    let (o, killed) = finish(train(&anon, &d.join("anon.json")), Duration::from_secs(60));
+    assert!(!killed && !o.status.success(), "{}", text(&o));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("zenoh session"), "{err}");
+    assert!(!d.join("anon.json").exists());
+
+    // Workers with no and wrong credentials never join; the one with the right ones
+    // does all the work of an authenticated coordinator's training.
+    let (_w0, log0) = worker(&d, "anonymous", &anon);
+    let bad = client_config(&d, "bad-worker", port, Some(("worker", "c-secret")));
+    let (_w1, log1) = worker(&d, "wrong-password", &bad);
+    let good = client_config(&d, "worker", port, Some(("worker", "w-secret")));
+    let (_w2, log2) = worker(&d, "honest", &good);
+    let coord = client_config(&d, "coordinator", port, Some(("coordinator", "c-secret")));
+    let out = d.join("remote.json");
+    let (o, killed) = finish(train(&coord, &out), Duration::from_secs(120));
+    assert!(!killed && o.status.success(), "{}", text(&o));
+    let log = |p: &Path| std::fs::read_to_string(p).unwrap_or_default();
+    let batches = |l: &str| {
+        l.lines()
+            .filter(|x| x.contains("batch ") && x.contains(" on "))
+            .count()
+    };
+    assert!(
+        batches(&log(&log2)) > 0,
+        "the authenticated worker got no batch: {}",
+        log(&log2)
+    );
+    for (name, p) in [("anonymous", &log0), ("wrong-password", &log1)] {
+        let l = log(p);
+        assert!(!l.contains("worker ready"), "{name} joined: {l}");
+        assert_eq!(batches(&l), 0, "{name} evaluated batches");
+        assert!(l.contains("cannot open the zenoh session"), "{name}: {l}");
+    }
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("honest") && !err.contains("anonymous"), "{err}");
+}
+
+#[test]
+fn a_config_asking_for_what_the_binary_lacks_is_refused_at_startup() {
+    let d = dir("unsupported");
+    let port = free_port();
+    let cases = [
+        (
+            "quic",
+            format!("{{ connect: {{ endpoints: [\"quic/127.0.0.1:{port}\"] }} }}"),
+            "\"quic\" transport",
+        ),
+        (
+            "pubkey",
+            "{ transport: { auth: { pubkey: { key_size: 2048 } } } }".to_string(),
+            "public-key authentication",
+        ),
+        (
+            "compression",
+            "{ transport: { unicast: { compression: { enabled: true } } } }".to_string(),
+            "compression",
+        ),
+    ];
+    for (name, cfg, want) in cases {
+        let p = d.join(format!("{name}.json5"));
+        std::fs::write(&p, cfg).unwrap();
+        for args in [
+            vec!["worker", "--config", p.to_str().unwrap()],
+            vec!["query", "{\"state\":[0]}", "--zenoh-config", p.to_str().unwrap()],
+        ] {
+            let (o, killed) = finish(
+                ttpi()
+                    .args(&args)
+                    .stdout(Stdio::piped())
+                    .stderr(Stdio::piped())
+                    .spawn()
+                    .unwrap(),
+                Duration::from_secs(30),
+            );
+            assert!(!killed, "{name}: {args:?} kept running instead of refusing");
+            assert!(!o.status.success(), "{name}: {}", text(&o));
+            let err = String::from_utf8_lossy(&o.stderr);
+            assert!(err.contains(want), "{name}: {err}");
+            assert_eq!(err.trim().lines().count(), 1, "{name}: not one line: {err}");
+        }
+    }
+    // A TLS endpoint: refused at startup without TLS in the build, accepted (it is only
+    // a config) with it.
+    let tls = format!("tls/127.0.0.1:{port}");
+    let (o, killed) = finish(
+        ttpi()
+            .args(["worker", "--connect", &tls, "--mode", "client"])
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap(),
+        Duration::from_secs(10),
+    );
+    if cfg!(feature = "tls") {
+        assert!(killed, "a TLS endpoint was refused by a TLS build: {}", text(&o));
+    } else {
+        assert!(!killed && !o.status.success(), "{}", text(&o));
+        assert!(
+            String::from_utf8_lossy(&o.stderr).contains("TLS is not compiled"),
+            "{}",
+            text(&o)
+        );
+    }
+}
