@@ -353,3 +353,166 @@ fn a_config_asking_for_what_the_binary_lacks_is_refused_at_startup() {
         );
     }
 }
+
+/// Makes a CA and a certificate for each of `names` (key `<n>-key.pem`, certificate
+/// `<n>-cert.pem`, for 127.0.0.1 and localhost) in `d` with the `openssl` command, and a
+/// second, unrelated CA (`other-*`) with one client certificate of its own.
+#[cfg(feature = "tls")]
+fn certificates(d: &Path, names: &[&str]) {
+    let run = |args: &[&str]| {
+        let o = Command::new("openssl")
+            .args(args)
+            .current_dir(d)
+            .output()
+            .expect("the openssl command (apt-get install openssl)");
+        assert!(o.status.success(), "openssl {args:?}: {}", text(&o));
+    };
+    let ec = [
+        "-newkey",
+        "ec",
+        "-pkeyopt",
+        "ec_paramgen_curve:prime256v1",
+        "-nodes",
+    ];
+    for ca in ["ca", "other-ca"] {
+        let (key, cert, subj) = (
+            format!("{ca}-key.pem"),
+            format!("{ca}-cert.pem"),
+            format!("/CN={ca}"),
+        );
+        let mut a = vec!["req", "-x509"];
+        a.extend(ec);
+        a.extend(["-days", "2", "-subj", &subj, "-keyout", &key, "-out", &cert]);
+        run(&a);
+    }
+    std::fs::write(d.join("san.ext"), "subjectAltName=IP:127.0.0.1,DNS:localhost\n").unwrap();
+    let leaves: Vec<(&str, &str)> = names
+        .iter()
+        .map(|n| (*n, "ca"))
+        .chain([("stranger", "other-ca")])
+        .collect();
+    for (n, ca) in leaves {
+        let (key, csr, cert, subj) = (
+            format!("{n}-key.pem"),
+            format!("{n}.csr"),
+            format!("{n}-cert.pem"),
+            format!("/CN={n}"),
+        );
+        let mut a = vec!["req"];
+        a.extend(ec);
+        a.extend(["-subj", &subj, "-keyout", &key, "-out", &csr]);
+        run(&a);
+        let (cak, cac) = (format!("{ca}-key.pem"), format!("{ca}-cert.pem"));
+        run(&[
+            "x509",
+            "-req",
+            "-in",
+            &csr,
+            "-CA",
+            &cac,
+            "-CAkey",
+            &cak,
+            "-CAcreateserial",
+            "-days",
+            "2",
+            "-extfile",
+            "san.ext",
+            "-out",
+            &cert,
+        ]);
+    }
+}
+
+#[cfg(feature = "tls")]
+#[test]
+fn a_tls_router_with_mutual_certificates_admits_only_its_clients() {
+    let d = dir("tls");
+    certificates(&d, &["router", "client"]);
+    let port = free_port();
+    let p = |f: &str| d.join(f).display().to_string();
+    let dict = d.join("credentials.txt");
+    std::fs::write(&dict, "client:q-secret\n").unwrap();
+    let router_cfg = d.join("router.json5");
+    std::fs::write(
+        &router_cfg,
+        format!(
+            "{{ mode: \"router\", listen: {{ endpoints: [\"tls/127.0.0.1:{port}\"] }},
+               scouting: {{ multicast: {{ enabled: false }} }},
+               transport: {{ link: {{ tls: {{ listen_private_key: \"{}\", listen_certificate: \"{}\",
+                                             root_ca_certificate: \"{}\", enable_mtls: true }} }},
+                            auth: {{ usrpwd: {{ dictionary_file: \"{}\" }} }} }} }}",
+            p("router-key.pem"),
+            p("router-cert.pem"),
+            p("ca-cert.pem"),
+            dict.display()
+        ),
+    )
+    .unwrap();
+    let policy = d.join("policy.json");
+    let o = ttpi()
+        .args(["train", "hard-move"])
+        .args(SMALL)
+        .args(["--eval-episodes", "0", "--out", policy.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", text(&o));
+    let mut srv = ttpi()
+        .args(["serve", policy.to_str().unwrap(), "--key", "ttpi/policy/auth"])
+        .args(["--zenoh-config", router_cfg.to_str().unwrap()])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut line = String::new();
+    BufReader::new(srv.stdout.take().unwrap())
+        .read_line(&mut line)
+        .unwrap();
+    assert!(line.starts_with("serving"), "{line}");
+    let _srv = Proc(srv);
+    // A client config: its certificate (or none), and its password.
+    let client = |name: &str, cert: Option<&str>, password: &str| {
+        let cert = cert
+            .map(|c| {
+                format!(
+                    "connect_private_key: \"{}\", connect_certificate: \"{}\",",
+                    p(&format!("{c}-key.pem")),
+                    p(&format!("{c}-cert.pem"))
+                )
+            })
+            .unwrap_or_default();
+        let f = d.join(format!("{name}.json5"));
+        std::fs::write(
+            &f,
+            format!(
+                "{{ mode: \"client\", connect: {{ endpoints: [\"tls/127.0.0.1:{port}\"] }},
+                   scouting: {{ multicast: {{ enabled: false }} }},
+                   transport: {{ link: {{ tls: {{ root_ca_certificate: \"{}\", enable_mtls: true, {cert} }} }},
+                                auth: {{ usrpwd: {{ user: \"client\", password: \"{password}\" }} }} }} }}",
+                p("ca-cert.pem")
+            ),
+        )
+        .unwrap();
+        f
+    };
+    let good = query(Some(&client("good", Some("client"), "q-secret")), port);
+    assert!(
+        good.status.success(),
+        "the right certificate and password were refused: {}",
+        text(&good)
+    );
+    assert!(
+        String::from_utf8_lossy(&good.stdout).contains("\"action\""),
+        "{}",
+        text(&good)
+    );
+    for (name, cert, pw) in [
+        ("no-certificate", None, "q-secret"),
+        ("foreign-ca", Some("stranger"), "q-secret"),
+        ("wrong-password", Some("client"), "guess"),
+    ] {
+        let o = query(Some(&client(name, cert, pw)), port);
+        assert!(!o.status.success(), "{name} answered: {}", text(&o));
+    }
+    // Plain TCP to the TLS port: no session.
+    assert!(!query(None, port).status.success());
+}

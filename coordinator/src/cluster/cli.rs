@@ -1,5 +1,5 @@
-//! The cluster subcommands of `ttpi`: `sweep`, `serve`, `query`, `policy-bench` and
-//! `worker`, and the `--workers zenoh` wiring of `train`.
+//! The cluster subcommands of `ttpi`: `sweep`, `serve`, `query` and `worker`, and the
+//! `--workers zenoh` wiring of `train` (`policy-bench`: [`super::policy_bench`]).
 
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -10,6 +10,7 @@ use worker::net::NetArgs;
 use worker::serve::{run_worker, WorkerArgs};
 use worker::systems::build_system;
 
+pub use super::policy_bench::PolicyBenchCmd;
 use super::serve::{query, serve, PolicyServer};
 use super::{ClusterArgs, CounterSnapshot, Counters, RemoteEvaluator};
 use crate::config::TtpiConfig;
@@ -149,7 +150,7 @@ impl SweepCmd {
     }
 }
 
-fn runtime() -> Result<tokio::runtime::Runtime, String> {
+pub(super) fn runtime() -> Result<tokio::runtime::Runtime, String> {
     tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
         .enable_all()
@@ -157,7 +158,7 @@ fn runtime() -> Result<tokio::runtime::Runtime, String> {
         .map_err(|e| format!("tokio runtime: {e}"))
 }
 
-fn load_policy(path: &Path) -> Result<(PolicyFile, PolicyServer), String> {
+pub(super) fn load_policy(path: &Path) -> Result<(PolicyFile, PolicyServer), String> {
     let f = PolicyFile::load(path)?;
     let sys = build_system(&f.system, &f.params).map_err(|e| e.to_string())?;
     let p = acting_policy(&f.state, sys.as_ref(), &f.config)?;
@@ -248,7 +249,8 @@ impl ServeCmd {
 /// `ttpi query`.
 #[derive(clap::Args, Debug)]
 pub struct QueryCmd {
-    /// The request: JSON such as `{"state":[0.1,0.2,0,0]}` or `{"states":[[..],..]}`.
+    /// The request: JSON such as `{"state":[0.1,0.2,0,0]}` or `{"states":[[..],..]}`;
+    /// `-` reads it from standard input (large queries).
     pub request: String,
     /// Key of the served policy.
     #[arg(long, default_value = "ttpi/policy/policy")]
@@ -269,6 +271,14 @@ impl QueryCmd {
         let cfg = self
             .net
             .config(self.zenoh_config.as_deref(), &[], &["tcp/127.0.0.1:7450"])?;
+        let request = if self.request == "-" {
+            let mut b = Vec::new();
+            std::io::Read::read_to_end(&mut std::io::stdin(), &mut b)
+                .map_err(|e| format!("reading the request from stdin: {e}"))?;
+            b
+        } else {
+            self.request.clone().into_bytes()
+        };
         let rt = runtime()?;
         let timeout = Duration::from_secs_f64(self.timeout.max(0.1));
         let reply = rt.block_on(async {
@@ -276,7 +286,7 @@ impl QueryCmd {
             // The route to the server may take a moment after connecting: retry briefly.
             let t0 = Instant::now();
             loop {
-                let r = query(&session, &self.key, self.request.clone().into_bytes(), timeout).await;
+                let r = query(&session, &self.key, request.clone(), timeout).await;
                 match r {
                     Err(_) if t0.elapsed() < timeout => tokio::time::sleep(Duration::from_millis(100)).await,
                     r => break r,
@@ -287,136 +297,6 @@ impl QueryCmd {
         println!("{text}");
         if text.starts_with("{\"error\"") {
             return Err(format!("the server answered {text}"));
-        }
-        Ok(())
-    }
-}
-
-/// `ttpi policy-bench`.
-#[derive(clap::Args, Debug)]
-pub struct PolicyBenchCmd {
-    /// Policy file.
-    pub policy: PathBuf,
-    /// Queries (and in-process single-state calls) measured.
-    #[arg(long, default_value_t = 2000)]
-    pub queries: usize,
-    /// Print one JSON object.
-    #[arg(long)]
-    pub json: bool,
-}
-
-fn percentile(sorted: &[f64], p: f64) -> f64 {
-    if sorted.is_empty() {
-        return f64::NAN;
-    }
-    let i = ((sorted.len() as f64 - 1.0) * p).round() as usize;
-    sorted[i.min(sorted.len() - 1)]
-}
-
-impl PolicyBenchCmd {
-    /// Measures and prints: in-process latency per state (one state per call, and a
-    /// batch of 1024), and JSON query latency over a zenoh loopback link.
-    pub fn run(&self) -> Result<(), String> {
-        let (f, server) = load_policy(&self.policy)?;
-        init_threads(1);
-        let sys = build_system(&f.system, &f.params).map_err(|e| e.to_string())?;
-        let mut rng = tt::rng::Rng::new(7);
-        let n = self.queries.max(10);
-        let states: Vec<Vec<f64>> = (0..n).map(|_| sys.initial_state(&mut rng)).collect();
-        let da = server.policy.action_dim();
-        let mut a = vec![0.0; da];
-        let mut single = Vec::with_capacity(n);
-        for s in &states {
-            let t = Instant::now();
-            server
-                .policy
-                .act(server.sys.as_ref(), s, &mut a)
-                .map_err(|e| e.to_string())?;
-            single.push(t.elapsed().as_secs_f64() * 1e6);
-        }
-        single.sort_by(f64::total_cmp);
-        let flat: Vec<f64> = states.iter().take(1024).flatten().copied().collect();
-        let m = flat.len() / sys.state_dim();
-        let mut out = vec![0.0; m * da];
-        let t = Instant::now();
-        server
-            .policy
-            .act(server.sys.as_ref(), &flat, &mut out)
-            .map_err(|e| e.to_string())?;
-        let batched = t.elapsed().as_secs_f64() * 1e6 / m as f64;
-        let port = std::net::TcpListener::bind("127.0.0.1:0")
-            .and_then(|l| l.local_addr())
-            .map_err(|e| format!("free port: {e}"))?
-            .port();
-        let endpoint = format!("tcp/127.0.0.1:{port}");
-        let key = "ttpi/policy/bench".to_string();
-        let rt = runtime()?;
-        let server = Arc::new(server);
-        let lat = rt.block_on(async {
-            let srv_cfg = NetArgs {
-                listen: vec![endpoint.clone()],
-                ..NetArgs::default()
-            }
-            .config(None, &[], &[])?;
-            let cli_cfg = NetArgs {
-                connect: vec![endpoint.clone()],
-                ..NetArgs::default()
-            }
-            .config(None, &[], &[])?;
-            let srv = worker::net::open(srv_cfg, Duration::from_secs(30)).await?;
-            let (tx, rx) = tokio::sync::oneshot::channel();
-            let (srv2, key2, server2) = (srv.clone(), key.clone(), server.clone());
-            tokio::spawn(async move {
-                let _ = serve(&srv2, &key2, server2, move || {
-                    let _ = tx.send(());
-                })
-                .await;
-            });
-            let _ = rx.await;
-            let cli = worker::net::open(cli_cfg, Duration::from_secs(30)).await?;
-            let timeout = Duration::from_secs(5);
-            // Warm up (route discovery) until the first answer.
-            let t0 = Instant::now();
-            let req = |s: &[f64]| proto::encode_policy_json_query(s).map_err(|e| e.to_string());
-            while query(&cli, &key, req(&states[0])?, timeout).await.is_err() {
-                if t0.elapsed() > Duration::from_secs(10) {
-                    return Err("the loopback server never answered".to_string());
-                }
-                tokio::time::sleep(Duration::from_millis(50)).await;
-            }
-            let mut lat = Vec::with_capacity(n);
-            for s in &states {
-                let body = req(s)?;
-                let t = Instant::now();
-                let r = query(&cli, &key, body, timeout).await?;
-                lat.push(t.elapsed().as_secs_f64() * 1e6);
-                proto::decode_policy_json_reply(&r, &proto::Limits::default()).map_err(|e| e.to_string())?;
-            }
-            Ok::<_, String>(lat)
-        })?;
-        let mut lat = lat;
-        lat.sort_by(f64::total_cmp);
-        let v = serde_json::json!({
-            "system": f.system, "params": f.params, "states": n,
-            "in_process_single_us": {"p50": percentile(&single, 0.5), "p99": percentile(&single, 0.99)},
-            "in_process_batched_us_per_state": batched,
-            "loopback_json_query_us": {"p50": percentile(&lat, 0.5), "p99": percentile(&lat, 0.99)},
-        });
-        if self.json {
-            println!("{v}");
-        } else {
-            println!("policy {} {:?}, {n} states", f.system, f.params);
-            println!(
-                "in process, one state per call: p50 {:.1} us, p99 {:.1} us",
-                percentile(&single, 0.5),
-                percentile(&single, 0.99)
-            );
-            println!("in process, batch of {m}: {batched:.1} us per state");
-            println!(
-                "zenoh loopback JSON query: p50 {:.1} us, p99 {:.1} us",
-                percentile(&lat, 0.5),
-                percentile(&lat, 0.99)
-            );
         }
         Ok(())
     }

@@ -9,6 +9,7 @@
 
 pub mod cli;
 pub mod counters;
+pub mod policy_bench;
 pub mod pool;
 pub mod remote;
 pub mod serve;
