@@ -426,6 +426,12 @@ fn certificates(d: &Path, names: &[&str]) {
 #[cfg(feature = "tls")]
 #[test]
 fn a_tls_router_with_mutual_certificates_admits_only_its_clients() {
+    if Command::new("openssl").arg("version").output().is_err() {
+        // CI installs it (.ci/run); elsewhere say why the test does nothing.
+        assert!(std::env::var_os("CI").is_none(), "CI needs the openssl command");
+        eprintln!("skipped: no openssl command to make test certificates (apt-get install openssl)");
+        return;
+    }
     let d = dir("tls");
     certificates(&d, &["router", "client"]);
     let port = free_port();
