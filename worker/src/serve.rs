@@ -90,7 +90,7 @@ pub fn run_worker(args: &WorkerArgs) -> Result<(), String> {
             match crate::net::open(cfg.clone(), Duration::from_secs(30)).await {
                 Ok(s) => break s,
                 Err(e) => {
-                    tracing::warn!("{e}; retrying in 1 s");
+                    tracing::warn!("{e}; retrying in 1 s (is the router up, and does this worker have the right credentials?)");
                     tokio::select! {
                         _ = tokio::time::sleep(Duration::from_secs(1)) => {}
                         _ = shutdown_signal() => return Ok(()),
