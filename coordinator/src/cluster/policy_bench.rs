@@ -230,7 +230,6 @@ impl PolicyBenchCmd {
             };
             Ok::<_, String>((lat, loaded, large, behind))
         })?;
-        let mut single = single;
         single.sort_by(f64::total_cmp);
         let v = serde_json::json!({
             "system": f.system, "params": f.params, "states": n,
