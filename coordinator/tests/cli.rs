@@ -437,3 +437,35 @@ fn config_precedence_system_defaults_then_file_then_set() {
     args.extend(["--config", toml.to_str().unwrap()]);
     assert_one_line_error(&ttpi(&args, None), "unknown key 'bogus'");
 }
+
+#[test]
+fn policy_bench_measures_every_phase() {
+    let p = hard_move_policy();
+    let o = ok(ttpi(
+        &[
+            "policy-bench",
+            p.to_str().unwrap(),
+            "--queries",
+            "10",
+            "--load-states",
+            "8",
+            "--load-clients",
+            "1",
+            "--behind-bytes",
+            "20000000",
+            "--json",
+        ],
+        None,
+    ));
+    let v: serde_json::Value = serde_json::from_str(stdout(&o).trim().lines().last().unwrap()).unwrap();
+    for phase in ["loopback_json_query_us", "under_load", "behind_big_query"] {
+        assert!(!v[phase].is_null(), "{phase} missing: {v}");
+    }
+    assert!(
+        v["under_load"]["one_state_query_us"]["p99"].as_f64().unwrap() > 0.0,
+        "{v}"
+    );
+    // 20 MB is over the server's default 16 MiB cap: refused from its length.
+    let reply = v["behind_big_query"]["big_query_reply"].as_str().unwrap();
+    assert!(reply.contains("over the server's cap"), "{reply}");
+}
