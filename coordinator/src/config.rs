@@ -97,8 +97,8 @@ pub struct TtpiConfig {
     pub lookahead_table: usize,
 }
 
-/// At most this many actions are tried per state by the max backup.
-pub const MAX_BACKUP_ACTIONS: usize = 4096;
+/// At most this many actions are tried per state by the max backup (the workers' bound).
+pub const MAX_BACKUP_ACTIONS: usize = worker::kernels::MAX_TABLE_ACTIONS;
 
 fn policy_backup() -> String {
     "policy".into()

@@ -75,6 +75,12 @@ pub trait Evaluator: Sync {
     ) -> Result<f64, String> {
         Err("this evaluator has no max backup (backup = \"max\" runs in process only)".into())
     }
+    /// The steps each action is held by the model this evaluator steps, when it builds
+    /// that model itself (a remote evaluator: its workers' `ttpi.action_hold`); `None`
+    /// when it steps the model it was given (in process).
+    fn hold(&self) -> Option<usize> {
+        None
+    }
     /// Greedy actions `argmax_a A(s, a)` by TTGO, as `opts` say.
     fn policy(
         &self,

@@ -207,11 +207,16 @@ impl Run {
         after: &mut dyn FnMut(&Run, &TrainState, f64) -> Result<(), String>,
     ) -> Result<(TrainState, f64), String> {
         let t0 = Instant::now();
-        // The held model and the max backup exist in process only: the wire protocol
-        // names a system and its parameters, not a training model. (The stochastic
-        // trainer refuses the max backup itself; `Held` has no noise model.)
-        if eval.is_some() && (self.cfg.action_hold > 1 || self.cfg.max_backup()?) {
-            return Err("action_hold > 1 and backup = max train in process only; drop --workers".into());
+        // A remote evaluator runs the held model and the max backup as job settings of
+        // its workers (RemoteEvaluator::with_training_model). (The stochastic trainer
+        // refuses the max backup itself; `Held` has no noise model.)
+        if let Some(h) = eval.as_ref().and_then(|e| e.hold()) {
+            if h != self.cfg.action_hold.max(1) {
+                return Err(format!(
+                    "the evaluator holds actions {h} steps, the run's action_hold is {}",
+                    self.cfg.action_hold
+                ));
+            }
         }
         if self.cfg.stochastic && self.cfg.action_hold > 1 {
             return Err("action_hold > 1 is not implemented for stochastic training".into());
@@ -227,7 +232,7 @@ impl Run {
             (true, Some(_)) => {
                 return Err("stochastic training runs in process only; drop --workers".into());
             }
-            (false, Some(e)) => Box::new(Trainer::with_evaluator(self.sys.as_ref(), &self.cfg, e)?),
+            (false, Some(e)) => Box::new(Trainer::with_evaluator(model, &self.cfg, e)?),
             (false, None) => Box::new(Trainer::new(model, &self.cfg)?),
         };
         let mut st = match self.start.take() {

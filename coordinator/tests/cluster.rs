@@ -422,3 +422,78 @@ fn without_workers_it_trains_in_process() {
     assert!(String::from_utf8_lossy(&o.stdout).contains("0 batches"));
     assert_eq!(std::fs::read(&out).unwrap(), want);
 }
+
+/// `ttpi train SYSTEM` with `sets`, in process or with the extra (cluster) flags.
+fn train_system(system: &str, sets: &[&str], out: &Path, extra: &[&str]) -> Child {
+    let mut args: Vec<String> = vec!["train".into(), system.into()];
+    for s in sets {
+        args.extend(["--set".to_string(), s.to_string()]);
+    }
+    args.extend(["--eval-episodes", "0", "--out"].map(String::from));
+    args.push(out.to_str().unwrap().into());
+    args.extend(extra.iter().map(|s| s.to_string()));
+    ttpi()
+        .args(args)
+        .env("RUST_LOG", "warn,coordinator=info")
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap()
+}
+
+#[test]
+fn the_held_model_and_the_max_backup_train_on_workers() {
+    // The recipes of cart-pole and pivoting (10-step held model, max backup over an
+    // action table), on small grids: the policy of 2 workers is the in-process one.
+    let cases: [(&str, &[&str]); 2] = [
+        (
+            "pivoting",
+            &["state_nodes=10", "action_nodes=5", "value_updates=3"],
+        ),
+        (
+            "cart-pole",
+            &["state_nodes=8", "value_updates=4", "max_iterations=1"],
+        ),
+    ];
+    for (system, sets) in cases {
+        let d = dir(&format!("held-{system}"));
+        let local = d.join("local.json");
+        ok(finish(
+            train_system(system, sets, &local, &[]),
+            Duration::from_secs(120),
+        ));
+        let ep = free_endpoint();
+        let remote = d.join("remote.json");
+        let flags = [
+            "--workers",
+            "zenoh",
+            "--listen",
+            &ep,
+            "--min-workers",
+            "2",
+            "--batch-size",
+            "64",
+        ];
+        let coord = train_system(system, sets, &remote, &flags);
+        let a = worker(&d, "ha", &ep);
+        let b = worker(&d, "hb", &ep);
+        let o = ok(finish(coord, Duration::from_secs(120)));
+        let stdout = String::from_utf8_lossy(&o.stdout);
+        assert!(stdout.contains("0 evaluated in process"), "{system}: {stdout}");
+        assert!(
+            std::fs::read(&remote).unwrap() == std::fs::read(&local).unwrap(),
+            "{system}: the remote policy differs from the in-process one"
+        );
+        assert!(
+            batches_in(&a.log()) + batches_in(&b.log()) > 0,
+            "{system}: no batch remote"
+        );
+        let max_batches = a
+            .log()
+            .lines()
+            .chain(b.log().lines())
+            .filter(|l| l.contains("BackupMax"))
+            .count();
+        assert!(max_batches > 0, "{system}: no BackupMax batch on the workers");
+    }
+}

@@ -120,6 +120,9 @@ pub enum KernelKind {
     Dynamics,
     /// Greedy action of the advantage model at each state; no actions sent (4).
     Policy,
+    /// Max backup `max_a r(s, a) + gamma V(f(s, a))` over the job's action table
+    /// (`ttpi.backup_actions`) at each state; no actions sent (5).
+    BackupMax,
 }
 
 impl KernelKind {
@@ -130,6 +133,7 @@ impl KernelKind {
             KernelKind::Advantage => 2,
             KernelKind::Dynamics => 3,
             KernelKind::Policy => 4,
+            KernelKind::BackupMax => 5,
         }
     }
     /// The kernel of a wire byte.
@@ -139,6 +143,7 @@ impl KernelKind {
             2 => Ok(KernelKind::Advantage),
             3 => Ok(KernelKind::Dynamics),
             4 => Ok(KernelKind::Policy),
+            5 => Ok(KernelKind::BackupMax),
             _ => Err(ProtoError::Malformed(format!("unknown kernel kind {c}"))),
         }
     }

@@ -46,7 +46,8 @@ fn kernel() -> impl Strategy<Value = KernelKind> {
         Just(KernelKind::Backup),
         Just(KernelKind::Advantage),
         Just(KernelKind::Dynamics),
-        Just(KernelKind::Policy)
+        Just(KernelKind::Policy),
+        Just(KernelKind::BackupMax)
     ]
 }
 

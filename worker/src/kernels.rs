@@ -19,6 +19,10 @@ use crate::system::System;
 /// both cores busy on the smallest cross blocks.
 pub const CHUNK: usize = 256;
 
+/// At most this many actions in a max backup's action table (per state, each costs a
+/// step and a V evaluation).
+pub const MAX_TABLE_ACTIONS: usize = 4096;
+
 /// Bellman backup of a fixed policy: `out[p] = R(s_p, a_p) + gamma * V(f(s_p, a_p))`.
 /// `states` is `N x ds`, `actions` is `N x da`, row-major. O(N (step + d r^2)).
 /// Returns the seconds spent in the system's `step`, summed over threads.

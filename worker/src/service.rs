@@ -6,7 +6,8 @@
 //! the least recently used entry; a batch that names what the worker does not hold gets a
 //! [`Missing`] reply, and the coordinator sends it. Batches are evaluated by the very
 //! functions of the in-process path ([`kernels::backup`], [`kernels::advantage`],
-//! [`GreedyPolicy::act`]), so values are bit-identical. Every input is untrusted: a frame
+//! [`kernels::backup_max`], [`GreedyPolicy::act`]), on the same training model (the
+//! system, or it held `ttpi.action_hold` steps), so values are bit-identical. Every input is untrusted: a frame
 //! that is malformed, oversized, of another version or inconsistent with the job (shapes,
 //! model dimensions) gets an [`ErrorReply`], and a panic inside a kernel is caught and
 //! reported the same way.
@@ -35,6 +36,14 @@ pub const BEAM_PARAM: &str = "ttpi.beam";
 pub const REFINE_PARAM: &str = "ttpi.ttgo_refine";
 /// Job parameter: the box guard of the Policy kernel, `true` or `false` (default false).
 pub const GUARD_PARAM: &str = "ttpi.box_guard";
+/// Job parameter: the training model holds each action this many steps
+/// ([`crate::held::Held`]) in every kernel of the job (default 1: the system's step).
+pub const HOLD_PARAM: &str = "ttpi.action_hold";
+/// Job parameter: nodes per action variable of the BackupMax kernel's action table
+/// ([`kernels::action_table`]; 0: every node). A job without it refuses BackupMax.
+pub const BACKUP_ACTIONS_PARAM: &str = "ttpi.backup_actions";
+/// Longest hold a job may ask for.
+pub const MAX_HOLD: usize = 1000;
 /// Most refinement passes a job may ask for.
 pub const MAX_REFINE: usize = 64;
 /// Prefix of job parameters that are not system parameters.
@@ -48,6 +57,21 @@ pub const MAX_BEAM: usize = 1024;
 struct Job {
     sys: Box<dyn System>,
     policy: PolicyOptions,
+    /// Steps each action is held (1: the system itself).
+    hold: usize,
+    /// The BackupMax action table, when the job has one.
+    table: Option<Vec<f64>>,
+}
+
+impl Job {
+    /// Runs `f` on the job's training model: the system, or it held `hold` steps.
+    fn with_model<R>(&self, f: impl FnOnce(&dyn System) -> R) -> R {
+        if self.hold > 1 {
+            f(&crate::held::Held::new(self.sys.as_ref(), self.hold))
+        } else {
+            f(self.sys.as_ref())
+        }
+    }
 }
 
 /// A small least-recently-used map; `cap` entries at most. O(cap) per operation, which is
@@ -106,7 +130,7 @@ pub struct Service {
     jobs: Mutex<Lru<Digest, Arc<Job>>>,
     models: Mutex<Lru<Digest, Arc<TtFunction>>>,
     /// TTGO set-ups by (advantage hash, beam): building one costs a pass over the TT.
-    policies: Mutex<Lru<(Digest, PolicyOptions), Arc<GreedyPolicy>>>,
+    policies: Mutex<Lru<(Digest, PolicyOptions, usize), Arc<GreedyPolicy>>>,
     /// Public counters.
     pub stats: ServiceStats,
 }
@@ -269,7 +293,7 @@ impl Service {
             Ok(got)
         };
         let role = match b.kernel {
-            KernelKind::Backup | KernelKind::Advantage => ModelRole::Value,
+            KernelKind::Backup | KernelKind::Advantage | KernelKind::BackupMax => ModelRole::Value,
             KernelKind::Policy => ModelRole::Advantage,
             KernelKind::Dynamics => {
                 return Err(err(
@@ -335,27 +359,50 @@ impl Service {
                     None => return Err(err(ErrorCode::Malformed, "the batch has no actions".into())),
                 };
                 out = vec![0.0; n];
-                let sys = job.sys.as_ref();
                 let pts = b.points.data();
                 let backup = b.kernel == KernelKind::Backup;
                 catch_unwind(AssertUnwindSafe(|| {
-                    if backup {
-                        kernels::backup(sys, &f, pts, actions, &mut out);
-                    } else {
-                        kernels::advantage(sys, &f, pts, actions, &mut out);
-                    }
+                    job.with_model(|sys| {
+                        if backup {
+                            kernels::backup(sys, &f, pts, actions, &mut out);
+                        } else {
+                            kernels::advantage(sys, &f, pts, actions, &mut out);
+                        }
+                    })
                 }))
                 .map_err(|_| "the kernel panicked".to_string())
                 .map(|()| 1)
             }
+            KernelKind::BackupMax => {
+                let Some(table) = &job.table else {
+                    return Err(err(
+                        ErrorCode::BadParams,
+                        format!("a BackupMax batch needs a job with {BACKUP_ACTIONS_PARAM}"),
+                    ));
+                };
+                if b.actions.is_some() {
+                    return Err(err(
+                        ErrorCode::Malformed,
+                        "a BackupMax batch carries no actions".into(),
+                    ));
+                }
+                out = vec![0.0; n];
+                let pts = b.points.data();
+                catch_unwind(AssertUnwindSafe(|| {
+                    job.with_model(|sys| kernels::backup_max(sys, &f, table, pts, &mut out))
+                }))
+                .map_err(|_| "the kernel panicked".to_string())
+                .map(|_| 1)
+            }
             KernelKind::Policy => {
                 out = vec![0.0; n * da];
-                let sys = job.sys.as_ref();
-                self.policy(&f, hash, sys, &job.policy).and_then(|p| {
-                    catch_unwind(AssertUnwindSafe(|| p.act(sys, b.points.data(), &mut out)))
-                        .map_err(|_| "the policy panicked".to_string())?
-                        .map_err(|e| format!("policy: {e}"))
-                        .map(|()| da)
+                job.with_model(|sys| {
+                    self.policy(&f, (hash, job.policy, job.hold), sys).and_then(|p| {
+                        catch_unwind(AssertUnwindSafe(|| p.act(sys, b.points.data(), &mut out)))
+                            .map_err(|_| "the policy panicked".to_string())?
+                            .map_err(|e| format!("policy: {e}"))
+                            .map(|()| da)
+                    })
                 })
             }
             KernelKind::Dynamics => unreachable!("refused above"),
@@ -388,14 +435,14 @@ impl Service {
         ))
     }
 
+    /// The TTGO set-up of `f` for `key` = (its hash, policy options, hold) on `sys`.
     fn policy(
         &self,
         f: &TtFunction,
-        hash: Digest,
+        key: (Digest, PolicyOptions, usize),
         sys: &dyn System,
-        opts: &PolicyOptions,
     ) -> Result<Arc<GreedyPolicy>, String> {
-        let key = (hash, *opts);
+        let opts = key.1;
         let mut cache = self
             .policies
             .lock()
@@ -403,7 +450,7 @@ impl Service {
         if let Some(p) = cache.get(key) {
             return Ok(p);
         }
-        let p = Arc::new(GreedyPolicy::new(f, sys, opts).map_err(|e| format!("policy: {e}"))?);
+        let p = Arc::new(GreedyPolicy::new(f, sys, &opts).map_err(|e| format!("policy: {e}"))?);
         cache.put(key, p.clone());
         Ok(p)
     }
@@ -422,6 +469,8 @@ fn build_job(j: &JobSpec) -> Result<Job, (ErrorCode, String)> {
         box_guard: false,
         refine_passes: 3,
     };
+    let mut hold = 1;
+    let mut backup_actions = None;
     let bad = |k: &str, v: &str, what: &str| (ErrorCode::BadParams, format!("{k} = {v:?} is not {what}"));
     for (k, v) in &j.params {
         if k == BEAM_PARAM {
@@ -438,6 +487,14 @@ fn build_job(j: &JobSpec) -> Result<Job, (ErrorCode, String)> {
                 .ok_or_else(|| bad(k, v, &format!("in 0..={MAX_REFINE}")))?;
         } else if k == GUARD_PARAM {
             policy.box_guard = v.parse::<bool>().map_err(|_| bad(k, v, "true or false"))?;
+        } else if k == HOLD_PARAM {
+            hold = v
+                .parse::<usize>()
+                .ok()
+                .filter(|h| (1..=MAX_HOLD).contains(h))
+                .ok_or_else(|| bad(k, v, &format!("in 1..={MAX_HOLD}")))?;
+        } else if k == BACKUP_ACTIONS_PARAM {
+            backup_actions = Some(v.parse::<usize>().map_err(|_| bad(k, v, "a node count"))?);
         } else if k.starts_with(RESERVED_PREFIX) {
             return Err((ErrorCode::BadParams, format!("unknown job setting {k:?}")));
         } else {
@@ -452,7 +509,16 @@ fn build_job(j: &JobSpec) -> Result<Job, (ErrorCode, String)> {
         };
         (code, e.0)
     })?;
-    Ok(Job { sys, policy })
+    let table = backup_actions
+        .map(|k| kernels::action_table(sys.as_ref(), k, kernels::MAX_TABLE_ACTIONS))
+        .transpose()
+        .map_err(|e| (ErrorCode::BadParams, e))?;
+    Ok(Job {
+        sys,
+        policy,
+        hold,
+        table,
+    })
 }
 
 /// Counts a batch in flight while alive, so that every early return uncounts it.
@@ -571,5 +637,79 @@ mod tests {
             }
             other => panic!("expected an error, got {other:?}"),
         }
+    }
+
+    #[test]
+    fn held_jobs_and_backup_max_batches() {
+        let svc = Service::new("t", 1, 2);
+        let base = BTreeMap::from([("actuators".to_string(), "3".to_string())]);
+        let with = |extra: &[(&str, &str)]| {
+            let mut p = base.clone();
+            p.extend(extra.iter().map(|(k, v)| (k.to_string(), v.to_string())));
+            JobSpec::new("hard-move", p, vec![])
+        };
+        for bad in [
+            &[(HOLD_PARAM, "0")][..],
+            &[(HOLD_PARAM, "1001")],
+            &[(BACKUP_ACTIONS_PARAM, "x")],
+        ] {
+            match reply(&svc, Message::JobPut(with(bad))) {
+                Message::Error(e) => assert_eq!(e.code, ErrorCode::BadParams, "{bad:?}: {}", e.message),
+                other => panic!("{bad:?} accepted: {other:?}"),
+            }
+        }
+        let sys = build_system("hard-move", &base).unwrap();
+        let grids = sys.state_grids();
+        let sizes: Vec<usize> = grids.iter().map(Grid::len).collect();
+        let mut tt = TensorTrain::constant(&sizes, 1.0).unwrap();
+        for c in tt.cores_mut().iter_mut() {
+            for (i, x) in c.data.iter_mut().enumerate() {
+                *x = 1.0 + (i % 3) as f64;
+            }
+        }
+        let v = TtFunction::with_interp(tt, grids, tt::Interp::Linear).unwrap();
+        let put = ModelPut::new(proto::encode_model(&v).unwrap());
+        let hash = put.hash;
+        assert!(matches!(reply(&svc, Message::ModelPut(put)), Message::Ack(_)));
+        let n = 5;
+        let ds = sys.state_dim();
+        let states: Vec<f64> = (0..n * ds).map(|k| ((k * 7 % 9) as f64 / 9.0) - 0.4).collect();
+        let batch = |job_id| {
+            Message::Batch(Batch {
+                job_id,
+                batch_id: 1,
+                kernel: KernelKind::BackupMax,
+                models: vec![ModelRef {
+                    role: ModelRole::Value,
+                    hash,
+                }],
+                points: Array2::new(n, ds, states.clone()).unwrap(),
+                actions: None,
+            })
+        };
+        // Without a table: refused, naming the setting.
+        let plain = with(&[]);
+        let plain_id = plain.job_id;
+        assert!(matches!(reply(&svc, Message::JobPut(plain)), Message::Ack(_)));
+        match reply(&svc, batch(plain_id)) {
+            Message::Error(e) => assert!(e.message.contains(BACKUP_ACTIONS_PARAM), "{}", e.message),
+            other => panic!("a BackupMax batch without a table ran: {other:?}"),
+        }
+        // Held 4 steps, 2 nodes per action variable: the in-process kernel on Held.
+        let job = with(&[(HOLD_PARAM, "4"), (BACKUP_ACTIONS_PARAM, "2")]);
+        let id = job.job_id;
+        assert!(matches!(reply(&svc, Message::JobPut(job)), Message::Ack(_)));
+        let held = crate::held::Held::new(sys.as_ref(), 4);
+        let table = kernels::action_table(&held, 2, kernels::MAX_TABLE_ACTIONS).unwrap();
+        let mut want = vec![0.0; n];
+        kernels::backup_max(&held, &v, &table, &states, &mut want);
+        match reply(&svc, batch(id)) {
+            Message::Values(got) => assert_eq!(got.values.data(), &want[..]),
+            other => panic!("expected values, got {other:?}"),
+        }
+        // The held values differ from the system's own: the setting is applied.
+        let mut one = vec![0.0; n];
+        kernels::backup_max(sys.as_ref(), &v, &table, &states, &mut one);
+        assert_ne!(one, want);
     }
 }

@@ -22,9 +22,17 @@ use crate::sweep::{grid_points, run_sweep, table};
 /// The remote evaluator of a prepared run when `--workers zenoh` (None: in process).
 pub fn remote_evaluator(cluster: &ClusterArgs, run: &Run) -> Result<Option<RemoteEvaluator>, String> {
     match cluster.open_pool()? {
-        Some(pool) => Ok(Some(RemoteEvaluator::new(pool, &run.system, &run.params)?)),
+        Some(pool) => evaluator_on(pool, run).map(Some),
         None => Ok(None),
     }
+}
+
+/// The evaluator of `run` on `pool`: its system and parameters, on its training model
+/// (`action_hold`, the `backup = max` table).
+fn evaluator_on(pool: Arc<super::Pool>, run: &Run) -> Result<RemoteEvaluator, String> {
+    let max = run.cfg.max_backup().map_err(|e| e.to_string())?;
+    Ok(RemoteEvaluator::new(pool, &run.system, &run.params)?
+        .with_training_model(run.cfg.action_hold, max.then_some(run.cfg.backup_actions)))
 }
 
 /// Per-iteration dispatch figures for the log, and the run's summary line.
@@ -110,11 +118,7 @@ impl SweepCmd {
         let pool = self.cluster.open_pool()?;
         let make = |run: &Run| -> Result<Option<Box<dyn Evaluator>>, String> {
             match &pool {
-                Some(p) => Ok(Some(Box::new(RemoteEvaluator::new(
-                    p.clone(),
-                    &run.system,
-                    &run.params,
-                )?))),
+                Some(p) => Ok(Some(Box::new(evaluator_on(p.clone(), run)?))),
                 None => Ok(None),
             }
         };

@@ -14,9 +14,12 @@ use std::collections::BTreeMap;
 use std::sync::{Arc, Mutex};
 
 use proto::{Array2, Batch, Digest, JobSpec, KernelKind, Message, ModelPut, ModelRef, ModelRole};
+use worker::held::Held;
 use worker::kernels;
 use worker::policy::PolicyOptions;
-use worker::service::{BEAM_PARAM, DEFAULT_BEAM, GUARD_PARAM, REFINE_PARAM};
+use worker::service::{
+    BACKUP_ACTIONS_PARAM, BEAM_PARAM, DEFAULT_BEAM, GUARD_PARAM, HOLD_PARAM, REFINE_PARAM,
+};
 use worker::systems::build_system;
 use worker::System;
 
@@ -33,6 +36,10 @@ pub struct RemoteEvaluator {
     params: BTreeMap<String, String>,
     /// The same system, for in-process fallback and shape checks.
     sys: Box<dyn System>,
+    /// The training model's hold (1: the system itself) and the max backup's nodes per
+    /// action variable: job settings the workers apply too.
+    hold: usize,
+    backup_actions: Option<usize>,
     jobs: Mutex<BTreeMap<(usize, usize, bool), Arc<JobWire>>>,
     blobs: Mutex<Vec<(u64, Arc<ModelWire>)>>,
     policy: GreedyCache,
@@ -50,11 +57,31 @@ impl RemoteEvaluator {
             system: system.to_string(),
             params: params.clone(),
             sys,
+            hold: 1,
+            backup_actions: None,
             jobs: Mutex::new(BTreeMap::new()),
             blobs: Mutex::new(Vec::new()),
             policy: GreedyCache::default(),
             counters: Arc::new(Counters::default()),
         })
+    }
+
+    /// The same evaluator on the training model that holds each action `hold` steps, with
+    /// a max backup over `backup_actions` nodes per action variable when given (the
+    /// `action_hold` and `backup = max` training modes; the workers build the same).
+    pub fn with_training_model(mut self, hold: usize, backup_actions: Option<usize>) -> Self {
+        self.hold = hold.max(1);
+        self.backup_actions = backup_actions;
+        self
+    }
+
+    /// Runs `f` on the training model: the system, or it held `hold` steps.
+    fn with_model<R>(&self, f: impl FnOnce(&dyn System) -> R) -> R {
+        if self.hold > 1 {
+            f(&Held::new(self.sys.as_ref(), self.hold))
+        } else {
+            f(self.sys.as_ref())
+        }
     }
 
     /// The shared counters of this job (keep a clone to read them after training).
@@ -80,6 +107,12 @@ impl RemoteEvaluator {
         params.insert(BEAM_PARAM.into(), key.0.to_string());
         params.insert(REFINE_PARAM.into(), key.1.to_string());
         params.insert(GUARD_PARAM.into(), key.2.to_string());
+        if self.hold > 1 {
+            params.insert(HOLD_PARAM.into(), self.hold.to_string());
+        }
+        if let Some(k) = self.backup_actions {
+            params.insert(BACKUP_ACTIONS_PARAM.into(), k.to_string());
+        }
         let spec = JobSpec::new(&self.system, params, vec![]);
         let job_id = spec.job_id;
         let frame = proto::encode(&Message::JobPut(spec)).map_err(|e| format!("job spec: {e}"))?;
@@ -146,11 +179,13 @@ impl RemoteEvaluator {
             cols: 1,
             local: &|s, n, o: &mut [f64]| {
                 let (st, ac) = (&states[s * ds..(s + n) * ds], &actions[s * da..(s + n) * da]);
-                if kernel == KernelKind::Backup {
-                    kernels::backup(self.sys.as_ref(), &value.function, st, ac, o);
-                } else {
-                    kernels::advantage(self.sys.as_ref(), &value.function, st, ac, o);
-                }
+                self.with_model(|sys| {
+                    if kernel == KernelKind::Backup {
+                        kernels::backup(sys, &value.function, st, ac, o);
+                    } else {
+                        kernels::advantage(sys, &value.function, st, ac, o);
+                    }
+                });
                 Ok(())
             },
         };
@@ -248,6 +283,59 @@ impl Evaluator for RemoteEvaluator {
         self.q_request(KernelKind::Advantage, value, states, actions, out)
     }
 
+    fn hold(&self) -> Option<usize> {
+        Some(self.hold)
+    }
+
+    fn backup_max(
+        &self,
+        value: &Model,
+        table: &[f64],
+        states: &[f64],
+        out: &mut [f64],
+    ) -> Result<f64, String> {
+        let ds = self.sys.state_dim();
+        if states.len() != out.len() * ds {
+            return Err(format!("{} state values for {} points", states.len(), out.len()));
+        }
+        // The workers rebuild the table from the job's node count: it must be this one.
+        let Some(k) = self.backup_actions else {
+            return Err("a max backup needs the evaluator's backup_actions (with_training_model)".into());
+        };
+        let mine = self.with_model(|sys| kernels::action_table(sys, k, kernels::MAX_TABLE_ACTIONS))?;
+        if mine != table {
+            return Err(format!(
+                "the max backup's table is not the {k}-node table the workers build"
+            ));
+        }
+        if out.is_empty() {
+            return Ok(0.0);
+        }
+        let job = self.job(None)?;
+        let model = self.blob(value)?;
+        let src = Source {
+            job_id: job.job_id,
+            kernel: KernelKind::BackupMax,
+            model: ModelRef {
+                role: ModelRole::Value,
+                hash: model.hash,
+            },
+            states,
+            ds,
+            actions: None,
+            out: Mutex::new(out),
+            cols: 1,
+            local: &|s, n, o: &mut [f64]| {
+                self.with_model(|sys| {
+                    kernels::backup_max(sys, &value.function, table, &states[s * ds..(s + n) * ds], o)
+                });
+                Ok(())
+            },
+        };
+        self.pool.run(&job, &model, &src, &self.counters)?;
+        Ok(0.0)
+    }
+
     fn policy(
         &self,
         advantage: &Model,
@@ -270,10 +358,12 @@ impl Evaluator for RemoteEvaluator {
         let job = self.job(Some(opts))?;
         let model = self.blob(advantage)?;
         let local = |s: usize, m: usize, o: &mut [f64]| -> Result<(), String> {
-            self.policy
-                .get(self.sys.as_ref(), advantage, opts)?
-                .act(self.sys.as_ref(), &states[s * ds..(s + m) * ds], o)
-                .map_err(|e| format!("policy: {e}"))
+            self.with_model(|sys| {
+                self.policy
+                    .get(sys, advantage, opts)?
+                    .act(sys, &states[s * ds..(s + m) * ds], o)
+                    .map_err(|e| format!("policy: {e}"))
+            })
         };
         let src = Source {
             job_id: job.job_id,
