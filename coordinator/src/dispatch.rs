@@ -63,6 +63,16 @@ pub trait Evaluator: Sync {
         actions: &[f64],
         out: &mut [f64],
     ) -> Result<f64, String>;
+    /// `out[p] = R(s_p, a_p) + gamma (V(f(s_p, a_p, w_p)) - V(s_p))` under the noise rows
+    /// `noise` (`N x noise_dim`; stochastic TTPI). Returns thread-seconds in `step_noisy`.
+    fn advantage_noisy(
+        &self,
+        value: &Model,
+        states: &[f64],
+        actions: &[f64],
+        noise: &[f64],
+        out: &mut [f64],
+    ) -> Result<f64, String>;
     /// `out[p] = max_a R(s_p, a) + gamma V(f(s_p, a))` over the rows of `table`
     /// (`backup = "max"`, [`kernels::action_table`]). Returns thread-seconds in `step`.
     /// Default: not supported.
@@ -73,7 +83,7 @@ pub trait Evaluator: Sync {
         _states: &[f64],
         _out: &mut [f64],
     ) -> Result<f64, String> {
-        Err("this evaluator has no max backup (backup = \"max\" runs in process only)".into())
+        Err("this evaluator has no max backup".into())
     }
     /// The steps each action is held by the model this evaluator steps, when it builds
     /// that model itself (a remote evaluator: its workers' `ttpi.action_hold`); `None`
@@ -167,6 +177,24 @@ impl Evaluator for InProcess<'_> {
         out: &mut [f64],
     ) -> Result<f64, String> {
         Ok(kernels::backup_max(self.sys, &value.function, table, states, out))
+    }
+
+    fn advantage_noisy(
+        &self,
+        value: &Model,
+        states: &[f64],
+        actions: &[f64],
+        noise: &[f64],
+        out: &mut [f64],
+    ) -> Result<f64, String> {
+        Ok(kernels::advantage_noisy(
+            self.sys,
+            &value.function,
+            states,
+            actions,
+            noise,
+            out,
+        ))
     }
 
     fn policy(

@@ -229,9 +229,7 @@ impl Run {
         };
         let trainer: Box<dyn PolicyIteration + '_> = match (self.cfg.stochastic, eval) {
             (true, None) => Box::new(StochasticTrainer::new(model, &self.cfg)?),
-            (true, Some(_)) => {
-                return Err("stochastic training runs in process only; drop --workers".into());
-            }
+            (true, Some(e)) => Box::new(StochasticTrainer::with_evaluator(model, &self.cfg, e)?),
             (false, Some(e)) => Box::new(Trainer::with_evaluator(model, &self.cfg, e)?),
             (false, None) => Box::new(Trainer::new(model, &self.cfg)?),
         };

@@ -52,7 +52,7 @@ use worker::kernels;
 use worker::System;
 
 use crate::config::TtpiConfig;
-use crate::dispatch::{InProcess, Model};
+use crate::dispatch::{Evaluator, InProcess, Model};
 use crate::policy_cache::PolicyCache;
 use crate::ttpi::{
     cross_opts, index_to_points, next_state, relative_change, rounded_value, tt_function, value_seed,
@@ -93,7 +93,7 @@ fn noisy_layout(ds: usize, da: usize, slots: &[usize]) -> Result<Vec<Var>, Train
 pub struct StochasticTrainer<'a> {
     pub sys: &'a dyn System,
     pub cfg: &'a TtpiConfig,
-    eval: InProcess<'a>,
+    eval: Box<dyn Evaluator + 'a>,
     state_grids: Vec<Grid>,
     all_grids: Vec<Grid>,
     noisy_grids: Vec<Grid>,
@@ -106,8 +106,18 @@ pub struct StochasticTrainer<'a> {
 }
 
 impl<'a> StochasticTrainer<'a> {
-    /// Checks the noise model and lays out the noisy variables. O(d).
+    /// Checks the noise model and lays out the noisy variables; kernels in process. O(d).
     pub fn new(sys: &'a dyn System, cfg: &'a TtpiConfig) -> Result<Self, TrainError> {
+        Self::with_evaluator(sys, cfg, Box::new(InProcess::new(sys)))
+    }
+
+    /// [`StochasticTrainer::new`] with the kernels (the noisy advantage, the policy) on
+    /// `eval`, e.g. remote workers; `eval` must evaluate the same system as `sys`.
+    pub fn with_evaluator(
+        sys: &'a dyn System,
+        cfg: &'a TtpiConfig,
+        eval: Box<dyn Evaluator + 'a>,
+    ) -> Result<Self, TrainError> {
         cfg.validate()?;
         if cfg.max_backup()? {
             return Err("backup = max is not implemented for stochastic training".into());
@@ -164,7 +174,7 @@ impl<'a> StochasticTrainer<'a> {
         Ok(StochasticTrainer {
             sys,
             cfg,
-            eval: InProcess::new(sys),
+            eval,
             state_grids,
             all_grids,
             noisy_grids,
@@ -207,6 +217,8 @@ impl<'a> StochasticTrainer<'a> {
         let (ds, da, dn) = (self.sys.state_dim(), self.sys.action_dim(), self.sys.noise_dim());
         let mut value = value.clone();
         value.interp = vec![interp; value.interp.len()];
+        // One version for the whole cross: a remote evaluator sends it once per worker.
+        let value = Model::new(value);
         let sizes: Vec<usize> = self.noisy_grids.iter().map(Grid::len).collect();
         let d = sizes.len();
         let mut dynamics = 0.0;
@@ -224,7 +236,10 @@ impl<'a> StochasticTrainer<'a> {
                     }
                 }
             }
-            dynamics += kernels::advantage_noisy(self.sys, &value, &s, &a, &w, out);
+            dynamics += self
+                .eval
+                .advantage_noisy(&value, &s, &a, &w, out)
+                .map_err(tt::TtError::Function)?;
             Ok(())
         };
         // Warm pivots from another layout (a deterministic checkpoint) do not fit: start cold.
@@ -261,7 +276,7 @@ impl<'a> StochasticTrainer<'a> {
         let policy = Model::new(st.advantage.clone());
         // Training queries the plain greedy policy (the box guard is for acting only).
         let policy_opts = self.cfg.training_policy_options();
-        let mut cache = PolicyCache::new(&self.eval, policy, policy_opts, ds, da);
+        let mut cache = PolicyCache::new(self.eval.as_ref(), policy, policy_opts, ds, da);
         let sizes: Vec<usize> = self.state_grids.iter().map(Grid::len).collect();
         let mut value = st.value.clone();
         let mut pivots = st.value_pivots.clone();

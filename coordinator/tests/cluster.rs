@@ -441,22 +441,39 @@ fn train_system(system: &str, sets: &[&str], out: &Path, extra: &[&str]) -> Chil
         .unwrap()
 }
 
+/// The small hard-move of [`HARD_MOVE`] as `key=value` strings, then `extra`.
+fn hard_move_sets(extra: &[&'static str]) -> Vec<&'static str> {
+    let mut v: Vec<&str> = HARD_MOVE.iter().copied().filter(|s| *s != "--set").collect();
+    v.extend(extra);
+    v
+}
+
 #[test]
-fn the_held_model_and_the_max_backup_train_on_workers() {
+fn every_training_mode_trains_on_workers() {
     // The recipes of cart-pole and pivoting (10-step held model, max backup over an
-    // action table), on small grids: the policy of 2 workers is the in-process one.
-    let cases: [(&str, &[&str]); 2] = [
+    // action table) and stochastic hard-move (actuator failures), on small grids: the
+    // policy of 2 workers is the in-process one, and the workers ran the mode's kernel.
+    let stochastic = hard_move_sets(&[
+        "actuators=3",
+        "fail_prob=0.2",
+        "stochastic=true",
+        "max_iterations=2",
+    ]);
+    let cases: [(&str, &[&str], &str); 3] = [
         (
             "pivoting",
             &["state_nodes=10", "action_nodes=5", "value_updates=3"],
+            "BackupMax",
         ),
         (
             "cart-pole",
             &["state_nodes=8", "value_updates=4", "max_iterations=1"],
+            "BackupMax",
         ),
+        ("hard-move", &stochastic, "AdvantageNoisy"),
     ];
-    for (system, sets) in cases {
-        let d = dir(&format!("held-{system}"));
+    for (system, sets, kernel) in cases {
+        let d = dir(&format!("mode-{system}"));
         let local = d.join("local.json");
         ok(finish(
             train_system(system, sets, &local, &[]),
@@ -475,8 +492,8 @@ fn the_held_model_and_the_max_backup_train_on_workers() {
             "64",
         ];
         let coord = train_system(system, sets, &remote, &flags);
-        let a = worker(&d, "ha", &ep);
-        let b = worker(&d, "hb", &ep);
+        let a = worker(&d, "ma", &ep);
+        let b = worker(&d, "mb", &ep);
         let o = ok(finish(coord, Duration::from_secs(120)));
         let stdout = String::from_utf8_lossy(&o.stdout);
         assert!(stdout.contains("0 evaluated in process"), "{system}: {stdout}");
@@ -484,16 +501,9 @@ fn the_held_model_and_the_max_backup_train_on_workers() {
             std::fs::read(&remote).unwrap() == std::fs::read(&local).unwrap(),
             "{system}: the remote policy differs from the in-process one"
         );
-        assert!(
-            batches_in(&a.log()) + batches_in(&b.log()) > 0,
-            "{system}: no batch remote"
-        );
-        let max_batches = a
-            .log()
-            .lines()
-            .chain(b.log().lines())
-            .filter(|l| l.contains("BackupMax"))
-            .count();
-        assert!(max_batches > 0, "{system}: no BackupMax batch on the workers");
+        let logs = a.log() + &b.log();
+        assert!(batches_in(&logs) > 0, "{system}: no batch remote");
+        let mode_batches = logs.lines().filter(|l| l.contains(kernel)).count();
+        assert!(mode_batches > 0, "{system}: no {kernel} batch on the workers");
     }
 }

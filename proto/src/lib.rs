@@ -41,8 +41,8 @@
 //! `ttpi.action_hold`: every kernel steps the system with each action held that many
 //! steps, 1..=1000, default 1; `ttpi.backup_actions`: nodes per action variable of the
 //! BackupMax kernel's action table, which a job without it refuses); a Backup /
-//! Advantage / BackupMax batch names a role-1 (value) model, a Policy batch a role-2
-//! (advantage) model.
+//! Advantage / BackupMax / AdvantageNoisy batch names a role-1 (value) model, a Policy
+//! batch a role-2 (advantage) model.
 //!
 //! ## Identities
 //!
@@ -81,7 +81,8 @@
 //! Bulk `f64[r x c]` is `r * c` IEEE-754 doubles, 8 bytes each, row-major.
 //! Model references `ref` are `(u8 role, id hash)`; roles: 1 value function, 2
 //! normalised advantage (policy). Kernel codes: 1 Backup, 2 Advantage, 3 Dynamics,
-//! 4 Policy, 5 BackupMax (no actions: the max over the job's action table).
+//! 4 Policy, 5 BackupMax (no actions: the max over the job's action table),
+//! 6 AdvantageNoisy (each action row is the action, then the noise outcome).
 //!
 //! | kind | message | header fields, in order | bulk |
 //! | --- | --- | --- | --- |

@@ -123,6 +123,10 @@ pub enum KernelKind {
     /// Max backup `max_a r(s, a) + gamma V(f(s, a))` over the job's action table
     /// (`ttpi.backup_actions`) at each state; no actions sent (5).
     BackupMax,
+    /// Advantage under given noise `r(s, a) + gamma (V(f(s, a, w)) - V(s))` (stochastic
+    /// TTPI); each point's "action" row is its action then its noise, `action_dim +
+    /// noise_dim` values (6).
+    AdvantageNoisy,
 }
 
 impl KernelKind {
@@ -134,6 +138,7 @@ impl KernelKind {
             KernelKind::Dynamics => 3,
             KernelKind::Policy => 4,
             KernelKind::BackupMax => 5,
+            KernelKind::AdvantageNoisy => 6,
         }
     }
     /// The kernel of a wire byte.
@@ -144,6 +149,7 @@ impl KernelKind {
             3 => Ok(KernelKind::Dynamics),
             4 => Ok(KernelKind::Policy),
             5 => Ok(KernelKind::BackupMax),
+            6 => Ok(KernelKind::AdvantageNoisy),
             _ => Err(ProtoError::Malformed(format!("unknown kernel kind {c}"))),
         }
     }

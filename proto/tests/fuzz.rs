@@ -47,7 +47,8 @@ fn kernel() -> impl Strategy<Value = KernelKind> {
         Just(KernelKind::Advantage),
         Just(KernelKind::Dynamics),
         Just(KernelKind::Policy),
-        Just(KernelKind::BackupMax)
+        Just(KernelKind::BackupMax),
+        Just(KernelKind::AdvantageNoisy)
     ]
 }
 

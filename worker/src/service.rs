@@ -293,7 +293,10 @@ impl Service {
             Ok(got)
         };
         let role = match b.kernel {
-            KernelKind::Backup | KernelKind::Advantage | KernelKind::BackupMax => ModelRole::Value,
+            KernelKind::Backup
+            | KernelKind::Advantage
+            | KernelKind::BackupMax
+            | KernelKind::AdvantageNoisy => ModelRole::Value,
             KernelKind::Policy => ModelRole::Advantage,
             KernelKind::Dynamics => {
                 return Err(err(
@@ -372,6 +375,31 @@ impl Service {
                 }))
                 .map_err(|_| "the kernel panicked".to_string())
                 .map(|()| 1)
+            }
+            KernelKind::AdvantageNoisy => {
+                let dn = job.sys.noise_dim();
+                if job.hold > 1 {
+                    return Err(err(ErrorCode::BadParams, "the held model has no noise".into()));
+                }
+                let Some(a) = b.actions.as_ref().filter(|a| a.cols() == da + dn) else {
+                    return Err(err(
+                        ErrorCode::Malformed,
+                        format!("an AdvantageNoisy batch needs {da} action and {dn} noise columns"),
+                    ));
+                };
+                // Split each row into its action and its noise.
+                let (mut acts, mut noise) = (Vec::with_capacity(n * da), Vec::with_capacity(n * dn));
+                for row in a.data().chunks_exact(da + dn) {
+                    acts.extend_from_slice(&row[..da]);
+                    noise.extend_from_slice(&row[da..]);
+                }
+                out = vec![0.0; n];
+                let (sys, pts) = (job.sys.as_ref(), b.points.data());
+                catch_unwind(AssertUnwindSafe(|| {
+                    kernels::advantage_noisy(sys, &f, pts, &acts, &noise, &mut out)
+                }))
+                .map_err(|_| "the kernel panicked".to_string())
+                .map(|_| 1)
             }
             KernelKind::BackupMax => {
                 let Some(table) = &job.table else {

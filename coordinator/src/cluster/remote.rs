@@ -287,6 +287,66 @@ impl Evaluator for RemoteEvaluator {
         Some(self.hold)
     }
 
+    fn advantage_noisy(
+        &self,
+        value: &Model,
+        states: &[f64],
+        actions: &[f64],
+        noise: &[f64],
+        out: &mut [f64],
+    ) -> Result<f64, String> {
+        let (ds, da, dn) = (self.sys.state_dim(), self.sys.action_dim(), self.sys.noise_dim());
+        let n = out.len();
+        if states.len() != n * ds || actions.len() != n * da || noise.len() != n * dn {
+            return Err(format!(
+                "{} states, {} actions and {} noise values for {n} points",
+                states.len(),
+                actions.len(),
+                noise.len()
+            ));
+        }
+        if self.hold > 1 {
+            return Err("the held model has no noise (action_hold > 1 with stochastic training)".into());
+        }
+        if n == 0 {
+            return Ok(0.0);
+        }
+        // On the wire each point's action row is its action, then its noise.
+        let mut rows = Vec::with_capacity(n * (da + dn));
+        for p in 0..n {
+            rows.extend_from_slice(&actions[p * da..(p + 1) * da]);
+            rows.extend_from_slice(&noise[p * dn..(p + 1) * dn]);
+        }
+        let job = self.job(None)?;
+        let model = self.blob(value)?;
+        let src = Source {
+            job_id: job.job_id,
+            kernel: KernelKind::AdvantageNoisy,
+            model: ModelRef {
+                role: ModelRole::Value,
+                hash: model.hash,
+            },
+            states,
+            ds,
+            actions: Some((&rows, da + dn)),
+            out: Mutex::new(out),
+            cols: 1,
+            local: &|s, m, o: &mut [f64]| {
+                kernels::advantage_noisy(
+                    self.sys.as_ref(),
+                    &value.function,
+                    &states[s * ds..(s + m) * ds],
+                    &actions[s * da..(s + m) * da],
+                    &noise[s * dn..(s + m) * dn],
+                    o,
+                );
+                Ok(())
+            },
+        };
+        self.pool.run(&job, &model, &src, &self.counters)?;
+        Ok(0.0)
+    }
+
     fn backup_max(
         &self,
         value: &Model,
