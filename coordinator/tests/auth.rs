@@ -246,13 +246,18 @@ fn a_password_router_refuses_the_wrong_credentials_and_serves_the_right_ones() {
     let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
     assert_eq!(v["action"].as_array().map(Vec::len), Some(6), "{v}");
 
-    // A coordinator without credentials cannot open its session: it exits, one line.
+    // A coordinator without credentials, or with a wrong password, cannot open its
+    // session: it exits with the error, and writes no policy.
     let anon = client_config(&d, "anon", port, None);
-    let (o, killed) = finish(train(&anon, &d.join("anon.json")), Duration::from_secs(60));
-    assert!(!killed && !o.status.success(), "{}", text(&o));
-    let err = String::from_utf8_lossy(&o.stderr);
-    assert!(err.contains("zenoh session"), "{err}");
-    assert!(!d.join("anon.json").exists());
+    let liar = client_config(&d, "liar", port, Some(("coordinator", "w-secret")));
+    for (name, cfg) in [("anon", &anon), ("liar", &liar)] {
+        let out = d.join(format!("{name}.json"));
+        let (o, killed) = finish(train(cfg, &out), Duration::from_secs(60));
+        assert!(!killed && !o.status.success(), "{name}: {}", text(&o));
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(err.contains("zenoh session"), "{name}: {err}");
+        assert!(!out.exists(), "{name} wrote a policy");
+    }
 
     // Workers with no and wrong credentials never join; the one with the right ones
     // does all the work of an authenticated coordinator's training.
@@ -521,4 +526,27 @@ fn a_tls_router_with_mutual_certificates_admits_only_its_clients() {
     }
     // Plain TCP to the TLS port: no session.
     assert!(!query(None, port).status.success());
+    // A worker without a certificate never joins; one with its certificate and account
+    // does the work of a coordinator that has both too.
+    let (_w0, log0) = worker(&d, "uncertified", &client("uncertified", None, "q-secret"));
+    let (_w1, log1) = worker(&d, "certified", &client("certified", Some("client"), "q-secret"));
+    let out = d.join("remote.json");
+    let (o, killed) = finish(
+        train(&client("coordinator", Some("client"), "q-secret"), &out),
+        Duration::from_secs(120),
+    );
+    assert!(!killed && o.status.success(), "{}", text(&o));
+    let log = |p: &Path| std::fs::read_to_string(p).unwrap_or_default();
+    let batches = |l: &str| {
+        l.lines()
+            .filter(|x| x.contains("batch ") && x.contains(" on "))
+            .count()
+    };
+    assert!(
+        batches(&log(&log1)) > 0,
+        "the certified worker got no batch: {}",
+        log(&log1)
+    );
+    assert!(!log(&log0).contains("worker ready"), "{}", log(&log0));
+    assert_eq!(batches(&log(&log0)), 0);
 }
