@@ -507,3 +507,36 @@ fn every_training_mode_trains_on_workers() {
         assert!(mode_batches > 0, "{system}: no {kernel} batch on the workers");
     }
 }
+
+#[test]
+fn a_silent_worker_does_not_stall_the_training() {
+    // A worker stopped with SIGSTOP keeps its connection and its liveliness until the
+    // lease runs out (10 s): its batches are hedged on the other worker instead of
+    // awaited, and the policy is the in-process one.
+    let want = reference(3);
+    let d = dir("silent");
+    let ep = free_endpoint();
+    let out = d.join("p.json");
+    let coord = remote_train(&out, &ep, "8", &["--min-workers", "2"]);
+    let _a = worker(&d, "qa", &ep);
+    let b = slow_worker(&d, "qb", &ep, 2);
+    wait_until("the victim to evaluate", Duration::from_secs(60), || {
+        batches_in(&b.log()) >= 5
+    });
+    let pid = b.child.id().to_string();
+    let stopped = Command::new("kill").args(["-STOP", &pid]).status().unwrap();
+    assert!(stopped.success());
+    let t0 = Instant::now();
+    let o = ok(finish(coord, Duration::from_secs(120)));
+    eprintln!(
+        "training finished {:.1} s after the worker was stopped",
+        t0.elapsed().as_secs_f64()
+    );
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("hedging batch"), "{err}");
+    assert_eq!(
+        std::fs::read(&out).unwrap(),
+        want,
+        "policy differs after a worker went silent"
+    );
+}

@@ -1,5 +1,5 @@
 //! Traffic and fault counters of the worker pool: bytes sent and received (models
-//! apart), batches and points evaluated remotely, re-dispatches and in-process
+//! apart), batches and points evaluated remotely, re-dispatches, hedges and in-process
 //! fallbacks. Kept per pool and per job; relaxed atomics, read as a snapshot.
 
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -19,6 +19,8 @@ pub struct Counters {
     pub points: AtomicU64,
     /// Batch attempts that failed and were sent again.
     pub redispatched: AtomicU64,
+    /// Copies of slow batches sent to another worker (hedges).
+    pub hedged: AtomicU64,
     /// Batches (or whole requests) evaluated in process.
     pub local_batches: AtomicU64,
 }
@@ -32,6 +34,8 @@ pub struct CounterSnapshot {
     pub batches: u64,
     pub points: u64,
     pub redispatched: u64,
+    #[serde(default)]
+    pub hedged: u64,
     pub local_batches: u64,
 }
 
@@ -46,6 +50,7 @@ impl Counters {
             batches: l(&self.batches),
             points: l(&self.points),
             redispatched: l(&self.redispatched),
+            hedged: l(&self.hedged),
             local_batches: l(&self.local_batches),
         }
     }

@@ -12,6 +12,7 @@ pub mod counters;
 pub mod policy_bench;
 pub mod pool;
 pub mod remote;
+pub mod schedule;
 pub mod serve;
 
 use std::path::PathBuf;

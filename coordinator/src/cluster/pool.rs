@@ -9,18 +9,21 @@
 //! version; a `Missing` reply, after an eviction, sends it again). A batch whose query
 //! ends without values (timeout, an error reply, the worker's liveliness loss, a bad
 //! reply) is logged at warn level as re-dispatched and sent again, to another worker when
-//! there is one; after [`MAX_ATTEMPTS`] failures it is evaluated in process. A reply is
-//! taken only from the attempt it answers, so late replies change nothing.
+//! there is one; after [`MAX_ATTEMPTS`] failures it is evaluated in process. A straggler
+//! is hedged (sent to a second worker) at the end of a request, and the first answer is
+//! taken: [`super::schedule`]. A reply is taken only from an attempt of its batch, so
+//! late replies change nothing.
 
 use std::collections::{BTreeMap, HashMap, HashSet};
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
-use std::sync::mpsc::{channel, RecvTimeoutError, Sender};
+use std::sync::atomic::{AtomicBool, AtomicU64};
+use std::sync::mpsc::Sender;
 use std::sync::{Arc, Condvar, Mutex};
 use std::time::{Duration, Instant};
 
 use proto::{keys, Digest, Message};
 
 use super::counters::add;
+
 pub use super::counters::{CounterSnapshot, Counters};
 use zenoh::query::ConsolidationMode;
 use zenoh::sample::SampleKind;
@@ -60,13 +63,17 @@ impl Default for PoolOptions {
 }
 
 /// One worker as the pool knows it.
-struct WorkerState {
-    key: String,
-    in_flight: usize,
+pub(super) struct WorkerState {
+    pub(super) key: String,
+    pub(super) in_flight: usize,
     slots: usize,
     /// Jobs and models the worker acknowledged.
     jobs: HashSet<Digest>,
     models: HashSet<Digest>,
+    /// Jobs and models the worker refused (it gets no batch that needs them).
+    refused: HashSet<Digest>,
+    /// A job or model put is in flight: no batch until it is answered.
+    putting: bool,
     batches: u64,
 }
 
@@ -82,41 +89,118 @@ pub struct ModelWire {
     pub frame: Vec<u8>,
 }
 
+/// What a worker is sent before a batch it cannot run yet.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(super) enum Put {
+    Job,
+    Model,
+}
+
 /// One batch of a request: its first point and point count.
 #[derive(Clone, Copy)]
-struct Part {
-    start: usize,
-    n: usize,
-    attempts: u32,
+pub(super) struct Part {
+    pub(super) start: usize,
+    pub(super) n: usize,
+    pub(super) attempts: u32,
 }
 
 /// What a query delivered.
-enum Outcome {
+pub(super) enum Outcome {
     Reply(Vec<u8>),
     Failed(String),
 }
 
-struct Event {
-    attempt: u64,
-    outcome: Outcome,
+pub(super) struct Event {
+    pub(super) attempt: u64,
+    pub(super) outcome: Outcome,
 }
 
 /// Sends exactly one event per query: its first reply, or, when zenoh drops the callback
 /// without one (query finished, timed out, worker gone), a failure.
-struct Slot {
-    tx: Mutex<Option<Sender<Event>>>,
-    attempt: u64,
+pub(super) struct Slot {
+    pub(super) tx: Mutex<Option<Sender<Event>>>,
+    pub(super) attempt: u64,
+    /// The pool's workers and its orphaned attempts: an attempt whose request no longer
+    /// waits for it frees its worker's slot here, when it really ends.
+    pub(super) workers: Arc<Mutex<BTreeMap<String, WorkerState>>>,
+    pub(super) changed: Arc<Condvar>,
+    pub(super) orphans: Arc<Mutex<HashMap<u64, String>>>,
 }
 
 impl Slot {
-    fn send(&self, outcome: Outcome) {
+    pub(super) fn send(&self, outcome: Outcome) {
         if let Some(tx) = self.tx.lock().ok().and_then(|mut t| t.take()) {
             let _ = tx.send(Event {
                 attempt: self.attempt,
                 outcome,
             });
+            let orphan = self.orphans.lock().ok().and_then(|mut o| o.remove(&self.attempt));
+            if let Some(w) = orphan {
+                release_slot(&self.workers, &self.changed, &w, false);
+            }
         }
     }
+}
+
+/// The end of a job or model put: when zenoh drops the query's callback (after its
+/// reply, its timeout or the worker's loss), records the outcome in the worker's state.
+pub(super) struct PutDone {
+    workers: Arc<Mutex<BTreeMap<String, WorkerState>>>,
+    changed: Arc<Condvar>,
+    worker: String,
+    put: Put,
+    id: Digest,
+    outcome: Mutex<Option<Result<Message, String>>>,
+}
+
+impl Drop for PutDone {
+    fn drop(&mut self) {
+        let outcome = self
+            .outcome
+            .get_mut()
+            .ok()
+            .and_then(Option::take)
+            .unwrap_or_else(|| Err("no reply".into()));
+        let (worker, put) = (self.worker.as_str(), self.put);
+        if let Some(s) = self.workers.lock().expect("pool lock").get_mut(worker) {
+            s.putting = false;
+            match outcome {
+                Ok(Message::Ack(a)) if a.id == self.id => {
+                    match put {
+                        Put::Job => s.jobs.insert(self.id),
+                        Put::Model => s.models.insert(self.id),
+                    };
+                }
+                Ok(Message::Error(e)) => {
+                    tracing::warn!(worker, what = ?put, code = ?e.code, "worker refused: {}", e.message);
+                    s.refused.insert(self.id);
+                }
+                Ok(other) => {
+                    tracing::warn!(worker, what = ?put, "unexpected reply {}", proto::codec::kind_name(&other));
+                    s.refused.insert(self.id);
+                }
+                // Timeouts and losses are not refusals: the put is tried again.
+                Err(e) => tracing::warn!(worker, what = ?put, "{e}"),
+            }
+        }
+        self.changed.notify_all();
+    }
+}
+
+/// Frees one slot of `worker` (counting an answered batch) and wakes the dispatchers.
+pub(super) fn release_slot(
+    workers: &Mutex<BTreeMap<String, WorkerState>>,
+    changed: &Condvar,
+    worker: &str,
+    answered: bool,
+) {
+    if let Some(s) = workers.lock().expect("pool lock").get_mut(worker) {
+        s.in_flight = s.in_flight.saturating_sub(1);
+        if answered {
+            s.batches += 1;
+        }
+    }
+    changed.notify_all();
 }
 
 impl Drop for Slot {
@@ -127,13 +211,17 @@ impl Drop for Slot {
 
 /// The shared pool: session, workers, counters.
 pub struct Pool {
-    session: zenoh::Session,
-    opts: PoolOptions,
-    workers: Arc<Mutex<BTreeMap<String, WorkerState>>>,
-    changed: Arc<Condvar>,
-    next_attempt: AtomicU64,
+    pub(super) session: zenoh::Session,
+    pub(super) opts: PoolOptions,
+    pub(super) workers: Arc<Mutex<BTreeMap<String, WorkerState>>>,
+    pub(super) changed: Arc<Condvar>,
+    pub(super) next_attempt: AtomicU64,
     /// True while requests are evaluated in process for want of workers (logged once).
-    local_mode: AtomicBool,
+    pub(super) local_mode: AtomicBool,
+    /// Attempts still in flight whose request ended (hedged copies): attempt -> worker.
+    pub(super) orphans: Arc<Mutex<HashMap<u64, String>>>,
+    /// Seconds the last answered batches took (at most 64), for hedging.
+    pub(super) batch_times: Mutex<std::collections::VecDeque<f64>>,
     /// Counters of every job together.
     pub counters: Counters,
     _liveliness: zenoh::pubsub::Subscriber<()>,
@@ -197,6 +285,8 @@ impl Pool {
                                     slots,
                                     jobs: HashSet::new(),
                                     models: HashSet::new(),
+                                    refused: HashSet::new(),
+                                    putting: false,
                                     batches: 0,
                                 },
                             );
@@ -223,6 +313,8 @@ impl Pool {
             changed,
             next_attempt: AtomicU64::new(1),
             local_mode: AtomicBool::new(false),
+            orphans: Arc::default(),
+            batch_times: Mutex::default(),
             counters: Counters::default(),
             _liveliness: sub,
             _rt: rt,
@@ -268,98 +360,89 @@ impl Pool {
         true
     }
 
-    /// Sends one request frame to `key` and waits for the reply frame (job and model
-    /// puts). O(frame).
-    fn call(&self, key: &str, frame: Vec<u8>, counters: &Counters) -> Result<Message, String> {
+    /// What `worker` lacks of `job` and `model` (the job first), or None when it holds
+    /// both (as far as it acknowledged); `Err` when it refused one of them. O(1).
+    pub(super) fn lacks(&self, worker: &str, job: &JobWire, model: &ModelWire) -> Result<Option<Put>, ()> {
+        let w = self.workers.lock().expect("pool lock");
+        let Some(s) = w.get(worker) else { return Err(()) };
+        if s.refused.contains(&job.job_id) || s.refused.contains(&model.hash) {
+            Err(())
+        } else if !s.jobs.contains(&job.job_id) {
+            Ok(Some(Put::Job))
+        } else if !s.models.contains(&model.hash) {
+            Ok(Some(Put::Model))
+        } else {
+            Ok(None)
+        }
+    }
+
+    /// Sends `worker` the job or the model (`put`), without waiting: the reply is read in
+    /// zenoh's callback, which records what the worker holds or refused and wakes the
+    /// dispatchers. The worker gets no batch while the put is in flight (a silent worker
+    /// holds up nobody). O(frame).
+    pub(super) fn start_put(
+        &self,
+        worker: &str,
+        put: Put,
+        job: &JobWire,
+        model: &ModelWire,
+        counters: &Counters,
+    ) {
+        let (frame, id) = match put {
+            Put::Job => (job.frame.clone(), job.job_id),
+            Put::Model => (model.frame.clone(), model.hash),
+        };
+        let key = {
+            let mut w = self.workers.lock().expect("pool lock");
+            let Some(s) = w.get_mut(worker) else { return };
+            s.putting = true;
+            s.key.clone()
+        };
         let len = frame.len() as u64;
-        let replies = self
+        add(&self.counters.bytes_sent, len);
+        add(&counters.bytes_sent, len);
+        if put == Put::Model {
+            add(&self.counters.model_bytes_sent, len);
+            add(&counters.model_bytes_sent, len);
+        }
+        let done = PutDone {
+            workers: self.workers.clone(),
+            changed: self.changed.clone(),
+            worker: worker.to_string(),
+            put,
+            id,
+            outcome: Mutex::new(None),
+        };
+        let sent = self
             .session
-            .get(key)
+            .get(&key)
             .payload(frame)
             .consolidation(ConsolidationMode::None)
             .timeout(self.opts.batch_timeout)
-            .wait()
-            .map_err(|e| format!("query {key}: {e}"))?;
-        add(&self.counters.bytes_sent, len);
-        add(&counters.bytes_sent, len);
-        let reply = replies
-            .recv()
-            .map_err(|_| format!("no reply from {key}"))?
-            .into_result()
-            .map_err(|e| {
-                format!(
-                    "error reply from {key}: {}",
-                    String::from_utf8_lossy(&e.payload().to_bytes())
-                )
-            })?;
-        let bytes = reply.payload().to_bytes();
-        add(&self.counters.bytes_received, bytes.len() as u64);
-        add(&counters.bytes_received, bytes.len() as u64);
-        proto::decode(&bytes).map_err(|e| format!("reply from {key}: {e}"))
-    }
-
-    /// Makes sure `worker` holds the job and the model; false (logged) when it refused.
-    fn provision(&self, worker: &str, job: &JobWire, model: &ModelWire, counters: &Counters) -> bool {
-        let (key, has_job, has_model) = {
-            let w = self.workers.lock().expect("pool lock");
-            let Some(s) = w.get(worker) else { return false };
-            (
-                s.key.clone(),
-                s.jobs.contains(&job.job_id),
-                s.models.contains(&model.hash),
-            )
-        };
-        let put = |frame: &[u8], id: Digest, what: &str, model_bytes: bool| -> bool {
-            if model_bytes {
-                add(&self.counters.model_bytes_sent, frame.len() as u64);
-                add(&counters.model_bytes_sent, frame.len() as u64);
-            }
-            match self.call(&key, frame.to_vec(), counters) {
-                Ok(Message::Ack(a)) if a.id == id => true,
-                Ok(Message::Error(e)) => {
-                    tracing::warn!(worker, what, code = ?e.code, "worker refused: {}", e.message);
-                    false
+            .callback(move |reply| {
+                let r = match reply.into_result() {
+                    Ok(sample) => proto::decode(&sample.payload().to_bytes()).map_err(|e| e.to_string()),
+                    Err(e) => Err(format!(
+                        "error reply: {}",
+                        String::from_utf8_lossy(&e.payload().to_bytes())
+                    )),
+                };
+                if let Ok(mut o) = done.outcome.lock() {
+                    o.get_or_insert(r);
                 }
-                Ok(other) => {
-                    tracing::warn!(
-                        worker,
-                        what,
-                        "unexpected reply {}",
-                        proto::codec::kind_name(&other)
-                    );
-                    false
-                }
-                Err(e) => {
-                    tracing::warn!(worker, what, "{e}");
-                    false
-                }
-            }
-        };
-        if !has_job {
-            if !put(&job.frame, job.job_id, "job", false) {
-                return false;
-            }
-            if let Some(s) = self.workers.lock().expect("pool lock").get_mut(worker) {
-                s.jobs.insert(job.job_id);
-            }
+            })
+            .wait();
+        if let Err(e) = sent {
+            tracing::warn!(worker, what = ?put, "sending failed: {e}");
         }
-        if !has_model {
-            if !put(&model.frame, model.hash, "model", true) {
-                return false;
-            }
-            if let Some(s) = self.workers.lock().expect("pool lock").get_mut(worker) {
-                s.models.insert(model.hash);
-            }
-        }
-        true
     }
 
     /// Picks the least loaded worker with a free slot, not in `skip`, and takes the slot.
-    fn take_slot(&self, skip: &HashSet<String>) -> Option<String> {
+    pub(super) fn take_slot(&self, skip: &HashSet<String>) -> Option<String> {
         let mut w = self.workers.lock().expect("pool lock");
         let best = w
             .iter()
-            .filter(|(id, s)| s.in_flight < s.slots && !skip.contains(*id))
+            .filter(|(id, s)| s.in_flight < s.slots && !s.putting && !skip.contains(*id))
             .min_by(|a, b| {
                 let la = a.1.in_flight as f64 / a.1.slots as f64;
                 let lb = b.1.in_flight as f64 / b.1.slots as f64;
@@ -372,246 +455,15 @@ impl Pool {
         Some(best)
     }
 
-    fn release(&self, worker: &str, answered: bool) {
-        if let Some(s) = self.workers.lock().expect("pool lock").get_mut(worker) {
-            s.in_flight = s.in_flight.saturating_sub(1);
-            if answered {
-                s.batches += 1;
-            }
-        }
-        self.changed.notify_all();
+    pub(super) fn release(&self, worker: &str, answered: bool) {
+        release_slot(&self.workers, &self.changed, worker, answered);
     }
 
-    fn forget(&self, worker: &str, job: Digest, model: Digest) {
+    pub(super) fn forget(&self, worker: &str, job: Digest, model: Digest) {
         if let Some(s) = self.workers.lock().expect("pool lock").get_mut(worker) {
             s.jobs.remove(&job);
             s.models.remove(&model);
         }
-    }
-
-    /// Evaluates a whole request: splits it into batches of `batch_size` points, keeps
-    /// them in flight over the workers, re-dispatches failures, and falls back to
-    /// [`BatchSource::local`] as the options say. Returns when every point has its value.
-    pub fn run(
-        &self,
-        job: &JobWire,
-        model: &ModelWire,
-        src: &dyn BatchSource,
-        counters: &Counters,
-    ) -> Result<(), String> {
-        let total = src.points();
-        // Small requests are split further, so that every worker gets a share: at least
-        // two batches per alive worker, down to MIN_SPLIT points.
-        let alive = self.workers.lock().expect("pool lock").len().max(1);
-        let bs = self
-            .opts
-            .batch_size
-            .min(total.div_ceil(2 * alive).max(MIN_SPLIT))
-            .max(1);
-        let mut queue: Vec<Part> = (0..total.div_ceil(bs))
-            .rev()
-            .map(|k| Part {
-                start: k * bs,
-                n: bs.min(total - k * bs),
-                attempts: 0,
-            })
-            .collect();
-        let (tx, rx) = channel::<Event>();
-        // attempt -> (part, worker, deadline)
-        let mut flying: HashMap<u64, (Part, String, Instant)> = HashMap::new();
-        let mut done = 0usize;
-        let mut last_wait_log = Instant::now();
-        // Workers that refused this job or model: not asked again in this request.
-        let mut refused: HashSet<String> = HashSet::new();
-        while done < total {
-            // Fill free slots.
-            while let Some(part) = queue.last().copied() {
-                if part.attempts >= MAX_ATTEMPTS {
-                    queue.pop();
-                    tracing::warn!(
-                        start = part.start,
-                        n = part.n,
-                        "batch failed {MAX_ATTEMPTS} times: evaluating it in process"
-                    );
-                    src.local(part.start, part.n)?;
-                    add(&self.counters.local_batches, 1);
-                    add(&counters.local_batches, 1);
-                    done += part.n;
-                    continue;
-                }
-                let Some(worker) = self.take_slot(&refused) else {
-                    break;
-                };
-                if self.local_mode.swap(false, Ordering::Relaxed) {
-                    tracing::info!(worker, "a worker is alive again: dispatching");
-                }
-                if !self.provision(&worker, job, model, counters) {
-                    self.release(&worker, false);
-                    refused.insert(worker);
-                    continue;
-                }
-                queue.pop();
-                let attempt = self.next_attempt.fetch_add(1, Ordering::Relaxed);
-                let frame = match src.frame(attempt, part.start, part.n) {
-                    Ok(f) => f,
-                    Err(e) => {
-                        // Points the wire refuses (non-finite values): the same kernel here.
-                        tracing::warn!(
-                            start = part.start,
-                            n = part.n,
-                            "{e}: evaluating the batch in process"
-                        );
-                        self.release(&worker, false);
-                        src.local(part.start, part.n)?;
-                        add(&self.counters.local_batches, 1);
-                        add(&counters.local_batches, 1);
-                        done += part.n;
-                        continue;
-                    }
-                };
-                let len = frame.len() as u64;
-                let key = self
-                    .workers
-                    .lock()
-                    .expect("pool lock")
-                    .get(&worker)
-                    .map(|s| s.key.clone());
-                let Some(key) = key else {
-                    // Lost between the choice and now.
-                    queue.push(part);
-                    continue;
-                };
-                let slot = Slot {
-                    tx: Mutex::new(Some(tx.clone())),
-                    attempt,
-                };
-                let sent = self
-                    .session
-                    .get(&key)
-                    .payload(frame)
-                    .consolidation(ConsolidationMode::None)
-                    .timeout(self.opts.batch_timeout)
-                    .callback(move |reply| {
-                        let outcome = match reply.into_result() {
-                            Ok(sample) => Outcome::Reply(sample.payload().to_bytes().into_owned()),
-                            Err(e) => Outcome::Failed(format!(
-                                "error reply: {}",
-                                String::from_utf8_lossy(&e.payload().to_bytes())
-                            )),
-                        };
-                        slot.send(outcome);
-                    })
-                    .wait();
-                add(&self.counters.bytes_sent, len);
-                add(&counters.bytes_sent, len);
-                let deadline = Instant::now() + self.opts.batch_timeout + Duration::from_secs(2);
-                flying.insert(attempt, (part, worker, deadline));
-                if let Err(e) = sent {
-                    tracing::warn!("sending a batch failed: {e}");
-                }
-            }
-            // Nothing in flight and work left: no worker can take it.
-            if flying.is_empty() && !queue.is_empty() {
-                let alive = self.alive();
-                let usable = alive.iter().any(|w| !refused.contains(w));
-                if !usable && self.opts.min_workers == 0 {
-                    if !self.local_mode.swap(true, Ordering::Relaxed) {
-                        tracing::info!("no usable worker alive: evaluating in process until one is");
-                    }
-                    for part in queue.drain(..) {
-                        src.local(part.start, part.n)?;
-                        add(&self.counters.local_batches, 1);
-                        add(&counters.local_batches, 1);
-                        done += part.n;
-                    }
-                    continue;
-                }
-                if !usable && !refused.is_empty() && alive.iter().all(|w| refused.contains(w)) {
-                    return Err(format!("every worker refused the job or its model ({refused:?})"));
-                }
-                if last_wait_log.elapsed() >= Duration::from_secs(5) {
-                    tracing::warn!(batches = queue.len(), "waiting for a worker");
-                    last_wait_log = Instant::now();
-                }
-                let w = self.workers.lock().expect("pool lock");
-                drop(self.changed.wait_timeout(w, Duration::from_millis(100)));
-                continue;
-            }
-            let ev = match rx.recv_timeout(Duration::from_millis(100)) {
-                Ok(ev) => Some(ev),
-                Err(RecvTimeoutError::Timeout) => None,
-                Err(RecvTimeoutError::Disconnected) => return Err("dispatch channel closed".into()),
-            };
-            let now = Instant::now();
-            let mut failed: Vec<(u64, String)> = flying
-                .iter()
-                .filter(|(_, (_, _, d))| *d <= now)
-                .map(|(a, _)| (*a, "no reply before the batch timeout".to_string()))
-                .collect();
-            {
-                // A worker whose liveliness token went away will not answer: do not wait
-                // for the query's own end.
-                let w = self.workers.lock().expect("pool lock");
-                let lost: Vec<(u64, String)> = flying
-                    .iter()
-                    .filter(|(a, (_, id, _))| !w.contains_key(id) && !failed.iter().any(|(f, _)| f == *a))
-                    .map(|(a, (_, id, _))| (*a, format!("worker {id} lost (liveliness)")))
-                    .collect();
-                failed.extend(lost);
-            }
-            if let Some(Event { attempt, outcome }) = ev {
-                if let Some((part, worker, _)) = flying.get(&attempt) {
-                    let (part, worker) = (*part, worker.clone());
-                    match outcome {
-                        Outcome::Failed(why) => failed.push((attempt, why)),
-                        Outcome::Reply(bytes) => {
-                            add(&self.counters.bytes_received, bytes.len() as u64);
-                            add(&counters.bytes_received, bytes.len() as u64);
-                            match proto::decode(&bytes) {
-                                Ok(Message::Missing(m)) => {
-                                    // Evicted (or never given): provision again; not a fault.
-                                    tracing::debug!(worker, job = m.job, models = ?m.models, "worker misses");
-                                    self.forget(&worker, job.job_id, model.hash);
-                                    flying.remove(&attempt);
-                                    self.release(&worker, false);
-                                    queue.push(part);
-                                }
-                                Ok(msg) => match src.accept(&msg, attempt, part.start, part.n) {
-                                    Ok(()) => {
-                                        flying.remove(&attempt);
-                                        self.release(&worker, true);
-                                        add(&self.counters.batches, 1);
-                                        add(&counters.batches, 1);
-                                        add(&self.counters.points, part.n as u64);
-                                        add(&counters.points, part.n as u64);
-                                        done += part.n;
-                                    }
-                                    Err(why) => failed.push((attempt, why)),
-                                },
-                                Err(e) => failed.push((attempt, format!("undecodable reply: {e}"))),
-                            }
-                        }
-                    }
-                }
-            }
-            for (attempt, why) in failed {
-                if let Some((mut part, worker, _)) = flying.remove(&attempt) {
-                    self.release(&worker, false);
-                    part.attempts += 1;
-                    add(&self.counters.redispatched, 1);
-                    add(&counters.redispatched, 1);
-                    tracing::warn!(
-                        worker,
-                        start = part.start,
-                        n = part.n,
-                        attempt = part.attempts,
-                        "re-dispatching batch: {why}"
-                    );
-                    queue.push(part);
-                }
-            }
-        }
-        Ok(())
     }
 }
 

@@ -1,0 +1,451 @@
+//! [`Pool::run`]: one request's batches over the pool's workers.
+//!
+//! The request is split into batches ([`MIN_SPLIT`] points at least, two per alive
+//! worker at least); each goes to the least loaded worker with a free slot, after the
+//! worker is given what it lacks of the job and the model ([`Pool::start_put`]: in
+//! flight like a batch, so a worker that does not answer holds up nobody else). A batch whose attempt
+//! fails (timeout, error reply, liveliness loss, bad reply) goes back to the queue, to
+//! another worker than the one it failed on while another is alive, and after
+//! [`MAX_ATTEMPTS`] failures is evaluated in process.
+//!
+//! **Hedging.** A silent worker (partitioned, stopped, overloaded) holds its batches until
+//! the batch timeout or its liveliness lease ends (10 s by zenoh's default), and at the
+//! end of a request nothing else is left to do, so the whole training would wait. When
+//! the queue is empty and a worker has a free slot, the oldest batch in flight longer
+//! than [`HEDGE_FACTOR`] times the median time of the pool's last 64 batches (and at
+//! least [`HEDGE_MIN`]) is sent again to that worker, which must not be running it already;
+//! the first answer of any attempt is taken and the others are ignored. Every attempt
+//! runs the same kernel on the same points, so the values, and the policy, do not depend
+//! on which answer came first.
+
+use std::collections::{HashMap, HashSet};
+use std::sync::atomic::Ordering;
+use std::sync::mpsc::{channel, RecvTimeoutError, Sender};
+use std::sync::Mutex;
+use std::time::{Duration, Instant};
+
+use proto::Message;
+use zenoh::query::ConsolidationMode;
+use zenoh::Wait;
+
+use super::counters::{add, Counters};
+use super::pool::{
+    BatchSource, Event, JobWire, ModelWire, Outcome, Part, Pool, Slot, MAX_ATTEMPTS, MIN_SPLIT,
+};
+
+/// A batch is hedged once in flight this many times the request's median batch time.
+pub const HEDGE_FACTOR: f64 = 4.0;
+/// ... and at least this long.
+pub const HEDGE_MIN: Duration = Duration::from_millis(200);
+/// Batches answered before the median is trusted for hedging.
+const HEDGE_SAMPLES: usize = 3;
+/// Attempts of one batch in flight at once at most (the first plus hedges).
+const MAX_COPIES: usize = 2;
+
+/// One attempt in flight.
+struct Flight {
+    part: Part,
+    worker: String,
+    sent: Instant,
+    deadline: Instant,
+}
+
+impl Pool {
+    /// Evaluates a whole request: splits it into batches of `batch_size` points, keeps
+    /// them in flight over the workers, re-dispatches failures, hedges stragglers and
+    /// falls back to [`BatchSource::local`] as the options say (module doc). Returns when
+    /// every point has its value.
+    pub fn run(
+        &self,
+        job: &JobWire,
+        model: &ModelWire,
+        src: &dyn BatchSource,
+        counters: &Counters,
+    ) -> Result<(), String> {
+        let total = src.points();
+        // Small requests are split further, so that every worker gets a share: at least
+        // two batches per alive worker, down to MIN_SPLIT points.
+        let alive = self.workers.lock().expect("pool lock").len().max(1);
+        let bs = self
+            .opts
+            .batch_size
+            .min(total.div_ceil(2 * alive).max(MIN_SPLIT))
+            .max(1);
+        let mut queue: Vec<Part> = (0..total.div_ceil(bs))
+            .rev()
+            .map(|k| Part {
+                start: k * bs,
+                n: bs.min(total - k * bs),
+                attempts: 0,
+            })
+            .collect();
+        let (tx, rx) = channel::<Event>();
+        let mut flying: HashMap<u64, Flight> = HashMap::new();
+        // Batches answered (by first point).
+        let mut answered: HashSet<usize> = HashSet::new();
+        let mut done = 0usize;
+        let mut last_wait_log = Instant::now();
+        // Workers that refused this job or model: not asked again in this request.
+        let mut refused: HashSet<String> = HashSet::new();
+        // The worker a batch last failed on: avoided for it while another is alive.
+        let mut avoid: HashMap<usize, String> = HashMap::new();
+        while done < total {
+            // Fill free slots: queued batches first, then hedges of stragglers.
+            loop {
+                let (part, skip) = match queue.last().copied() {
+                    Some(part) if part.attempts >= MAX_ATTEMPTS => {
+                        queue.pop();
+                        tracing::warn!(
+                            start = part.start,
+                            n = part.n,
+                            "batch failed {MAX_ATTEMPTS} times: evaluating it in process"
+                        );
+                        src.local(part.start, part.n)?;
+                        add(&self.counters.local_batches, 1);
+                        add(&counters.local_batches, 1);
+                        answered.insert(part.start);
+                        done += part.n;
+                        continue;
+                    }
+                    Some(part) => {
+                        let mut skip = refused.clone();
+                        if let Some(w) = avoid.get(&part.start) {
+                            if self.alive().iter().any(|a| a != w && !refused.contains(a)) {
+                                skip.insert(w.clone());
+                            }
+                        }
+                        (part, skip)
+                    }
+                    None => match straggler(&flying, &self.recent_batch_times()) {
+                        Some((part, on)) => {
+                            let mut skip = refused.clone();
+                            skip.extend(on);
+                            (part, skip)
+                        }
+                        None => break,
+                    },
+                };
+                let hedge = queue.is_empty();
+                let Some(worker) = self.take_slot(&skip) else {
+                    break;
+                };
+                if self.local_mode.swap(false, Ordering::Relaxed) {
+                    tracing::info!(worker, "a worker is alive again: dispatching");
+                }
+                match self.lacks(&worker, job, model) {
+                    Ok(None) => {}
+                    Ok(Some(put)) => {
+                        self.release(&worker, false);
+                        self.start_put(&worker, put, job, model, counters);
+                        continue;
+                    }
+                    Err(()) => {
+                        self.release(&worker, false);
+                        refused.insert(worker);
+                        continue;
+                    }
+                }
+                if hedge {
+                    let age = flying
+                        .values()
+                        .filter(|f| f.part.start == part.start)
+                        .map(|f| f.sent.elapsed().as_secs_f64() * 1e3)
+                        .fold(0.0, f64::max);
+                    tracing::info!(
+                        worker,
+                        start = part.start,
+                        n = part.n,
+                        "hedging batch: {age:.0} ms in flight"
+                    );
+                    add(&self.counters.hedged, 1);
+                    add(&counters.hedged, 1);
+                } else {
+                    queue.pop();
+                }
+                let attempt = self.next_attempt.fetch_add(1, Ordering::Relaxed);
+                let frame = match src.frame(attempt, part.start, part.n) {
+                    Ok(f) => f,
+                    Err(e) => {
+                        // Points the wire refuses (non-finite values): the same kernel here.
+                        tracing::warn!(
+                            start = part.start,
+                            n = part.n,
+                            "{e}: evaluating the batch in process"
+                        );
+                        self.release(&worker, false);
+                        if !answered.contains(&part.start) {
+                            src.local(part.start, part.n)?;
+                            add(&self.counters.local_batches, 1);
+                            add(&counters.local_batches, 1);
+                            answered.insert(part.start);
+                            done += part.n;
+                        }
+                        continue;
+                    }
+                };
+                if !self.send(&worker, attempt, frame, &tx, counters) {
+                    // Lost between the choice and now.
+                    self.release(&worker, false);
+                    if !hedge {
+                        queue.push(part);
+                    }
+                    continue;
+                }
+                let now = Instant::now();
+                let deadline = now + self.opts.batch_timeout + Duration::from_secs(2);
+                flying.insert(
+                    attempt,
+                    Flight {
+                        part,
+                        worker,
+                        sent: now,
+                        deadline,
+                    },
+                );
+            }
+            // Nothing in flight and work left: no worker can take it.
+            if flying.is_empty() && !queue.is_empty() {
+                let alive = self.alive();
+                let usable = alive.iter().any(|w| !refused.contains(w));
+                if !usable && self.opts.min_workers == 0 {
+                    if !self.local_mode.swap(true, Ordering::Relaxed) {
+                        tracing::info!("no usable worker alive: evaluating in process until one is");
+                    }
+                    for part in queue.drain(..) {
+                        src.local(part.start, part.n)?;
+                        add(&self.counters.local_batches, 1);
+                        add(&counters.local_batches, 1);
+                        answered.insert(part.start);
+                        done += part.n;
+                    }
+                    continue;
+                }
+                if !usable && !refused.is_empty() && alive.iter().all(|w| refused.contains(w)) {
+                    return Err(format!("every worker refused the job or its model ({refused:?})"));
+                }
+                if last_wait_log.elapsed() >= Duration::from_secs(5) {
+                    tracing::warn!(batches = queue.len(), "waiting for a worker");
+                    last_wait_log = Instant::now();
+                }
+                let w = self.workers.lock().expect("pool lock");
+                drop(self.changed.wait_timeout(w, Duration::from_millis(100)));
+                continue;
+            }
+            // Short waits while something could be hedged, so that it is hedged in time.
+            let wait = if queue.is_empty() && !flying.is_empty() {
+                Duration::from_millis(20)
+            } else {
+                Duration::from_millis(100)
+            };
+            let ev = match rx.recv_timeout(wait) {
+                Ok(ev) => Some(ev),
+                Err(RecvTimeoutError::Timeout) => None,
+                Err(RecvTimeoutError::Disconnected) => return Err("dispatch channel closed".into()),
+            };
+            let now = Instant::now();
+            let mut failed: Vec<(u64, String)> = flying
+                .iter()
+                .filter(|(_, f)| f.deadline <= now)
+                .map(|(a, _)| (*a, "no reply before the batch timeout".to_string()))
+                .collect();
+            {
+                // A worker whose liveliness token went away will not answer: do not wait
+                // for the query's own end.
+                let w = self.workers.lock().expect("pool lock");
+                let lost: Vec<(u64, String)> = flying
+                    .iter()
+                    .filter(|(a, f)| !w.contains_key(&f.worker) && !failed.iter().any(|(x, _)| x == *a))
+                    .map(|(a, f)| (*a, format!("worker {} lost (liveliness)", f.worker)))
+                    .collect();
+                failed.extend(lost);
+            }
+            if let Some(Event { attempt, outcome }) = ev {
+                if let Some(f) = flying.get(&attempt) {
+                    let (part, worker, sent) = (f.part, f.worker.clone(), f.sent);
+                    match outcome {
+                        Outcome::Failed(why) => failed.push((attempt, why)),
+                        Outcome::Reply(bytes) => {
+                            add(&self.counters.bytes_received, bytes.len() as u64);
+                            add(&counters.bytes_received, bytes.len() as u64);
+                            match proto::decode(&bytes) {
+                                Ok(Message::Missing(m)) => {
+                                    // Evicted (or never given): provision again; not a fault.
+                                    tracing::debug!(worker, job = m.job, models = ?m.models, "worker misses");
+                                    self.forget(&worker, job.job_id, model.hash);
+                                    flying.remove(&attempt);
+                                    self.release(&worker, false);
+                                    if !answered.contains(&part.start) && !running(&flying, part.start) {
+                                        queue.push(part);
+                                    }
+                                }
+                                Ok(_) if answered.contains(&part.start) => {
+                                    // A hedge's other copy answered first: nothing to take.
+                                    flying.remove(&attempt);
+                                    self.release(&worker, true);
+                                }
+                                Ok(msg) => match src.accept(&msg, attempt, part.start, part.n) {
+                                    Ok(()) => {
+                                        flying.remove(&attempt);
+                                        self.release(&worker, true);
+                                        add(&self.counters.batches, 1);
+                                        add(&counters.batches, 1);
+                                        add(&self.counters.points, part.n as u64);
+                                        add(&counters.points, part.n as u64);
+                                        answered.insert(part.start);
+                                        self.record_batch_time(sent.elapsed().as_secs_f64());
+                                        done += part.n;
+                                    }
+                                    Err(why) => failed.push((attempt, why)),
+                                },
+                                Err(e) => failed.push((attempt, format!("undecodable reply: {e}"))),
+                            }
+                        }
+                    }
+                }
+            }
+            for (attempt, why) in failed {
+                let Some(f) = flying.remove(&attempt) else {
+                    continue;
+                };
+                self.release(&f.worker, false);
+                // Answered by another copy, or another copy still running: no retry.
+                if answered.contains(&f.part.start) || running(&flying, f.part.start) {
+                    continue;
+                }
+                let mut part = f.part;
+                part.attempts += 1;
+                avoid.insert(part.start, f.worker.clone());
+                add(&self.counters.redispatched, 1);
+                add(&counters.redispatched, 1);
+                tracing::warn!(
+                    worker = f.worker,
+                    start = part.start,
+                    n = part.n,
+                    attempt = part.attempts,
+                    "re-dispatching batch: {why}"
+                );
+                queue.push(part);
+            }
+        }
+        // Copies still in flight answer batches already answered. Their workers' slots
+        // stay taken until they end (a silent worker gets no more batches meanwhile): the
+        // attempt's own callback frees the slot then (`Slot::send`), or here if it
+        // already sent its event.
+        {
+            let mut o = self.orphans.lock().expect("orphans lock");
+            for (a, f) in &flying {
+                o.insert(*a, f.worker.clone());
+            }
+        }
+        while let Ok(ev) = rx.try_recv() {
+            let orphan = self.orphans.lock().expect("orphans lock").remove(&ev.attempt);
+            if let Some(w) = orphan {
+                self.release(&w, false);
+            }
+        }
+        Ok(())
+    }
+}
+
+impl Pool {
+    /// The times of the last answered batches (s), oldest first.
+    fn recent_batch_times(&self) -> Vec<f64> {
+        self.batch_times
+            .lock()
+            .expect("times lock")
+            .iter()
+            .copied()
+            .collect()
+    }
+
+    fn record_batch_time(&self, seconds: f64) {
+        let mut t = self.batch_times.lock().expect("times lock");
+        if t.len() >= 64 {
+            t.pop_front();
+        }
+        t.push_back(seconds);
+    }
+
+    /// Sends `frame` to `worker` as attempt `attempt`, its one reply (or failure) to
+    /// `tx`; false when the worker is gone. Never waits for the reply.
+    fn send(
+        &self,
+        worker: &str,
+        attempt: u64,
+        frame: Vec<u8>,
+        tx: &Sender<Event>,
+        counters: &Counters,
+    ) -> bool {
+        let key = self
+            .workers
+            .lock()
+            .expect("pool lock")
+            .get(worker)
+            .map(|s| s.key.clone());
+        let Some(key) = key else { return false };
+        let len = frame.len() as u64;
+        let slot = Slot {
+            tx: Mutex::new(Some(tx.clone())),
+            attempt,
+            workers: self.workers.clone(),
+            changed: self.changed.clone(),
+            orphans: self.orphans.clone(),
+        };
+        let sent = self
+            .session
+            .get(&key)
+            .payload(frame)
+            .consolidation(ConsolidationMode::None)
+            .timeout(self.opts.batch_timeout)
+            .callback(move |reply| {
+                let outcome = match reply.into_result() {
+                    Ok(sample) => Outcome::Reply(sample.payload().to_bytes().into_owned()),
+                    Err(e) => Outcome::Failed(format!(
+                        "error reply: {}",
+                        String::from_utf8_lossy(&e.payload().to_bytes())
+                    )),
+                };
+                slot.send(outcome);
+            })
+            .wait();
+        add(&self.counters.bytes_sent, len);
+        add(&counters.bytes_sent, len);
+        if let Err(e) = sent {
+            // The slot was dropped with the query: its failure event is on its way.
+            tracing::warn!(worker, "sending a request failed: {e}");
+        }
+        true
+    }
+}
+
+/// True when an attempt of the batch starting at `start` is in flight.
+fn running(flying: &HashMap<u64, Flight>, start: usize) -> bool {
+    flying.values().any(|f| f.part.start == start)
+}
+
+/// The batch to hedge now, with the workers running it: the one longest in flight among
+/// those with fewer than [`MAX_COPIES`] copies, once in flight longer than
+/// `HEDGE_FACTOR * median(times)` (and [`HEDGE_MIN`]). None before [`HEDGE_SAMPLES`]
+/// answers. O(flying + times log times).
+fn straggler(flying: &HashMap<u64, Flight>, times: &[f64]) -> Option<(Part, Vec<String>)> {
+    if times.len() < HEDGE_SAMPLES {
+        return None;
+    }
+    let mut sorted = times.to_vec();
+    sorted.sort_by(f64::total_cmp);
+    let after = (HEDGE_FACTOR * sorted[sorted.len() / 2]).max(HEDGE_MIN.as_secs_f64());
+    let mut copies: HashMap<usize, usize> = HashMap::new();
+    for f in flying.values() {
+        *copies.entry(f.part.start).or_default() += 1;
+    }
+    let oldest = flying
+        .values()
+        .filter(|f| copies[&f.part.start] < MAX_COPIES && f.sent.elapsed().as_secs_f64() > after)
+        .min_by_key(|f| f.sent)?;
+    let on = flying
+        .values()
+        .filter(|f| f.part.start == oldest.part.start)
+        .map(|f| f.worker.clone())
+        .collect();
+    Some((oldest.part, on))
+}
