@@ -221,6 +221,8 @@ fn two_workers_give_the_in_process_policy() {
     );
     let (na, nb) = (batches_in(&a.log()), batches_in(&b.log()));
     assert!(na > 0 && nb > 0, "both workers evaluate: {na} and {nb} batches");
+    // Each worker logs its coordinator's arrival (and, as it exits, its loss).
+    assert!(a.log().contains("coordinator connected"), "{}", a.log());
 }
 
 #[test]

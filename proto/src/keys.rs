@@ -3,6 +3,7 @@
 //! | key | who declares it | what travels |
 //! | --- | --- | --- |
 //! | `ttpi/workers/<worker>` | worker, liveliness token | nothing (alive = ready) |
+//! | `ttpi/coordinators/<id>` | coordinator, liveliness token (`<id>`: its zenoh session id) | nothing (workers log its arrival and loss) |
 //! | `ttpi/work/<worker>` | worker, queryable | requests and replies (frames) |
 //! | `ttpi/load/<worker>` | worker, put | [`crate::WorkerHello`] load reports |
 //! | `ttpi/models/<hash>` | coordinator, queryable | model blobs by hash |
@@ -19,6 +20,8 @@ use crate::hash::ModelHash;
 pub const ROOT: &str = "ttpi";
 /// Liveliness subscription matching every worker's token.
 pub const WORKERS_ALL: &str = "ttpi/workers/*";
+/// Liveliness subscription matching every coordinator's token.
+pub const COORDINATORS_ALL: &str = "ttpi/coordinators/*";
 /// Subscription matching every worker's load reports.
 pub const LOAD_ALL: &str = "ttpi/load/*";
 /// Broadcast key for cancellations (pub/sub, congestion control `Block`).
@@ -62,6 +65,12 @@ fn truncate(s: &str) -> &str {
 pub fn worker_token(worker: &str) -> Result<String> {
     validate_id(worker)?;
     Ok(format!("{ROOT}/workers/{worker}"))
+}
+
+/// `ttpi/coordinators/<id>`: a coordinator's liveliness token. O(len).
+pub fn coordinator_token(id: &str) -> Result<String> {
+    validate_id(id)?;
+    Ok(format!("{ROOT}/coordinators/{id}"))
 }
 
 /// `ttpi/work/<worker>`: the queryable a worker serves requests on. O(len).

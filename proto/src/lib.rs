@@ -17,6 +17,7 @@
 //! | key | declared by | carries |
 //! | --- | --- | --- |
 //! | `ttpi/workers/<worker>` | worker: liveliness token, declared after its queryable | nothing; alive means ready |
+//! | `ttpi/coordinators/<id>` | coordinator: liveliness token (`<id>`: its zenoh session id) | nothing; workers log its arrival and loss |
 //! | `ttpi/work/<worker>` | worker: queryable (one key per worker: zenoh does not load-balance) | request frames; reply frames |
 //! | `ttpi/load/<worker>` | worker: put | `Hello` frames as load reports |
 //! | `ttpi/models/<hash>` | coordinator: queryable | the model blob whose SHA3-256 is `<hash>` (64 lower-case hex digits) |

@@ -29,6 +29,11 @@ pub struct NetArgs {
     /// Turn multicast scouting on (off by default).
     #[arg(long)]
     pub multicast_scouting: bool,
+    /// Link lease in seconds: a peer silent this long is dropped (its liveliness ends and
+    /// its batches are re-dispatched). Default: zenoh's 10 s, or the config file's; on a
+    /// LAN 3 s, over a WAN 10-30 s (see deploy/README.md).
+    #[arg(long, value_name = "SECONDS")]
+    pub lease: Option<f64>,
 }
 
 fn json_list(v: &[String]) -> String {
@@ -68,6 +73,16 @@ impl NetArgs {
                 return Err(format!("--mode {m:?}: expected peer, client or router"));
             }
             set(&mut c, "mode", &format!("{m:?}"))?;
+        }
+        if let Some(l) = self.lease {
+            if !(l.is_finite() && (0.1..=3600.0).contains(&l)) {
+                return Err(format!("--lease {l}: expected 0.1 to 3600 seconds"));
+            }
+            set(
+                &mut c,
+                "transport/link/tx/lease",
+                &((l * 1000.0).round() as u64).to_string(),
+            )?;
         }
         let own = |v: &[&str]| v.iter().map(|s| s.to_string()).collect::<Vec<_>>();
         let (listen, connect) = match file {
@@ -229,5 +244,39 @@ pub async fn open(config: zenoh::Config, timeout: std::time::Duration) -> Result
         Ok(Ok(s)) => Ok(s),
         Ok(Err(e)) => Err(format!("cannot open the zenoh session: {e}")),
         Err(_) => Err(format!("opening the zenoh session took over {timeout:?}")),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn lease_and_endpoints_go_into_the_config() {
+        let a = NetArgs {
+            lease: Some(3.0),
+            connect: vec!["tcp/127.0.0.1:7447".into()],
+            ..NetArgs::default()
+        };
+        let c = a.config(None, &[], &[]).unwrap();
+        assert_eq!(c.get_json("transport/link/tx/lease").unwrap(), "3000");
+        assert!(c
+            .get_json("connect/endpoints")
+            .unwrap()
+            .contains("tcp/127.0.0.1:7447"));
+        for bad in [0.0, -1.0, f64::NAN, 1e9] {
+            let a = NetArgs {
+                lease: Some(bad),
+                ..NetArgs::default()
+            };
+            assert!(a.config(None, &[], &[]).unwrap_err().contains("--lease"), "{bad}");
+        }
+        // A transport this binary lacks, on the command line: refused, named.
+        let a = NetArgs {
+            connect: vec!["quic/127.0.0.1:7447".into()],
+            ..NetArgs::default()
+        };
+        let e = a.config(None, &[], &[]).unwrap_err();
+        assert!(e.contains("connect/endpoints") && e.contains("\"quic\""), "{e}");
     }
 }

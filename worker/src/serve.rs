@@ -147,6 +147,22 @@ pub async fn serve(
         .declare_token(&token_key)
         .await
         .map_err(|e| format!("declaring {token_key}: {e}"))?;
+    // Log each coordinator's arrival and loss (partitions show up here first).
+    let _coordinators = session
+        .liveliness()
+        .declare_subscriber(keys::COORDINATORS_ALL)
+        .history(true)
+        .callback(|sample| {
+            let who = sample.key_expr().as_str().rsplit('/').next().unwrap_or("?").to_string();
+            match sample.kind() {
+                zenoh::sample::SampleKind::Put => tracing::info!(coordinator = %who, "coordinator connected"),
+                zenoh::sample::SampleKind::Delete => {
+                    tracing::warn!(coordinator = %who, "coordinator lost (liveliness): waiting for it or another")
+                }
+            }
+        })
+        .await
+        .map_err(|e| format!("coordinator liveliness: {e}"))?;
     tracing::info!(worker = %id, threads = svc.hello().threads, capacity, key = %work, "worker ready");
     let load_key = keys::load(&id).map_err(|e| e.to_string())?;
     let reporter = {

@@ -225,6 +225,7 @@ pub struct Pool {
     /// Counters of every job together.
     pub counters: Counters,
     _liveliness: zenoh::pubsub::Subscriber<()>,
+    _token: zenoh::liveliness::LivelinessToken,
     // Last: the runtime outlives the session's handles.
     _rt: tokio::runtime::Runtime,
 }
@@ -306,7 +307,16 @@ impl Pool {
                 .wait()
                 .map_err(|e| format!("liveliness subscriber: {e}"))?
         };
+        // Workers log this token's arrival and loss: an operator sees from a worker's
+        // log when it loses and regains its coordinator.
+        let me = keys::coordinator_token(&session.zid().to_string()).map_err(|e| e.to_string())?;
+        let token = session
+            .liveliness()
+            .declare_token(&me)
+            .wait()
+            .map_err(|e| format!("liveliness token {me}: {e}"))?;
         Ok(Arc::new(Pool {
+            _token: token,
             session,
             opts,
             workers,
