@@ -115,6 +115,12 @@ pub struct Run {
 }
 
 impl Run {
+    /// Iterations the checkpoint already holds (0 for a fresh run, and once training
+    /// has started). O(1).
+    pub fn resumed_iterations(&self) -> usize {
+        self.start.as_ref().map_or(0, |s| s.history.len())
+    }
+
     /// Resolves a fresh run or a resumed one. Fresh: the configuration by
     /// [`TtpiConfig::resolve`] (generic defaults < the system's training defaults <
     /// `config_file` (TOML text) < the config keys of `pairs`); the other keys of `pairs`

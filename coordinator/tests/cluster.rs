@@ -542,3 +542,42 @@ fn a_silent_worker_does_not_stall_the_training() {
         "policy differs after a worker went silent"
     );
 }
+
+#[test]
+fn a_resumed_run_reports_its_own_iterations() {
+    let d = dir("resumed");
+    let first = d.join("first.json");
+    ok(finish(
+        remote_train(&first, &free_endpoint(), "64", &["--set", "max_iterations=2"]),
+        Duration::from_secs(120),
+    ));
+    let second = d.join("second.json");
+    let ep = free_endpoint();
+    let o = ok(ttpi()
+        .args([
+            "train",
+            "hard-move",
+            "--resume",
+            first.to_str().unwrap(),
+            "--set",
+            "max_iterations=3",
+        ])
+        .args([
+            "--eval-episodes",
+            "0",
+            "--workers",
+            "zenoh",
+            "--listen",
+            &ep,
+            "--out",
+            second.to_str().unwrap(),
+        ])
+        .output()
+        .unwrap());
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(stdout.contains("3 iterations"), "{stdout}");
+    assert!(
+        stdout.contains("per iteration (1 iterations)"),
+        "the dispatch line counts the checkpoint's: {stdout}"
+    );
+}

@@ -272,6 +272,8 @@ fn train(
     let counters = remote.as_ref().map(|r| r.counters());
     let eval = remote.map(|r| Box::new(r) as Box<dyn coordinator::dispatch::Evaluator>);
     let mut dispatch_log = cli_cluster::DispatchLog::default();
+    // The dispatch counters are this session's: so are the iterations they are divided by.
+    let resumed = run.resumed_iterations();
     let (st, secs) = run.train_with(eval, &mut |run, st, secs| {
         let r = st.history.last().expect("one iteration done");
         bar.set_position(st.history.len() as u64);
@@ -302,7 +304,7 @@ fn train(
         out.display()
     );
     if let Some(c) = &counters {
-        println!("{}", dispatch_log.summary(c, st.history.len()));
+        println!("{}", dispatch_log.summary(c, st.history.len() - resumed));
     }
     let sys = run.sys.as_ref();
     let episodes = eval_episodes.unwrap_or(sys.episodes());

@@ -52,25 +52,28 @@ impl DispatchLog {
             bytes_received = now.bytes_received - self.last.bytes_received,
             batches = now.batches - self.last.batches,
             redispatched = now.redispatched - self.last.redispatched,
+            hedged = now.hedged - self.last.hedged,
             local_batches = now.local_batches - self.last.local_batches,
             "dispatch"
         );
         self.last = now;
     }
 
-    /// One line: totals and bytes per iteration.
+    /// One line: totals and bytes per iteration of this session (`iterations`: those it
+    /// ran, not a resumed checkpoint's).
     pub fn summary(&self, c: &Counters, iterations: usize) -> String {
         let s = c.snapshot();
         let per = s.bytes_sent / iterations.max(1) as u64;
         format!(
             "dispatch: {} batches, {} points remote; sent {} bytes ({} of models), received {} bytes; \
-             {per} bytes sent per iteration; {} re-dispatched, {} evaluated in process",
+             {per} bytes sent per iteration ({iterations} iterations); {} re-dispatched, {} hedged, {} evaluated in process",
             s.batches,
             s.points,
             s.bytes_sent,
             s.model_bytes_sent,
             s.bytes_received,
             s.redispatched,
+            s.hedged,
             s.local_batches
         )
     }
