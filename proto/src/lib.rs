@@ -92,7 +92,7 @@
 //! | 3 | `ModelPut` | `id hash, u64 blob_len` | `blob_len` bytes of model blob; its SHA3-256 must equal `hash` |
 //! | 4 | `Batch` | `id job_id, u64 batch_id, u8 kernel, list<ref> models` (one per role), `u64 n, u32 dim, u32 action_dim` | points `f64[n x dim]`, then actions `f64[n x action_dim]` unless `action_dim` = 0 |
 //! | 5 | `Cancel` | `id job_id, opt<u64> batch_id` (absent: the whole job) | none |
-//! | 6 | `Values` | `id job_id, u64 batch_id, u64 rows, u32 cols` | `f64[rows x cols]` |
+//! | 6 | `Values` | `id job_id, u64 batch_id, u64 busy_nanos` (the worker's kernel time for the batch), `u64 rows, u32 cols` | `f64[rows x cols]` |
 //! | 7 | `Missing` | `id job_id, bool job` (job spec unknown), `list<id> models` (hashes) | none |
 //! | 8 | `Error` | `id job_id, u64 batch_id, u16 code, str message` (one line) | none |
 //! | 9 | `Ack` | `id id` (job id or model hash acknowledged) | none |

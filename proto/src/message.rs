@@ -309,6 +309,9 @@ pub struct Cancel {
 pub struct Values {
     pub job_id: JobId,
     pub batch_id: u64,
+    /// Wall nanoseconds the worker spent in the kernel for this batch (its busy time,
+    /// which the coordinator adds up to compare with its own).
+    pub busy_nanos: u64,
     pub values: Array2,
 }
 

@@ -135,6 +135,7 @@ fn lying_lengths_allocate_nothing_large() {
     let big = Message::Values(Values {
         job_id: Digest([1; 32]),
         batch_id: 1,
+        busy_nanos: 12345,
         values: arr(1 << 17, 1, 0.0),
     });
     let bytes = encode(&big).unwrap();

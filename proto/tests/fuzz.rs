@@ -111,6 +111,7 @@ fn message() -> impl Strategy<Value = Message> {
         (any::<u64>(), any::<u64>(), array(8, 1..4)).prop_map(|(j, b, v)| Message::Values(Values {
             job_id: common::dg(j),
             batch_id: b,
+            busy_nanos: 12345,
             values: v
         })),
         (

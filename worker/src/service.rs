@@ -348,6 +348,7 @@ impl Service {
         }
         let mut out;
         let _busy = Busy::new(&self.stats.in_flight);
+        let t_kernel = std::time::Instant::now();
         let res = match b.kernel {
             KernelKind::Backup | KernelKind::Advantage => {
                 let actions = match &b.actions {
@@ -457,6 +458,7 @@ impl Service {
             Message::Values(Values {
                 job_id: jid,
                 batch_id: bid,
+                busy_nanos: u64::try_from(t_kernel.elapsed().as_nanos()).unwrap_or(u64::MAX),
                 values,
             }),
             format!("batch {bid} of job {}: {:?} on {n} points", jid.short(), b.kernel),

@@ -21,6 +21,8 @@ pub struct Counters {
     pub redispatched: AtomicU64,
     /// Copies of slow batches sent to another worker (hedges).
     pub hedged: AtomicU64,
+    /// Kernel nanoseconds the workers reported for the batches taken (their busy time).
+    pub worker_busy_nanos: AtomicU64,
     /// Batches (or whole requests) evaluated in process.
     pub local_batches: AtomicU64,
 }
@@ -36,6 +38,8 @@ pub struct CounterSnapshot {
     pub redispatched: u64,
     #[serde(default)]
     pub hedged: u64,
+    #[serde(default)]
+    pub worker_busy_nanos: u64,
     pub local_batches: u64,
 }
 
@@ -51,6 +55,7 @@ impl Counters {
             points: l(&self.points),
             redispatched: l(&self.redispatched),
             hedged: l(&self.hedged),
+            worker_busy_nanos: l(&self.worker_busy_nanos),
             local_batches: l(&self.local_batches),
         }
     }

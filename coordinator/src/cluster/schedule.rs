@@ -285,6 +285,10 @@ impl Pool {
                                 }
                                 Ok(msg) => match src.accept(&msg, attempt, part.start, part.n) {
                                     Ok(()) => {
+                                        if let Message::Values(v) = &msg {
+                                            add(&self.counters.worker_busy_nanos, v.busy_nanos);
+                                            add(&counters.worker_busy_nanos, v.busy_nanos);
+                                        }
                                         flying.remove(&attempt);
                                         self.release(&worker, true);
                                         add(&self.counters.batches, 1);

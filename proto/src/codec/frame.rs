@@ -64,6 +64,7 @@ struct CancelH {
 struct ValuesH {
     job_id: [u8; 32],
     batch_id: u64,
+    busy_nanos: u64,
     rows: u64,
     cols: u32,
 }
@@ -209,6 +210,7 @@ pub fn encode_with(msg: &Message, limits: &Limits) -> Result<Vec<u8>> {
             let h = ValuesH {
                 job_id: v.job_id.0,
                 batch_id: v.batch_id,
+                busy_nanos: v.busy_nanos,
                 rows: v.values.rows() as u64,
                 cols: dim_u32("value dimension", v.values.cols())?,
             };
@@ -330,6 +332,7 @@ pub fn decode_with(bytes: &[u8], limits: &Limits) -> Result<Message> {
             Message::Values(Values {
                 job_id: Digest(h.job_id),
                 batch_id: h.batch_id,
+                busy_nanos: h.busy_nanos,
                 values,
             })
         }

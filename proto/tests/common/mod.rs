@@ -95,6 +95,7 @@ pub fn samples() -> Vec<Message> {
         Message::Values(Values {
             job_id: dg(17),
             batch_id: 3,
+            busy_nanos: 12345,
             values: arr(5, 1, 2.0),
         }),
         Message::Missing(Missing {
