@@ -74,6 +74,8 @@ pub(super) struct WorkerState {
     refused: HashSet<Digest>,
     /// A job or model put is in flight: no batch until it is answered.
     putting: bool,
+    /// When the worker last answered a batch (hedging looks for silent workers).
+    pub(super) last_answer: Option<Instant>,
     batches: u64,
 }
 
@@ -198,6 +200,7 @@ pub(super) fn release_slot(
         s.in_flight = s.in_flight.saturating_sub(1);
         if answered {
             s.batches += 1;
+            s.last_answer = Some(Instant::now());
         }
     }
     changed.notify_all();
@@ -220,8 +223,8 @@ pub struct Pool {
     pub(super) local_mode: AtomicBool,
     /// Attempts still in flight whose request ended (hedged copies): attempt -> worker.
     pub(super) orphans: Arc<Mutex<HashMap<u64, String>>>,
-    /// Seconds the last answered batches took (at most 64), for hedging.
-    pub(super) batch_times: Mutex<std::collections::VecDeque<f64>>,
+    /// Seconds per point of the last answered batches (at most 64 per kernel), for hedging.
+    pub(super) batch_times: Mutex<HashMap<proto::KernelKind, std::collections::VecDeque<f64>>>,
     /// Counters of every job together.
     pub counters: Counters,
     _liveliness: zenoh::pubsub::Subscriber<()>,
@@ -235,6 +238,8 @@ pub struct Pool {
 pub trait BatchSource: Sync {
     /// Total points of the request.
     fn points(&self) -> usize;
+    /// The kernel its batches ask for (batch times are compared per kernel).
+    fn kernel(&self) -> proto::KernelKind;
     /// The `Batch` frame of points `start..start + n`, with `batch_id`.
     fn frame(&self, batch_id: u64, start: usize, n: usize) -> Result<Vec<u8>, String>;
     /// Takes the values of points `start..start + n` from a reply; an error makes the
@@ -288,6 +293,7 @@ impl Pool {
                                     models: HashSet::new(),
                                     refused: HashSet::new(),
                                     putting: false,
+                                    last_answer: None,
                                     batches: 0,
                                 },
                             );

@@ -216,6 +216,10 @@ impl super::pool::BatchSource for Source<'_> {
         self.states.len() / self.ds
     }
 
+    fn kernel(&self) -> KernelKind {
+        self.kernel
+    }
+
     fn frame(&self, batch_id: u64, start: usize, n: usize) -> Result<Vec<u8>, String> {
         let pts = self.states[start * self.ds..(start + n) * self.ds].to_vec();
         let points = Array2::new(n, self.ds, pts).map_err(|e| e.to_string())?;

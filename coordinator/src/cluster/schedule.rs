@@ -12,8 +12,10 @@
 //! the batch timeout or its liveliness lease ends (10 s by zenoh's default), and at the
 //! end of a request nothing else is left to do, so the whole training would wait. When
 //! the queue is empty and a worker has a free slot, the oldest batch in flight longer
-//! than [`HEDGE_FACTOR`] times the median time of the pool's last 64 batches (and at
-//! least [`HEDGE_MIN`]) is sent again to that worker, which must not be running it already;
+//! than [`HEDGE_FACTOR`] times what the pool's last 64 batches of its kernel took for its
+//! number of points (median seconds per point; at least [`HEDGE_MIN`]), on a worker that
+//! has answered nothing for as long (a busy worker that keeps answering is not silent),
+//! is sent again to that worker, which must not be running it already;
 //! the first answer of any attempt is taken and the others are ignored. Every attempt
 //! runs the same kernel on the same points, so the values, and the policy, do not depend
 //! on which answer came first.
@@ -24,7 +26,7 @@ use std::sync::mpsc::{channel, RecvTimeoutError, Sender};
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
-use proto::Message;
+use proto::{KernelKind, Message};
 use zenoh::query::ConsolidationMode;
 use zenoh::Wait;
 
@@ -116,7 +118,7 @@ impl Pool {
                         }
                         (part, skip)
                     }
-                    None => match straggler(&flying, &self.recent_batch_times()) {
+                    None => match self.straggler(&flying, src.kernel()) {
                         Some((part, on)) => {
                             let mut skip = refused.clone();
                             skip.extend(on);
@@ -296,7 +298,10 @@ impl Pool {
                                         add(&self.counters.points, part.n as u64);
                                         add(&counters.points, part.n as u64);
                                         answered.insert(part.start);
-                                        self.record_batch_time(sent.elapsed().as_secs_f64());
+                                        self.record_batch_time(
+                                            src.kernel(),
+                                            sent.elapsed().as_secs_f64() / part.n.max(1) as f64,
+                                        );
                                         done += part.n;
                                     }
                                     Err(why) => failed.push((attempt, why)),
@@ -352,22 +357,56 @@ impl Pool {
 }
 
 impl Pool {
-    /// The times of the last answered batches (s), oldest first.
-    fn recent_batch_times(&self) -> Vec<f64> {
-        self.batch_times
-            .lock()
-            .expect("times lock")
-            .iter()
-            .copied()
-            .collect()
-    }
-
-    fn record_batch_time(&self, seconds: f64) {
-        let mut t = self.batch_times.lock().expect("times lock");
+    fn record_batch_time(&self, kernel: KernelKind, seconds_per_point: f64) {
+        let mut all = self.batch_times.lock().expect("times lock");
+        let t = all.entry(kernel).or_default();
         if t.len() >= 64 {
             t.pop_front();
         }
-        t.push_back(seconds);
+        t.push_back(seconds_per_point);
+    }
+
+    /// The batch to hedge now, with the workers running it (module doc): among batches
+    /// with fewer than [`MAX_COPIES`] copies, the one longest in flight, once it has been
+    /// in flight longer than `HEDGE_FACTOR * median seconds per point * its points` (and
+    /// [`HEDGE_MIN`]) on a worker that has answered nothing for as long. None before
+    /// [`HEDGE_SAMPLES`] answers of this kernel. O(flying + times log times).
+    fn straggler(&self, flying: &HashMap<u64, Flight>, kernel: KernelKind) -> Option<(Part, Vec<String>)> {
+        let per_point = {
+            let all = self.batch_times.lock().expect("times lock");
+            let t = all.get(&kernel)?;
+            if t.len() < HEDGE_SAMPLES {
+                return None;
+            }
+            let mut sorted: Vec<f64> = t.iter().copied().collect();
+            sorted.sort_by(f64::total_cmp);
+            sorted[sorted.len() / 2]
+        };
+        let mut copies: HashMap<usize, usize> = HashMap::new();
+        for f in flying.values() {
+            *copies.entry(f.part.start).or_default() += 1;
+        }
+        let silent: HashMap<String, Option<Instant>> = {
+            let w = self.workers.lock().expect("pool lock");
+            flying
+                .values()
+                .map(|f| (f.worker.clone(), w.get(&f.worker).and_then(|s| s.last_answer)))
+                .collect()
+        };
+        let oldest = flying
+            .values()
+            .filter(|f| {
+                let after = (HEDGE_FACTOR * per_point * f.part.n as f64).max(HEDGE_MIN.as_secs_f64());
+                let quiet = silent[&f.worker].is_none_or(|t| t.elapsed().as_secs_f64() > after);
+                copies[&f.part.start] < MAX_COPIES && quiet && f.sent.elapsed().as_secs_f64() > after
+            })
+            .min_by_key(|f| f.sent)?;
+        let on = flying
+            .values()
+            .filter(|f| f.part.start == oldest.part.start)
+            .map(|f| f.worker.clone())
+            .collect();
+        Some((oldest.part, on))
     }
 
     /// Sends `frame` to `worker` as attempt `attempt`, its one reply (or failure) to
@@ -425,31 +464,4 @@ impl Pool {
 /// True when an attempt of the batch starting at `start` is in flight.
 fn running(flying: &HashMap<u64, Flight>, start: usize) -> bool {
     flying.values().any(|f| f.part.start == start)
-}
-
-/// The batch to hedge now, with the workers running it: the one longest in flight among
-/// those with fewer than [`MAX_COPIES`] copies, once in flight longer than
-/// `HEDGE_FACTOR * median(times)` (and [`HEDGE_MIN`]). None before [`HEDGE_SAMPLES`]
-/// answers. O(flying + times log times).
-fn straggler(flying: &HashMap<u64, Flight>, times: &[f64]) -> Option<(Part, Vec<String>)> {
-    if times.len() < HEDGE_SAMPLES {
-        return None;
-    }
-    let mut sorted = times.to_vec();
-    sorted.sort_by(f64::total_cmp);
-    let after = (HEDGE_FACTOR * sorted[sorted.len() / 2]).max(HEDGE_MIN.as_secs_f64());
-    let mut copies: HashMap<usize, usize> = HashMap::new();
-    for f in flying.values() {
-        *copies.entry(f.part.start).or_default() += 1;
-    }
-    let oldest = flying
-        .values()
-        .filter(|f| copies[&f.part.start] < MAX_COPIES && f.sent.elapsed().as_secs_f64() > after)
-        .min_by_key(|f| f.sent)?;
-    let on = flying
-        .values()
-        .filter(|f| f.part.start == oldest.part.start)
-        .map(|f| f.worker.clone())
-        .collect();
-    Some((oldest.part, on))
 }
