@@ -121,7 +121,12 @@ fn router(d: &Path, port: u16) -> Proc {
         ),
     )
     .unwrap();
-    // A policy to serve, trained in process.
+    serve_router(d, &cfg)
+}
+
+/// `ttpi serve` of a small policy (trained in process into `d`) on key
+/// `ttpi/policy/auth` with the zenoh config `cfg`. Returns it once it serves.
+fn serve_router(d: &Path, cfg: &Path) -> Proc {
     let policy = d.join("policy.json");
     let o = ttpi()
         .args(["train", "hard-move"])
@@ -131,14 +136,8 @@ fn router(d: &Path, port: u16) -> Proc {
         .unwrap();
     assert!(o.status.success(), "{}", text(&o));
     let mut srv = ttpi()
-        .args([
-            "serve",
-            policy.to_str().unwrap(),
-            "--key",
-            "ttpi/policy/auth",
-            "--zenoh-config",
-            cfg.to_str().unwrap(),
-        ])
+        .args(["serve", policy.to_str().unwrap(), "--key", "ttpi/policy/auth"])
+        .args(["--zenoh-config", cfg.to_str().unwrap()])
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()
@@ -459,27 +458,7 @@ fn a_tls_router_with_mutual_certificates_admits_only_its_clients() {
         ),
     )
     .unwrap();
-    let policy = d.join("policy.json");
-    let o = ttpi()
-        .args(["train", "hard-move"])
-        .args(SMALL)
-        .args(["--eval-episodes", "0", "--out", policy.to_str().unwrap()])
-        .output()
-        .unwrap();
-    assert!(o.status.success(), "{}", text(&o));
-    let mut srv = ttpi()
-        .args(["serve", policy.to_str().unwrap(), "--key", "ttpi/policy/auth"])
-        .args(["--zenoh-config", router_cfg.to_str().unwrap()])
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let mut line = String::new();
-    BufReader::new(srv.stdout.take().unwrap())
-        .read_line(&mut line)
-        .unwrap();
-    assert!(line.starts_with("serving"), "{line}");
-    let _srv = Proc(srv);
+    let _srv = serve_router(&d, &router_cfg);
     // A client config: its certificate (or none), and its password.
     let client = |name: &str, cert: Option<&str>, password: &str| {
         let cert = cert

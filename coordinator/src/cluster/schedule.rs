@@ -102,11 +102,7 @@ impl Pool {
                             n = part.n,
                             "batch failed {MAX_ATTEMPTS} times: evaluating it in process"
                         );
-                        src.local(part.start, part.n)?;
-                        add(&self.counters.local_batches, 1);
-                        add(&counters.local_batches, 1);
-                        answered.insert(part.start);
-                        done += part.n;
+                        done += self.run_local(src, part, counters, &mut answered)?;
                         continue;
                     }
                     Some(part) => {
@@ -176,11 +172,7 @@ impl Pool {
                         );
                         self.release(&worker, false);
                         if !answered.contains(&part.start) {
-                            src.local(part.start, part.n)?;
-                            add(&self.counters.local_batches, 1);
-                            add(&counters.local_batches, 1);
-                            answered.insert(part.start);
-                            done += part.n;
+                            done += self.run_local(src, part, counters, &mut answered)?;
                         }
                         continue;
                     }
@@ -214,11 +206,7 @@ impl Pool {
                         tracing::info!("no usable worker alive: evaluating in process until one is");
                     }
                     for part in queue.drain(..) {
-                        src.local(part.start, part.n)?;
-                        add(&self.counters.local_batches, 1);
-                        add(&counters.local_batches, 1);
-                        answered.insert(part.start);
-                        done += part.n;
+                        done += self.run_local(src, part, counters, &mut answered)?;
                     }
                     continue;
                 }
@@ -357,6 +345,22 @@ impl Pool {
 }
 
 impl Pool {
+    /// Evaluates `part` in process (the fallback), counts it and marks it answered;
+    /// returns its points.
+    fn run_local(
+        &self,
+        src: &dyn BatchSource,
+        part: Part,
+        counters: &Counters,
+        answered: &mut HashSet<usize>,
+    ) -> Result<usize, String> {
+        src.local(part.start, part.n)?;
+        add(&self.counters.local_batches, 1);
+        add(&counters.local_batches, 1);
+        answered.insert(part.start);
+        Ok(part.n)
+    }
+
     fn record_batch_time(&self, kernel: KernelKind, seconds_per_point: f64) {
         let mut all = self.batch_times.lock().expect("times lock");
         let t = all.entry(kernel).or_default();
