@@ -465,6 +465,16 @@ fn policy_bench_measures_every_phase() {
         v["under_load"]["one_state_query_us"]["p99"].as_f64().unwrap() > 0.0,
         "{v}"
     );
+    let too_big = ttpi(
+        &[
+            "policy-bench",
+            p.to_str().unwrap(),
+            "--behind-bytes",
+            "99999999999",
+        ],
+        None,
+    );
+    assert_one_line_error(&too_big, "--behind-bytes");
     // 20 MB is over the server's default 16 MiB cap: refused from its length.
     let reply = v["behind_big_query"]["big_query_reply"].as_str().unwrap();
     assert!(reply.contains("over the server's cap"), "{reply}");

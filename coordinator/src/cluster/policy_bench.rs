@@ -45,6 +45,11 @@ pub struct PolicyBenchCmd {
     pub json: bool,
 }
 
+/// Largest big query the bench builds (1 GiB).
+const MAX_BENCH_BYTES: usize = 1 << 30;
+/// Most states in one load query.
+const MAX_BENCH_STATES: usize = 1 << 20;
+
 fn percentile(sorted: &[f64], p: f64) -> f64 {
     if sorted.is_empty() {
         return f64::NAN;
@@ -77,6 +82,15 @@ fn zero_states_json(dim: usize, bytes: usize) -> Vec<u8> {
 impl PolicyBenchCmd {
     /// Measures and prints the phases of the module doc.
     pub fn run(&self) -> Result<(), String> {
+        // The bench builds these payloads in memory: bound them so a typo is an error.
+        if self.behind_bytes > MAX_BENCH_BYTES
+            || self.load_states > MAX_BENCH_STATES
+            || self.load_clients > 64
+        {
+            return Err(format!(
+                "--behind-bytes at most {MAX_BENCH_BYTES}, --load-states at most {MAX_BENCH_STATES}, --load-clients at most 64"
+            ));
+        }
         let (f, server) = load_policy(&self.policy)?;
         init_threads(1);
         let sys = build_system(&f.system, &f.params).map_err(|e| e.to_string())?;
