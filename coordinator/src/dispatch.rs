@@ -63,6 +63,22 @@ pub trait Evaluator: Sync {
         actions: &[f64],
         out: &mut [f64],
     ) -> Result<f64, String>;
+    /// [`Evaluator::advantage`] at grid points: row `p` of `idx` (`N x grids.len()`,
+    /// row-major) holds node indices into `grids`, the first `state_dim` of them states,
+    /// the rest actions (the cross's own indices). Default: the points' coordinates to
+    /// [`Evaluator::advantage`]; a remote evaluator sends the indices themselves (2 bytes
+    /// a variable instead of 8). Returns thread-seconds in `step`.
+    fn advantage_on_grid(
+        &self,
+        value: &Model,
+        grids: &[tt::Grid],
+        state_dim: usize,
+        idx: &[u32],
+        out: &mut [f64],
+    ) -> Result<f64, String> {
+        let (states, actions) = grid_points(grids, state_dim, idx, out.len())?;
+        self.advantage(value, &states, &actions, out)
+    }
     /// `out[p] = R(s_p, a_p) + gamma (V(f(s_p, a_p, w_p)) - V(s_p))` under the noise rows
     /// `noise` (`N x noise_dim`; stochastic TTPI). Returns thread-seconds in `step_noisy`.
     fn advantage_noisy(
@@ -99,6 +115,36 @@ pub trait Evaluator: Sync {
         states: &[f64],
         actions: &mut [f64],
     ) -> Result<(), String>;
+}
+
+/// The coordinates of `n` grid points given as node indices (`idx`, `n x grids.len()`),
+/// split into their states (the first `state_dim` variables) and actions. Errors on a
+/// shape mismatch. O(n d).
+pub(crate) fn grid_points(
+    grids: &[tt::Grid],
+    state_dim: usize,
+    idx: &[u32],
+    n: usize,
+) -> Result<(Vec<f64>, Vec<f64>), String> {
+    let d = grids.len();
+    if idx.len() != n * d || state_dim > d {
+        return Err(format!(
+            "{} node indices for {n} points of {d} variables ({state_dim} states)",
+            idx.len()
+        ));
+    }
+    let mut states = Vec::with_capacity(n * state_dim);
+    let mut actions = Vec::with_capacity(n * (d - state_dim));
+    for p in idx.chunks_exact(d) {
+        let (s, a) = p.split_at(state_dim);
+        states.extend(s.iter().zip(grids).map(|(&i, g)| g.node(i as usize)));
+        actions.extend(
+            a.iter()
+                .zip(&grids[state_dim..])
+                .map(|(&i, g)| g.node(i as usize)),
+        );
+    }
+    Ok((states, actions))
 }
 
 /// The TTGO set-up of the last advantage asked for (by model serial and options), reused

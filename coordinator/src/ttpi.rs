@@ -240,7 +240,7 @@ impl<'a> Trainer<'a> {
     pub fn initial_state(&self) -> Result<TrainState, TrainError> {
         let value = zero_value(&self.state_grids, self.interp)?;
         let mut rec = IterationRecord::default();
-        let (advantage, pivots) = self.advantage_cross(&value, None, &mut rec)?;
+        let (advantage, pivots) = self.advantage_cross(&value, None, 0, &mut rec)?;
         Ok(TrainState {
             value,
             advantage,
@@ -255,11 +255,11 @@ impl<'a> Trainer<'a> {
         &self,
         value: &TtFunction,
         warm: Option<&Pivots>,
+        expected_evals: usize,
         rec: &mut IterationRecord,
     ) -> Result<(TtFunction, Pivots), TrainError> {
         let t0 = Instant::now();
         let ds = self.sys.state_dim();
-        let d = self.all_grids.len();
         let sizes: Vec<usize> = self.all_grids.iter().map(Grid::len).collect();
         // V read with the advantage's own interpolation: A only ranks actions (it feeds no
         // backup, so the contraction argument for linear weights does not apply), and a
@@ -270,19 +270,10 @@ impl<'a> Trainer<'a> {
         value.interp = vec![self.advantage_interp; value.interp.len()];
         let value = Model::new(value);
         let mut dynamics = 0.0;
-        let mut pts = Vec::new();
         let f = |idx: &[u32], out: &mut [f64]| -> tt::Result<()> {
-            index_to_points(idx, &self.all_grids, &mut pts);
-            let n = out.len();
-            let mut s = Vec::with_capacity(n * ds);
-            let mut a = Vec::with_capacity(n * (d - ds));
-            for p in pts.chunks_exact(d) {
-                s.extend_from_slice(&p[..ds]);
-                a.extend_from_slice(&p[ds..]);
-            }
             dynamics += self
                 .eval
-                .advantage(&value, &s, &a, out)
+                .advantage_on_grid(&value, &self.all_grids, ds, idx, out)
                 .map_err(tt::TtError::Function)?;
             Ok(())
         };
@@ -290,7 +281,10 @@ impl<'a> Trainer<'a> {
         let res = cross(
             &sizes,
             f,
-            &cross_opts(self.cfg, self.cfg.advantage_tol, warm, seed),
+            &CrossOptions {
+                expected_evals,
+                ..cross_opts(self.cfg, self.cfg.advantage_tol, warm, seed)
+            },
         )
         .map_err(|e| format!("advantage cross: {e}"))?;
         tracing::debug!(
@@ -421,7 +415,12 @@ impl<'a> Trainer<'a> {
         rec.seconds_policy = cache.seconds;
         rec.policy_queries = cache.queries;
         rec.residual = relative_change(&value.tt, &st.value.tt)?;
-        let (advantage, apiv) = self.advantage_cross(&value, st.advantage_pivots.as_ref(), &mut rec)?;
+        let (advantage, apiv) = self.advantage_cross(
+            &value,
+            st.advantage_pivots.as_ref(),
+            st.history.last().map_or(0, |r| r.advantage_evals),
+            &mut rec,
+        )?;
         Ok(next_state(self.cfg, st, rec, value, advantage, pivots, apiv))
     }
 }

@@ -214,11 +214,11 @@ fn two_workers_give_the_in_process_policy() {
     let o = ok(finish(coord, Duration::from_secs(120)));
     let stdout = String::from_utf8_lossy(&o.stdout);
     assert!(stdout.contains("dispatch: "), "{stdout}");
-    // The busy line: the workers reported kernel time for their batches.
+    // The busy line: the workers reported their CPU time with their batches.
     let work: f64 = stdout
         .split("workers ")
         .nth(1)
-        .and_then(|r| r.split(" kernel-s").next())
+        .and_then(|r| r.split(" CPU-s").next())
         .and_then(|x| x.parse().ok())
         .unwrap_or_else(|| panic!("no busy line: {stdout}"));
     assert!(work > 0.0 && stdout.contains("coordinator share"), "{stdout}");

@@ -65,7 +65,7 @@
 //! | offset | size | field |
 //! | --- | --- | --- |
 //! | 0 | 4 | magic, ASCII `TTPI` (`54 54 50 49`) |
-//! | 4 | 2 | protocol version, u16 (= [`PROTOCOL_VERSION`], 2); any other value is refused (`Error` code 2, naming both versions) |
+//! | 4 | 2 | protocol version, u16 (= [`PROTOCOL_VERSION`], 3); any other value is refused (`Error` code 2, naming both versions) |
 //! | 6 | 1 | kind, u8 (table below) |
 //! | 7 | 1 | flags, u8, must be 0 |
 //! | 8 | 4 | `H`, header length in bytes, u32 |
@@ -79,7 +79,12 @@
 //! `opt<T>` = u8 0 (absent) or u8 1 + `T`; a tuple `(A, B)` = `A` then `B`. A header must
 //! be consumed exactly by its fields.
 //!
-//! Bulk `f64[r x c]` is `r * c` IEEE-754 doubles, 8 bytes each, row-major.
+//! Bulk `f64[r x c]` is `r * c` IEEE-754 doubles, 8 bytes each, row-major. Bulk
+//! `u16[r x c]` / `u8[r x c]` is `r * c` little-endian u16 / bytes, row-major, then zero
+//! bytes to a multiple of 8; entry `(p, j)` is the index of a node of variable `j`'s grid, the grids being the
+//! job's system's (a batch's points: its state grids, in order; its actions: its action
+//! grids), as `tt::Grid::node` computes them. The sender uses them only where every value
+//! of the array is exactly a node; the receiver refuses an index past its grid's end.
 //! Model references `ref` are `(u8 role, id hash)`; roles: 1 value function, 2
 //! normalised advantage (policy). Kernel codes: 1 Backup, 2 Advantage, 3 Dynamics,
 //! 4 Policy, 5 BackupMax (no actions: the max over the job's action table),
@@ -90,9 +95,9 @@
 //! | 1 | `Hello` (worker hello / load report) | `str worker_id, u16 protocol, u32 threads, u32 in_flight, u32 capacity` | none |
 //! | 2 | `JobPut` | `id job_id, str system` (a name, as for keys), `list<(str key, str value)> params` (keys non-empty, no `=`, strictly ascending), `list<ref> models`; `job_id` must be the job's content id | none |
 //! | 3 | `ModelPut` | `id hash, u64 blob_len` | `blob_len` bytes of model blob; its SHA3-256 must equal `hash` |
-//! | 4 | `Batch` | `id job_id, u64 batch_id, u8 kernel, list<ref> models` (one per role), `u64 n, u32 dim, u32 action_dim` | points `f64[n x dim]`, then actions `f64[n x action_dim]` unless `action_dim` = 0 |
+//! | 4 | `Batch` | `id job_id, u64 batch_id, u8 kernel, list<ref> models` (one per role), `u64 n, u32 dim, u32 action_dim, u8 point_nodes, u8 action_nodes` | points, then actions unless `action_dim` = 0; each `f64[n x cols]` when its `_nodes` byte is 0, grid-node indices `u16[n x cols]` when 1, `u8[n x cols]` when 2 (the sender picks u8 when every index is below 256) |
 //! | 5 | `Cancel` | `id job_id, opt<u64> batch_id` (absent: the whole job) | none |
-//! | 6 | `Values` | `id job_id, u64 batch_id, u64 busy_nanos` (the worker's kernel time for the batch), `u64 rows, u32 cols` | `f64[rows x cols]` |
+//! | 6 | `Values` | `id job_id, u64 batch_id, u64 busy_nanos` (the worker process's CPU time since its previous `Values`), `u64 rows, u32 cols` | `f64[rows x cols]` |
 //! | 7 | `Missing` | `id job_id, bool job` (job spec unknown), `list<id> models` (hashes) | none |
 //! | 8 | `Error` | `id job_id, u64 batch_id, u16 code, str message` (one line) | none |
 //! | 9 | `Ack` | `id id` (job id or model hash acknowledged) | none |
@@ -109,7 +114,7 @@
 //! let job = proto::Digest([7; 32]);
 //! let msg = proto::Message::Cancel(proto::Cancel { job_id: job, batch_id: None });
 //! let bytes = proto::encode(&msg).unwrap();
-//! let mut want = vec![0x54, 0x54, 0x50, 0x49, 2, 0, 5, 0, 33, 0, 0, 0]; // TTPI, v2, kind 5, flags, H = 33
+//! let mut want = vec![0x54, 0x54, 0x50, 0x49, 3, 0, 5, 0, 33, 0, 0, 0]; // TTPI, v3, kind 5, flags, H = 33
 //! want.extend([7; 32]); // id job_id: 32 raw bytes
 //! want.push(0); // opt<u64> batch_id: absent
 //! want.extend([0; 3]); // padding to 48
@@ -161,6 +166,6 @@ pub use error::{ProtoError, Result};
 pub use hash::{Digest, JobId, ModelHash};
 pub use limits::{Limits, HEADER_HARD_LIMIT};
 pub use message::{
-    Ack, Array2, Batch, Cancel, ErrorCode, ErrorReply, JobSpec, KernelKind, Message, Missing, ModelPut,
-    ModelRef, ModelRole, PolicyQuery, PolicyReply, Values, WorkerHello,
+    Ack, Array2, Batch, Cancel, Columns, ErrorCode, ErrorReply, JobSpec, KernelKind, Message, Missing,
+    ModelPut, ModelRef, ModelRole, NodeArray, PolicyQuery, PolicyReply, Values, WorkerHello,
 };

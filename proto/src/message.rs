@@ -75,6 +75,119 @@ impl Array2 {
     }
 }
 
+/// A row-major `rows x cols` array of grid-node indices (`u16`): entry `(p, j)` stands
+/// for node `data[p * cols + j]` of the grid of variable `j`, the grids being those of the
+/// job's system (a batch's points: its state grids; its actions: its action grids). Two
+/// bytes instead of eight for the points a cross asks for, which all lie on grid nodes.
+#[derive(Clone, Debug, PartialEq)]
+pub struct NodeArray {
+    rows: usize,
+    cols: usize,
+    data: Vec<u16>,
+}
+
+impl NodeArray {
+    /// An array from its row-major buffer; errors unless `cols >= 1` and
+    /// `data.len() == rows * cols`. O(1).
+    pub fn new(rows: usize, cols: usize, data: Vec<u16>) -> Result<Self> {
+        if cols == 0 || rows.checked_mul(cols) != Some(data.len()) {
+            return Err(ProtoError::Inconsistent(format!(
+                "node array ({rows}, {cols}) given {} indices",
+                data.len()
+            )));
+        }
+        Ok(NodeArray { rows, cols, data })
+    }
+    /// Number of rows (points).
+    pub fn rows(&self) -> usize {
+        self.rows
+    }
+    /// Number of columns (variables).
+    pub fn cols(&self) -> usize {
+        self.cols
+    }
+    /// The row-major indices.
+    pub fn data(&self) -> &[u16] {
+        &self.data
+    }
+}
+
+/// The points or actions of a batch: coordinates, or nodes of the job's grids.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Columns {
+    /// Coordinates (any point, on the grid or not).
+    Coords(Array2),
+    /// Grid-node indices (see [`NodeArray`]).
+    Nodes(NodeArray),
+}
+
+impl From<Array2> for Columns {
+    fn from(a: Array2) -> Self {
+        Columns::Coords(a)
+    }
+}
+
+impl Columns {
+    /// Number of rows (points).
+    pub fn rows(&self) -> usize {
+        match self {
+            Columns::Coords(a) => a.rows(),
+            Columns::Nodes(a) => a.rows(),
+        }
+    }
+    /// Number of columns (variables).
+    pub fn cols(&self) -> usize {
+        match self {
+            Columns::Coords(a) => a.cols(),
+            Columns::Nodes(a) => a.cols(),
+        }
+    }
+
+    /// Coordinates, row-major: `Coords` as they are, or each index of `Nodes` replaced by
+    /// its node on `grids` (one grid per column). Errors, naming the first bad entry, when
+    /// the column count differs from `grids.len()` or an index is past its grid's end.
+    /// O(rows * cols).
+    pub fn coords(&self, what: &str, grids: &[tt::Grid]) -> Result<std::borrow::Cow<'_, [f64]>> {
+        if self.cols() != grids.len() {
+            return Err(ProtoError::Inconsistent(format!(
+                "{what} have {} columns, the system has {} variables there",
+                self.cols(),
+                grids.len()
+            )));
+        }
+        match self {
+            Columns::Coords(a) => Ok(a.data().into()),
+            Columns::Nodes(a) => {
+                let mut out = Vec::with_capacity(a.data.len());
+                for (k, &i) in a.data.iter().enumerate() {
+                    let g = &grids[k % a.cols];
+                    if usize::from(i) >= g.len() {
+                        return Err(ProtoError::Inconsistent(format!(
+                            "{what} row {}, column {}: node {i} of a grid of {} nodes",
+                            k / a.cols,
+                            k % a.cols,
+                            g.len()
+                        )));
+                    }
+                    out.push(g.node(usize::from(i)));
+                }
+                Ok(out.into())
+            }
+        }
+    }
+
+    /// Shape (and finiteness of coordinates) against `limits`.
+    pub(crate) fn check(&self, what: &'static str, limits: &Limits) -> Result<()> {
+        match self {
+            Columns::Coords(a) => a.check(what, limits),
+            Columns::Nodes(a) => {
+                check_limit(what, a.rows as u64, limits.max_points as u64)?;
+                check_limit(what, a.cols as u64, limits.max_dim as u64)
+            }
+        }
+    }
+}
+
 /// What a model is to a kernel. Wire code in brackets.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
 pub enum ModelRole {
@@ -292,9 +405,9 @@ pub struct Batch {
     /// At most one model per role.
     pub models: Vec<ModelRef>,
     /// `(n_points, state_dim)`.
-    pub points: Array2,
+    pub points: Columns,
     /// `(n_points, action_dim)`, one action per point, when the kernel takes actions.
-    pub actions: Option<Array2>,
+    pub actions: Option<Columns>,
 }
 
 /// Stop a whole job (`batch_id: None`) or one batch of it.
@@ -309,8 +422,9 @@ pub struct Cancel {
 pub struct Values {
     pub job_id: JobId,
     pub batch_id: u64,
-    /// Wall nanoseconds the worker spent in the kernel for this batch (its busy time,
-    /// which the coordinator adds up to compare with its own).
+    /// CPU nanoseconds the worker process used since its previous `Values` reply (all its
+    /// threads: kernels, decoding, network). Summed over replies, the worker's busy time,
+    /// which the coordinator compares with its own CPU time.
     pub busy_nanos: u64,
     pub values: Array2,
 }

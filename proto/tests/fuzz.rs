@@ -88,7 +88,7 @@ fn message() -> impl Strategy<Value = Message> {
                 let n = p.rows();
                 let actions = if with_actions {
                     prop::collection::vec(finite(), n * ad)
-                        .prop_map(move |d| Some(Array2::new(n, ad, d).unwrap()))
+                        .prop_map(move |d| Some(Array2::new(n, ad, d).unwrap().into()))
                         .boxed()
                 } else {
                     Just(None).boxed()
@@ -99,7 +99,7 @@ fn message() -> impl Strategy<Value = Message> {
                         batch_id: b,
                         kernel: k,
                         models: m.clone(),
-                        points: p.clone(),
+                        points: p.clone().into(),
                         actions: a,
                     })
                 })

@@ -45,12 +45,67 @@ fn batch_bulk_is_raw_little_endian() {
     let Message::Batch(b) = m else {
         panic!("sample 3 is a batch")
     };
+    let (Columns::Coords(p), Some(Columns::Coords(a))) = (&b.points, &b.actions) else {
+        panic!("sample 3 has coordinates")
+    };
     let bytes = encode(m).unwrap();
-    let n = b.points.data().len() + b.actions.as_ref().unwrap().data().len();
+    let n = p.data().len() + a.data().len();
     let bulk = &bytes[bytes.len() - 8 * n..];
-    assert_eq!(bulk[..8], b.points.data()[0].to_le_bytes());
-    let last = b.actions.as_ref().unwrap().data().last().unwrap();
+    assert_eq!(bulk[..8], p.data()[0].to_le_bytes());
+    let last = a.data().last().unwrap();
     assert_eq!(bulk[8 * n - 8..], last.to_le_bytes());
+}
+
+#[test]
+fn node_indices_are_u16_padded_to_8() {
+    let m = samples()
+        .into_iter()
+        .find(|m| matches!(m, Message::Batch(b) if matches!(b.points, Columns::Nodes(_))))
+        .expect("a node-encoded sample");
+    let Message::Batch(b) = &m else { unreachable!() };
+    let (Columns::Nodes(p), Some(Columns::Coords(a))) = (&b.points, &b.actions) else {
+        panic!("nodes then coordinates")
+    };
+    let bytes = encode(&m).unwrap();
+    // 9 indices: 18 bytes, 6 of padding, then the 6 f64 actions.
+    let bulk = &bytes[bytes.len() - 24 - 8 * a.data().len()..];
+    let want: Vec<u8> = p.data().iter().flat_map(|i| i.to_le_bytes()).collect();
+    assert_eq!(&bulk[..18], &want[..]);
+    assert_eq!(&bulk[18..24], &[0; 6]);
+    assert_eq!(bulk[24..32], a.data()[0].to_le_bytes());
+    // Non-zero padding and an unknown encoding byte are refused.
+    let mut bad = bytes.clone();
+    let pad_at = bytes.len() - 8 * a.data().len() - 1;
+    bad[pad_at] = 1;
+    assert!(matches!(decode(&bad), Err(ProtoError::Malformed(_))), "padding");
+    let hlen = u32::from_le_bytes(bytes[8..12].try_into().unwrap()) as usize;
+    let mut bad = bytes.clone();
+    bad[12 + hlen - 2] = 2; // point_nodes
+    assert!(
+        matches!(decode(&bad), Err(ProtoError::Malformed(_))),
+        "encoding 2"
+    );
+    // Indices all below 256 travel as bytes (encoding 2) and decode to the same message.
+    let mut small_b = b.clone();
+    small_b.points = Columns::Nodes(NodeArray::new(3, 3, vec![0, 1, 2, 255, 4, 5, 6, 7, 8]).unwrap());
+    let small_m = Message::Batch(small_b);
+    let sb = encode(&small_m).unwrap();
+    assert_eq!(
+        sb.len(),
+        bytes.len() - 8,
+        "9 bytes + 7 of padding instead of 18 + 6"
+    );
+    assert_eq!(sb[12 + hlen - 2], 2);
+    assert_eq!(decode(&sb).unwrap(), small_m);
+    // Nodes resolve through the grids, and an index past a grid's end is an error.
+    let g = tt::Grid::uniform(0.0, 1.0, 65536).unwrap();
+    let grids = vec![g.clone(), g.clone(), g];
+    let xs = b.points.coords("points", &grids).unwrap();
+    assert_eq!(xs[3], 1.0);
+    assert_eq!(xs[8], 300.0 / 65535.0);
+    let small = vec![tt::Grid::uniform(0.0, 1.0, 300).unwrap(); 3];
+    let e = b.points.coords("points", &small).unwrap_err().to_string();
+    assert!(e.contains("row 1, column 0"), "{e}");
 }
 
 #[test]
@@ -85,11 +140,11 @@ fn wrong_magic_and_version_are_named() {
         decode(&v),
         Err(ProtoError::Version {
             found: 1,
-            expected: 2
+            expected: 3
         })
     );
     let msg = decode(&v).unwrap_err().to_string();
-    assert!(msg.contains("version 1") && msg.contains("version 2"), "{msg}");
+    assert!(msg.contains("version 1") && msg.contains("version 3"), "{msg}");
     let mut m = bytes.clone();
     m[0] = b'X';
     assert!(matches!(decode(&m), Err(ProtoError::BadMagic { .. })));
@@ -208,7 +263,7 @@ fn inconsistent_batches_are_refused() {
     };
     // Actions for a different number of points.
     let mut c = b.clone();
-    c.actions = Some(arr(4, 2, 0.0));
+    c.actions = Some(arr(4, 2, 0.0).into());
     assert!(matches!(
         encode(&Message::Batch(c)),
         Err(ProtoError::Inconsistent(_))
@@ -222,9 +277,12 @@ fn inconsistent_batches_are_refused() {
     ));
     // NaN in points: refused by default, allowed when asked.
     let mut c = b.clone();
-    let mut d = c.points.data().to_vec();
+    let Columns::Coords(p) = &c.points else {
+        panic!("coordinates")
+    };
+    let mut d = p.data().to_vec();
     d[4] = f64::INFINITY;
-    c.points = Array2::new(5, 3, d).unwrap();
+    c.points = Array2::new(5, 3, d).unwrap().into();
     let m = Message::Batch(c);
     assert!(matches!(encode(&m), Err(ProtoError::Inconsistent(_))));
     let lenient = Limits {
@@ -245,6 +303,7 @@ fn inconsistent_batches_are_refused() {
         u64s(&[0, 5]),
         3u32.to_le_bytes().to_vec(),
         vec![0; 4],
+        vec![0, 0], // f64 points, no actions
     ]
     .concat();
     let bulk = vec![0u8; 8 * 12];
@@ -255,7 +314,7 @@ fn inconsistent_batches_are_refused() {
     let bulk = vec![0u8; 8 * 15];
     assert!(decode(&raw_frame(4, &header, &bulk)).is_ok());
     // Dimension 0 declared.
-    let header = [job_and_batch(), vec![1], u64s(&[0, 5]), vec![0; 8]].concat();
+    let header = [job_and_batch(), vec![1], u64s(&[0, 5]), vec![0; 10]].concat();
     assert!(matches!(
         decode(&raw_frame(4, &header, &[])),
         Err(ProtoError::Inconsistent(_))
@@ -267,6 +326,7 @@ fn inconsistent_batches_are_refused() {
         u64s(&[0, 1]),
         1u32.to_le_bytes().to_vec(),
         vec![0; 4],
+        vec![0, 0], // f64 points, no actions
     ]
     .concat();
     assert!(matches!(
@@ -282,6 +342,7 @@ fn inconsistent_batches_are_refused() {
         u64s(&[1]),
         1u32.to_le_bytes().to_vec(),
         vec![0; 4],
+        vec![0, 0], // f64 points, no actions
     ]
     .concat();
     assert!(matches!(
@@ -402,6 +463,7 @@ fn oversized_declared_lengths_are_refused() {
         u64s(&[0, 1 << 40]),
         1u32.to_le_bytes().to_vec(),
         vec![0; 4],
+        vec![0, 0], // f64 points, no actions
     ]
     .concat();
     let f = raw_frame(4, &h, &[0; 64]);
@@ -421,6 +483,7 @@ fn oversized_declared_lengths_are_refused() {
         u64s(&[0, u64::MAX]),
         u32::MAX.to_le_bytes().to_vec(),
         vec![0; 4],
+        vec![0, 0],
     ]
     .concat();
     let looser = Limits {
@@ -430,6 +493,14 @@ fn oversized_declared_lengths_are_refused() {
     };
     assert!(matches!(
         decode_with(&raw_frame(4, &h, &[]), &looser),
+        Err(ProtoError::Truncated { .. })
+    ));
+    // The same as node indices (u16): no overflow either.
+    let mut hn = h.clone();
+    let at = hn.len() - 2;
+    hn[at] = 1;
+    assert!(matches!(
+        decode_with(&raw_frame(4, &hn, &[]), &looser),
         Err(ProtoError::Truncated { .. })
     ));
     // A model blob of 2^50 bytes declared.

@@ -61,6 +61,9 @@ struct Job {
     hold: usize,
     /// The BackupMax action table, when the job has one.
     table: Option<Vec<f64>>,
+    /// The system's state and action grids: what node-encoded points and actions index.
+    state_grids: Vec<tt::Grid>,
+    action_grids: Vec<tt::Grid>,
 }
 
 impl Job {
@@ -118,6 +121,20 @@ pub struct ServiceStats {
     pub points: AtomicU64,
     /// Requests answered with an error.
     pub errors: AtomicU64,
+    /// Process CPU nanoseconds when the last `Values` reply was made.
+    pub cpu_reported: AtomicU64,
+}
+
+/// User + system CPU nanoseconds of this process so far, all threads (0 where
+/// unavailable). One `getrusage` call.
+pub fn process_cpu_nanos() -> u64 {
+    // SAFETY: getrusage writes one plain struct we own; RUSAGE_SELF is always valid.
+    let mut u: libc::rusage = unsafe { std::mem::zeroed() };
+    if unsafe { libc::getrusage(libc::RUSAGE_SELF, &mut u) } != 0 {
+        return 0;
+    }
+    let t = |v: libc::timeval| v.tv_sec as u64 * 1_000_000_000 + v.tv_usec as u64 * 1000;
+    t(u.ru_utime) + t(u.ru_stime)
 }
 
 /// Request handling of one worker: caches and counters. `Sync`: many requests may be
@@ -166,7 +183,10 @@ impl Service {
             jobs: Mutex::new(Lru::new(64)),
             models: Mutex::new(Lru::new(16)),
             policies: Mutex::new(Lru::new(8)),
-            stats: ServiceStats::default(),
+            stats: ServiceStats {
+                cpu_reported: AtomicU64::new(process_cpu_nanos()),
+                ..ServiceStats::default()
+            },
         }
     }
 
@@ -348,22 +368,18 @@ impl Service {
         }
         let mut out;
         let _busy = Busy::new(&self.stats.in_flight);
-        let t_kernel = std::time::Instant::now();
+        let malformed = |e: proto::ProtoError| err(ErrorCode::Malformed, e.to_string());
+        let pts = b.points.coords("points", &job.state_grids).map_err(malformed)?;
         let res = match b.kernel {
             KernelKind::Backup | KernelKind::Advantage => {
                 let actions = match &b.actions {
-                    Some(a) if a.cols() == da => a.data(),
-                    Some(a) => {
-                        return Err(err(
-                            ErrorCode::Malformed,
-                            format!("actions have {} columns, the system has {da} actions", a.cols()),
-                        ));
-                    }
-                    None if da == 0 => &[][..],
+                    Some(a) => a.coords("actions", &job.action_grids).map_err(malformed)?,
+                    None if da == 0 => (&[][..]).into(),
                     None => return Err(err(ErrorCode::Malformed, "the batch has no actions".into())),
                 };
+                let actions = &actions[..];
                 out = vec![0.0; n];
-                let pts = b.points.data();
+                let pts = &pts[..];
                 let backup = b.kernel == KernelKind::Backup;
                 catch_unwind(AssertUnwindSafe(|| {
                     job.with_model(|sys| {
@@ -382,10 +398,11 @@ impl Service {
                 if job.hold > 1 {
                     return Err(err(ErrorCode::BadParams, "the held model has no noise".into()));
                 }
-                let Some(a) = b.actions.as_ref().filter(|a| a.cols() == da + dn) else {
+                let Some(proto::Columns::Coords(a)) = b.actions.as_ref().filter(|a| a.cols() == da + dn)
+                else {
                     return Err(err(
                         ErrorCode::Malformed,
-                        format!("an AdvantageNoisy batch needs {da} action and {dn} noise columns"),
+                        format!("an AdvantageNoisy batch needs {da} action and {dn} noise columns, as coordinates"),
                     ));
                 };
                 // Split each row into its action and its noise.
@@ -395,7 +412,7 @@ impl Service {
                     noise.extend_from_slice(&row[da..]);
                 }
                 out = vec![0.0; n];
-                let (sys, pts) = (job.sys.as_ref(), b.points.data());
+                let (sys, pts) = (job.sys.as_ref(), &pts[..]);
                 catch_unwind(AssertUnwindSafe(|| {
                     kernels::advantage_noisy(sys, &f, pts, &acts, &noise, &mut out)
                 }))
@@ -416,7 +433,7 @@ impl Service {
                     ));
                 }
                 out = vec![0.0; n];
-                let pts = b.points.data();
+                let pts = &pts[..];
                 catch_unwind(AssertUnwindSafe(|| {
                     job.with_model(|sys| kernels::backup_max(sys, &f, table, pts, &mut out))
                 }))
@@ -427,7 +444,7 @@ impl Service {
                 out = vec![0.0; n * da];
                 job.with_model(|sys| {
                     self.policy(&f, (hash, job.policy, job.hold), sys).and_then(|p| {
-                        catch_unwind(AssertUnwindSafe(|| p.act(sys, b.points.data(), &mut out)))
+                        catch_unwind(AssertUnwindSafe(|| p.act(sys, &pts, &mut out)))
                             .map_err(|_| "the policy panicked".to_string())?
                             .map_err(|e| format!("policy: {e}"))
                             .map(|()| da)
@@ -442,7 +459,7 @@ impl Service {
         // point, not a reply that cannot be encoded.
         if let Some(k) = out.iter().position(|v| !v.is_finite()) {
             let row = k / cols.max(1);
-            let shown: Vec<f64> = b.points.row(row).iter().copied().take(8).collect();
+            let shown: Vec<f64> = pts[row * ds..(row + 1) * ds].iter().copied().take(8).collect();
             return Err(err(
                 ErrorCode::Malformed,
                 format!(
@@ -458,7 +475,12 @@ impl Service {
             Message::Values(Values {
                 job_id: jid,
                 batch_id: bid,
-                busy_nanos: u64::try_from(t_kernel.elapsed().as_nanos()).unwrap_or(u64::MAX),
+                // The process's CPU since the previous reply: concurrent batches share the
+                // threads, so a batch's own wall time would count the same second twice.
+                busy_nanos: {
+                    let now = process_cpu_nanos();
+                    now.saturating_sub(self.stats.cpu_reported.swap(now, Ordering::Relaxed))
+                },
                 values,
             }),
             format!("batch {bid} of job {}: {:?} on {n} points", jid.short(), b.kernel),
@@ -544,6 +566,8 @@ fn build_job(j: &JobSpec) -> Result<Job, (ErrorCode, String)> {
         .transpose()
         .map_err(|e| (ErrorCode::BadParams, e))?;
     Ok(Job {
+        state_grids: sys.state_grids(),
+        action_grids: sys.action_grids(),
         sys,
         policy,
         hold,
@@ -631,7 +655,7 @@ mod tests {
                 role: ModelRole::Advantage,
                 hash,
             }],
-            points: Array2::new(n, ds, states.clone()).unwrap(),
+            points: Array2::new(n, ds, states.clone()).unwrap().into(),
             actions: None,
         };
         let mut want = vec![0.0; n * da];
@@ -713,7 +737,7 @@ mod tests {
                     role: ModelRole::Value,
                     hash,
                 }],
-                points: Array2::new(n, ds, states.clone()).unwrap(),
+                points: Array2::new(n, ds, states.clone()).unwrap().into(),
                 actions: None,
             })
         };

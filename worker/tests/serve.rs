@@ -137,8 +137,8 @@ async fn bad_requests_get_error_replies_and_the_worker_keeps_serving() {
                 role: ModelRole::Value,
                 hash,
             }],
-            points: Array2::new(n, ds, points.to_vec()).unwrap(),
-            actions,
+            points: Array2::new(n, ds, points.to_vec()).unwrap().into(),
+            actions: actions.map(Into::into),
         }))
         .unwrap()
     };
@@ -158,8 +158,9 @@ async fn bad_requests_get_error_replies_and_the_worker_keeps_serving() {
     // Oversized: a header declaring 2^40 points (the bytes are not there either).
     let mut big = good.clone();
     let hlen = u32::from_le_bytes(big[8..12].try_into().unwrap()) as usize;
-    // n_points is the u64 right before the two u32 dims at the end of the header.
-    let at = 12 + hlen - 16;
+    // n_points is the u64 right before the two u32 dims and the two u8 encodings that end
+    // the header.
+    let at = 12 + hlen - 18;
     big[at..at + 8].copy_from_slice(&(1u64 << 40).to_le_bytes());
     expect_error(&ask_msg(&s, key, big).await, ErrorCode::Malformed, "oversized");
     // A system name over the string limit.
@@ -268,5 +269,53 @@ async fn bad_requests_get_error_replies_and_the_worker_keeps_serving() {
         let Message::Error(e) = reply else { unreachable!() };
         assert!(e.message.contains("point 0"), "{}", e.message);
     }
+
+    // Points and actions as grid-node indices: the values of the same points sent as
+    // coordinates, bit for bit; an index past its grid's end is a bad-input error.
+    let action_grids = sys.action_grids();
+    let (mut idx, mut acts_idx) = (vec![], vec![]);
+    for p in 0..n {
+        for (j, g) in grids.iter().enumerate() {
+            idx.push(((p * 7 + j * 3) % g.len()) as u16);
+        }
+        for (j, g) in action_grids.iter().enumerate() {
+            acts_idx.push(((p + j) % g.len()) as u16);
+        }
+    }
+    let coords = |idx: &[u16], grids: &[Grid]| -> Vec<f64> {
+        idx.iter()
+            .enumerate()
+            .map(|(k, &i)| grids[k % grids.len()].node(i as usize))
+            .collect()
+    };
+    let (on_grid, on_grid_actions) = (coords(&idx, &grids), coords(&acts_idx, &action_grids));
+    let node_batch = |kernel, idx: Vec<u16>| {
+        proto::encode(&Message::Batch(Batch {
+            job_id,
+            batch_id: 8,
+            kernel,
+            models: vec![ModelRef {
+                role: ModelRole::Value,
+                hash,
+            }],
+            points: proto::Columns::Nodes(proto::NodeArray::new(n, ds, idx).unwrap()),
+            actions: Some(proto::Columns::Nodes(
+                proto::NodeArray::new(n, da, acts_idx.clone()).unwrap(),
+            )),
+        }))
+        .unwrap()
+    };
+    let mut want = vec![0.0; n];
+    kernels::advantage(sys.as_ref(), &v, &on_grid, &on_grid_actions, &mut want);
+    match ask_msg(&s, key, node_batch(KernelKind::Advantage, idx.clone())).await {
+        Message::Values(got) => assert_eq!(got.values.data(), &want[..]),
+        other => panic!("expected values, got {other:?}"),
+    }
+    let mut past = idx.clone();
+    past[ds + 1] = grids[1].len() as u16;
+    let reply = ask_msg(&s, key, node_batch(KernelKind::Advantage, past)).await;
+    expect_error(&reply, ErrorCode::Malformed, "node index past the grid");
+    let Message::Error(e) = reply else { unreachable!() };
+    assert!(e.message.contains("row 1, column 1"), "{}", e.message);
     let _ = tokio::time::timeout(Duration::from_secs(3), s.close()).await;
 }

@@ -61,7 +61,7 @@ impl DispatchLog {
 
     /// One line: totals and bytes per iteration of this session (`iterations`: those it
     /// ran, not a resumed checkpoint's), then a second: this process's CPU seconds
-    /// against the workers' kernel seconds, the coordinator's share of the two and the
+    /// against the workers' (the CPU their processes report in each reply), the coordinator's share of the two and the
     /// speed-up bound it implies (Amdahl: `(coordinator + workers) / coordinator`).
     pub fn summary(&self, c: &Counters, iterations: usize) -> String {
         let s = c.snapshot();
@@ -69,7 +69,7 @@ impl DispatchLog {
         let coord = process_cpu_seconds();
         let work = s.worker_busy_nanos as f64 * 1e-9;
         let busy = format!(
-            "busy: coordinator {coord:.1} CPU-s, workers {work:.1} kernel-s; coordinator share {:.1} %, bound on the speed-up from more workers {:.1}x",
+            "busy: coordinator {coord:.1} CPU-s, workers {work:.1} CPU-s; coordinator share {:.1} %, bound on the speed-up from more workers {:.1}x",
             100.0 * coord / (coord + work).max(1e-9),
             (coord + work) / coord.max(1e-9)
         );
@@ -91,13 +91,7 @@ impl DispatchLog {
 
 /// User + system CPU seconds of this process so far (0 where unavailable).
 pub fn process_cpu_seconds() -> f64 {
-    // SAFETY: getrusage writes one plain struct we own; RUSAGE_SELF is always valid.
-    let mut u: libc::rusage = unsafe { std::mem::zeroed() };
-    if unsafe { libc::getrusage(libc::RUSAGE_SELF, &mut u) } != 0 {
-        return 0.0;
-    }
-    let t = |v: libc::timeval| v.tv_sec as f64 + v.tv_usec as f64 * 1e-6;
-    t(u.ru_utime) + t(u.ru_stime)
+    worker::service::process_cpu_nanos() as f64 * 1e-9
 }
 
 /// `ttpi sweep`.

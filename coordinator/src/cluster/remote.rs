@@ -13,7 +13,10 @@
 use std::collections::BTreeMap;
 use std::sync::{Arc, Mutex};
 
-use proto::{Array2, Batch, Digest, JobSpec, KernelKind, Message, ModelPut, ModelRef, ModelRole};
+use proto::{
+    Array2, Batch, Columns, Digest, JobSpec, KernelKind, Message, ModelPut, ModelRef, ModelRole, NodeArray,
+};
+use tt::Grid;
 use worker::held::Held;
 use worker::kernels;
 use worker::policy::PolicyOptions;
@@ -24,7 +27,7 @@ use worker::systems::build_system;
 use worker::System;
 
 use super::pool::{Counters, JobWire, ModelWire, Pool};
-use crate::dispatch::{Evaluator, GreedyCache, Model};
+use crate::dispatch::{grid_points, Evaluator, GreedyCache, Model};
 
 /// Models kept encoded for sending (the current V, its cubic copy, the policy).
 const BLOB_CACHE: usize = 4;
@@ -36,6 +39,9 @@ pub struct RemoteEvaluator {
     params: BTreeMap<String, String>,
     /// The same system, for in-process fallback and shape checks.
     sys: Box<dyn System>,
+    /// Its state then action grids, when every one has at most 2^16 nodes: what the
+    /// workers map node indices through (see [`Evaluator::advantage_on_grid`]).
+    node_grids: Option<Vec<Grid>>,
     /// The training model's hold (1: the system itself) and the max backup's nodes per
     /// action variable: job settings the workers apply too.
     hold: usize,
@@ -56,6 +62,10 @@ impl RemoteEvaluator {
             pool,
             system: system.to_string(),
             params: params.clone(),
+            node_grids: {
+                let g: Vec<Grid> = sys.state_grids().into_iter().chain(sys.action_grids()).collect();
+                g.iter().all(|g| g.len() <= 1 << 16).then_some(g)
+            },
             sys,
             hold: 1,
             backup_actions: None,
@@ -172,9 +182,12 @@ impl RemoteEvaluator {
                 role: ModelRole::Value,
                 hash: model.hash,
             },
-            states,
-            ds,
-            actions: Some((actions, da)),
+            n: out.len(),
+            points: Points::Coords {
+                states,
+                ds,
+                actions: Some((actions, da)),
+            },
             out: Mutex::new(out),
             cols: 1,
             local: &|s, n, o: &mut [f64]| {
@@ -195,6 +208,18 @@ impl RemoteEvaluator {
     }
 }
 
+/// A request's points as the caller gave them.
+enum Points<'a> {
+    /// States `n x ds` and, for kernels that take them, actions `n x da`.
+    Coords {
+        states: &'a [f64],
+        ds: usize,
+        actions: Option<(&'a [f64], usize)>,
+    },
+    /// Grid-node indices `n x (ds + da)`: each row its state's nodes, then its action's.
+    Nodes { idx: &'a [u32], ds: usize },
+}
+
 type LocalFn<'a> = &'a (dyn Fn(usize, usize, &mut [f64]) -> Result<(), String> + Sync);
 
 /// One request as the pool sees it.
@@ -202,9 +227,9 @@ struct Source<'a> {
     job_id: Digest,
     kernel: KernelKind,
     model: ModelRef,
-    states: &'a [f64],
-    ds: usize,
-    actions: Option<(&'a [f64], usize)>,
+    /// Points in the request.
+    n: usize,
+    points: Points<'a>,
     out: Mutex<&'a mut [f64]>,
     /// Values per point.
     cols: usize,
@@ -213,7 +238,7 @@ struct Source<'a> {
 
 impl super::pool::BatchSource for Source<'_> {
     fn points(&self) -> usize {
-        self.states.len() / self.ds
+        self.n
     }
 
     fn kernel(&self) -> KernelKind {
@@ -221,13 +246,35 @@ impl super::pool::BatchSource for Source<'_> {
     }
 
     fn frame(&self, batch_id: u64, start: usize, n: usize) -> Result<Vec<u8>, String> {
-        let pts = self.states[start * self.ds..(start + n) * self.ds].to_vec();
-        let points = Array2::new(n, self.ds, pts).map_err(|e| e.to_string())?;
-        let actions = match self.actions {
-            Some((a, da)) if da > 0 => Some(
-                Array2::new(n, da, a[start * da..(start + n) * da].to_vec()).map_err(|e| e.to_string())?,
-            ),
-            _ => None,
+        let e = |e: proto::ProtoError| e.to_string();
+        let (points, actions) = match self.points {
+            Points::Coords { states, ds, actions } => {
+                let pts = states[start * ds..(start + n) * ds].to_vec();
+                let actions = match actions {
+                    Some((a, da)) if da > 0 => Some(
+                        Array2::new(n, da, a[start * da..(start + n) * da].to_vec())
+                            .map_err(e)?
+                            .into(),
+                    ),
+                    _ => None,
+                };
+                (Array2::new(n, ds, pts).map_err(e)?.into(), actions)
+            }
+            Points::Nodes { idx, ds } => {
+                let d = idx.len() / self.n;
+                let (mut s, mut a) = (Vec::with_capacity(n * ds), Vec::with_capacity(n * (d - ds)));
+                // The caller checked every grid has at most 2^16 nodes.
+                for row in idx[start * d..(start + n) * d].chunks_exact(d) {
+                    s.extend(row[..ds].iter().map(|&i| i as u16));
+                    a.extend(row[ds..].iter().map(|&i| i as u16));
+                }
+                let actions = if d > ds {
+                    Some(Columns::Nodes(NodeArray::new(n, d - ds, a).map_err(e)?))
+                } else {
+                    None
+                };
+                (Columns::Nodes(NodeArray::new(n, ds, s).map_err(e)?), actions)
+            }
         };
         proto::encode(&Message::Batch(Batch {
             job_id: self.job_id,
@@ -287,6 +334,54 @@ impl Evaluator for RemoteEvaluator {
         self.q_request(KernelKind::Advantage, value, states, actions, out)
     }
 
+    fn advantage_on_grid(
+        &self,
+        value: &Model,
+        grids: &[Grid],
+        state_dim: usize,
+        idx: &[u32],
+        out: &mut [f64],
+    ) -> Result<f64, String> {
+        // Indices mean nodes of the workers' grids: only when the caller's are those.
+        let ds = self.sys.state_dim();
+        if self.node_grids.as_deref() != Some(grids) || state_dim != ds {
+            let (states, actions) = grid_points(grids, state_dim, idx, out.len())?;
+            return self.advantage(value, &states, &actions, out);
+        }
+        let d = grids.len();
+        if idx.len() != out.len() * d {
+            return Err(format!(
+                "{} node indices for {} points of {d} variables",
+                idx.len(),
+                out.len()
+            ));
+        }
+        if out.is_empty() {
+            return Ok(0.0);
+        }
+        let job = self.job(None)?;
+        let model = self.blob(value)?;
+        let src = Source {
+            job_id: job.job_id,
+            kernel: KernelKind::Advantage,
+            model: ModelRef {
+                role: ModelRole::Value,
+                hash: model.hash,
+            },
+            n: out.len(),
+            points: Points::Nodes { idx, ds },
+            out: Mutex::new(out),
+            cols: 1,
+            local: &|s, n, o: &mut [f64]| {
+                let (st, ac) = grid_points(grids, ds, &idx[s * d..(s + n) * d], n)?;
+                self.with_model(|sys| kernels::advantage(sys, &value.function, &st, &ac, o));
+                Ok(())
+            },
+        };
+        self.pool.run(&job, &model, &src, &self.counters)?;
+        Ok(0.0)
+    }
+
     fn hold(&self) -> Option<usize> {
         Some(self.hold)
     }
@@ -330,9 +425,12 @@ impl Evaluator for RemoteEvaluator {
                 role: ModelRole::Value,
                 hash: model.hash,
             },
-            states,
-            ds,
-            actions: Some((&rows, da + dn)),
+            n,
+            points: Points::Coords {
+                states,
+                ds,
+                actions: Some((&rows, da + dn)),
+            },
             out: Mutex::new(out),
             cols: 1,
             local: &|s, m, o: &mut [f64]| {
@@ -384,9 +482,12 @@ impl Evaluator for RemoteEvaluator {
                 role: ModelRole::Value,
                 hash: model.hash,
             },
-            states,
-            ds,
-            actions: None,
+            n: out.len(),
+            points: Points::Coords {
+                states,
+                ds,
+                actions: None,
+            },
             out: Mutex::new(out),
             cols: 1,
             local: &|s, n, o: &mut [f64]| {
@@ -436,9 +537,12 @@ impl Evaluator for RemoteEvaluator {
                 role: ModelRole::Advantage,
                 hash: model.hash,
             },
-            states,
-            ds,
-            actions: None,
+            n,
+            points: Points::Coords {
+                states,
+                ds,
+                actions: None,
+            },
             out: Mutex::new(actions),
             cols: da,
             local: &local,

@@ -7,7 +7,7 @@ use bincode::{Decode, Encode};
 
 use crate::error::{check_limit, ProtoError, Result};
 use crate::limits::{Limits, HEADER_HARD_LIMIT};
-use crate::message::Array2;
+use crate::message::{Array2, NodeArray};
 
 /// Bytes before a header: magic (4), version (2), kind (1), flags (1), header length (4).
 pub(crate) const PREFIX_LEN: usize = 12;
@@ -107,6 +107,29 @@ pub(crate) fn put_f64s(out: &mut Vec<u8>, xs: &[f64]) {
     }
 }
 
+/// Appends `xs` as little-endian u16, then zero bytes to the next multiple of 8 (so
+/// what follows stays 8-aligned). O(len).
+pub(crate) fn put_u16s(out: &mut Vec<u8>, xs: &[u16]) {
+    let at = out.len();
+    out.resize(at + 2 * xs.len(), 0);
+    for (c, x) in out[at..].chunks_exact_mut(2).zip(xs) {
+        c.copy_from_slice(&x.to_le_bytes());
+    }
+    out.resize(out.len() + pad_len(2 * xs.len()), 0);
+}
+
+/// Appends `xs` as bytes (each below 256: the caller checked), then zero bytes to the
+/// next multiple of 8. O(len).
+pub(crate) fn put_u8s(out: &mut Vec<u8>, xs: &[u16]) {
+    out.extend(xs.iter().map(|&x| x as u8));
+    out.resize(out.len() + pad_len(xs.len()), 0);
+}
+
+/// Bytes [`put_u16s`] (`width` 2) or [`put_u8s`] (`width` 1) write for `n` indices.
+pub(crate) fn index_bytes(n: usize, width: usize) -> usize {
+    width * n + pad_len(width * n)
+}
+
 /// A cursor over received bytes; every read checks the remaining length first.
 pub(crate) struct Reader<'a> {
     buf: &'a [u8],
@@ -201,6 +224,50 @@ impl<'a> Reader<'a> {
         let n = self.f64_count(what, rows.checked_mul(cols))?;
         let data = self.f64s(what, n)?;
         Array2::new(rows as usize, cols as usize, data)
+    }
+
+    /// A `(rows, cols)` array of node indices, `width` bytes each (1: u8, 2: little-endian
+    /// u16), and its zero padding to 8, after checking the shape against `limits` and the
+    /// byte count against what remains.
+    pub(crate) fn index_array(
+        &mut self,
+        what: &'static str,
+        rows: u64,
+        cols: u64,
+        width: u64,
+        limits: &Limits,
+    ) -> Result<NodeArray> {
+        check_limit(what, rows, limits.max_points as u64)?;
+        check_limit(what, cols, limits.max_dim as u64)?;
+        let bytes = rows
+            .checked_mul(cols)
+            .and_then(|n| n.checked_mul(width))
+            .map(|b| b + (8 - b % 8) % 8)
+            .filter(|&b| b <= self.remaining() as u64);
+        let Some(bytes) = bytes else {
+            return Err(ProtoError::Truncated {
+                what,
+                needed: rows.saturating_mul(cols).saturating_mul(width),
+                available: self.remaining() as u64,
+            });
+        };
+        let len = (rows * cols * width) as usize; // at most the bytes present: no overflow
+        debug_assert!(bytes as usize >= len);
+        let raw = self.take(len, what)?;
+        let data = if width == 1 {
+            raw.iter().map(|&b| u16::from(b)).collect()
+        } else {
+            raw.chunks_exact(2)
+                .map(|c| u16::from_le_bytes([c[0], c[1]]))
+                .collect()
+        };
+        let pad = self.take(pad_len(len), "padding")?;
+        if pad.iter().any(|&b| b != 0) {
+            return Err(ProtoError::Malformed(format!(
+                "non-zero padding after the {what}"
+            )));
+        }
+        NodeArray::new(rows as usize, cols as usize, data)
     }
 
     /// Checks that `count` f64 fit in the remaining bytes; returns it as usize.

@@ -6,12 +6,18 @@
 //! `u128` the table holds mixed-radix strides and keys are exact; beyond that it holds
 //! random 128-bit words, making the key a 128-bit hash (collision odds ~ N^2 / 2^128).
 
-use std::collections::hash_map::Entry;
 use std::collections::HashMap;
 use std::hash::{BuildHasherDefault, Hasher};
 
+use super::slots::SlotTable;
 use crate::error::{Result, TtError};
 use crate::rng::Rng;
+
+/// How many keys ahead `fetch` prefetches their buckets: enough to overlap DRAM misses
+/// (~100 ns each) with the lookups in between, few enough to stay in L1. 16, 32 and 48
+/// were within noise of each other on `cross_bench` (ackley10: 0.19-0.20 s against 0.27 s
+/// with `HashMap`, median of 3).
+const PREFETCH_AHEAD: usize = 32;
 
 /// A hasher for `u128` keys that are already well spread or structured mixed-radix
 /// numbers: one multiply-xorshift fold (SipHash would dominate the cache cost).
@@ -99,7 +105,7 @@ impl Keys {
 pub(crate) struct Cache<F> {
     pub keys: Keys,
     d: usize,
-    map: KeyMap<u32>,
+    map: SlotTable,
     values: Vec<f64>,
     max_abs: f64,
     f: F,
@@ -112,12 +118,13 @@ impl<F> Cache<F>
 where
     F: FnMut(&[u32], &mut [f64]) -> Result<()>,
 {
-    /// An empty cache for indices of the given sizes.
-    pub fn new(sizes: &[usize], f: F) -> Self {
+    /// An empty cache for indices of the given sizes, its table sized for `expected`
+    /// evaluations (a hint: it grows past them).
+    pub fn new(sizes: &[usize], expected: usize, f: F) -> Self {
         Cache {
             keys: Keys::new(sizes),
             d: sizes.len(),
-            map: KeyMap::default(),
+            map: SlotTable::with_capacity(expected),
             values: Vec::new(),
             max_abs: 0.0,
             f,
@@ -153,12 +160,18 @@ where
         self.req.clear();
         self.slots.clear();
         for (e, &k) in keys.iter().enumerate() {
-            let slot = match self.map.entry(k) {
-                Entry::Occupied(o) => *o.get(),
-                Entry::Vacant(v) => {
-                    let s = self.values.len() as u32;
+            if let Some(&ahead) = keys.get(e + PREFETCH_AHEAD) {
+                self.map.prefetch(ahead);
+            }
+            let slot = match self.map.find(k) {
+                Ok(s) => s,
+                Err(at) => {
+                    let s = u32::try_from(self.values.len())
+                        .ok()
+                        .filter(|&s| s < u32::MAX)
+                        .ok_or_else(|| TtError::Function("more than 2^32 - 1 cached evaluations".into()))?;
                     self.values.push(f64::NAN);
-                    v.insert(s);
+                    self.map.insert_at(at, k, s);
                     let at = self.req.len();
                     self.req.resize(at + d, 0);
                     write_index(e, &mut self.req[at..]);
@@ -216,7 +229,7 @@ mod tests {
     fn fetch_deduplicates_and_checks_finiteness() {
         let sizes = [4, 4];
         let mut calls = Vec::new();
-        let mut c = Cache::new(&sizes, |idx: &[u32], out: &mut [f64]| {
+        let mut c = Cache::new(&sizes, 0, |idx: &[u32], out: &mut [f64]| {
             calls.push(out.len());
             for (o, p) in out.iter_mut().zip(idx.chunks(2)) {
                 *o = if p == [3, 3] {

@@ -11,7 +11,7 @@
 //! The function is called with large batches (whole blocks at once, only indices not yet
 //! in the cache), so a caller may evaluate them in parallel or remotely.
 //!
-//! Modules: [`lu`] (rrLU and solves), [`cache`] (evaluation cache), [`pivots`] (index sets
+//! Modules: [`lu`] (rrLU and solves), [`cache`] (evaluation cache), [`slots`] (its key table), [`pivots`] (index sets
 //! and rook search), [`sweep`] (the sweep driver, stopping rule and TT assembly),
 //! [`skeleton`] (a new function on fixed pivots, no search: [`interpolate`]).
 
@@ -19,6 +19,7 @@ mod cache;
 mod lu;
 mod pivots;
 mod skeleton;
+mod slots;
 mod sweep;
 
 pub use cache::KeyHasher;
@@ -51,6 +52,10 @@ pub struct CrossOptions {
     /// Pivots of an earlier run to start from (warm start); `None` starts from the
     /// largest `|f|` of a random sample.
     pub initial_pivots: Option<Pivots>,
+    /// Unique evaluations the caller expects (e.g. the previous run's count on a similar
+    /// function): sizes the evaluation cache so that it does not rehash while it fills.
+    /// A hint only; 0 starts small. Results do not depend on it.
+    pub expected_evals: usize,
 }
 
 impl Default for CrossOptions {
@@ -64,6 +69,7 @@ impl Default for CrossOptions {
             seed: 0,
             rook_passes: 3,
             initial_pivots: None,
+            expected_evals: 0,
         }
     }
 }

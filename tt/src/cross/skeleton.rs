@@ -39,7 +39,7 @@ where
     F: FnMut(&[u32], &mut [f64]) -> Result<()>,
 {
     pivots.validate(sizes)?;
-    let mut cache = Cache::new(sizes, f);
+    let mut cache = Cache::new(sizes, 0, f);
     let (hidx, hval) = sample(&mut cache, &mut Rng::new(seed), sizes, holdout)?;
     if sizes.len() == 1 {
         let r = single_variable(sizes, &mut cache, &hidx, &hval)?;
