@@ -62,7 +62,10 @@ impl DispatchLog {
     /// One line: totals and bytes per iteration of this session (`iterations`: those it
     /// ran, not a resumed checkpoint's), then a second: this process's CPU seconds
     /// against the workers' (the CPU their processes report in each reply), the coordinator's share of the two and the
-    /// speed-up bound it implies (Amdahl: `(coordinator + workers) / coordinator`).
+    /// speed-up bound it implies (Amdahl: `(coordinator + workers) / coordinator`); a
+    /// third: the request rounds (each waits for its slowest batch, so each pays a round
+    /// trip) and the wall-time model they give, `T(N, rtt) = C + W / N + rounds * rtt`
+    /// (C, W: the coordinator's and the workers' CPU seconds, N workers of one core).
     pub fn summary(&self, c: &Counters, iterations: usize) -> String {
         let s = c.snapshot();
         let per = s.bytes_sent / iterations.max(1) as u64;
@@ -85,7 +88,14 @@ impl DispatchLog {
             s.hedged,
             s.local_batches
         );
-        format!("{line}\n{busy}")
+        let rounds = format!(
+            "rounds: {} requests ({} per iteration), {:.1} s waited inside them; wall-time model T(N, rtt) = {coord:.1} s + {work:.1} s / N + {} rtt",
+            s.rounds,
+            s.rounds / iterations.max(1) as u64,
+            s.round_nanos as f64 * 1e-9,
+            s.rounds
+        );
+        format!("{line}\n{busy}\n{rounds}")
     }
 }
 

@@ -21,10 +21,15 @@ pub struct Counters {
     pub redispatched: AtomicU64,
     /// Copies of slow batches sent to another worker (hedges).
     pub hedged: AtomicU64,
-    /// Kernel nanoseconds the workers reported for the batches taken (their busy time).
+    /// CPU nanoseconds the workers reported with the batches taken (their busy time).
     pub worker_busy_nanos: AtomicU64,
     /// Batches (or whole requests) evaluated in process.
     pub local_batches: AtomicU64,
+    /// Requests (cross blocks, policy queries): each is one sequential round the caller
+    /// waits for, so each pays at least one network round trip.
+    pub rounds: AtomicU64,
+    /// Wall nanoseconds spent inside those requests.
+    pub round_nanos: AtomicU64,
 }
 
 /// A plain copy of [`Counters`], for reports.
@@ -41,6 +46,10 @@ pub struct CounterSnapshot {
     #[serde(default)]
     pub worker_busy_nanos: u64,
     pub local_batches: u64,
+    #[serde(default)]
+    pub rounds: u64,
+    #[serde(default)]
+    pub round_nanos: u64,
 }
 
 impl Counters {
@@ -57,11 +66,14 @@ impl Counters {
             hedged: l(&self.hedged),
             worker_busy_nanos: l(&self.worker_busy_nanos),
             local_batches: l(&self.local_batches),
+            rounds: l(&self.rounds),
+            round_nanos: l(&self.round_nanos),
         }
     }
 }
 
-/// Adds `v` to a counter.
-pub(crate) fn add(a: &AtomicU64, v: u64) {
-    a.fetch_add(v, Ordering::Relaxed);
+/// Adds `v` to the same counter (`field`) of the pool's and of the job's counters.
+pub(crate) fn add_both(pool: &Counters, job: &Counters, field: impl Fn(&Counters) -> &AtomicU64, v: u64) {
+    field(pool).fetch_add(v, Ordering::Relaxed);
+    field(job).fetch_add(v, Ordering::Relaxed);
 }

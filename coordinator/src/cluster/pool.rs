@@ -22,7 +22,7 @@ use std::time::{Duration, Instant};
 
 use proto::{keys, Digest, Message};
 
-use super::counters::add;
+use super::counters::add_both;
 
 pub use super::counters::{CounterSnapshot, Counters};
 use zenoh::query::ConsolidationMode;
@@ -415,11 +415,9 @@ impl Pool {
             s.key.clone()
         };
         let len = frame.len() as u64;
-        add(&self.counters.bytes_sent, len);
-        add(&counters.bytes_sent, len);
+        add_both(&self.counters, counters, |c| &c.bytes_sent, len);
         if put == Put::Model {
-            add(&self.counters.model_bytes_sent, len);
-            add(&counters.model_bytes_sent, len);
+            add_both(&self.counters, counters, |c| &c.model_bytes_sent, len);
         }
         let done = PutDone {
             workers: self.workers.clone(),

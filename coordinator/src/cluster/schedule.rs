@@ -30,7 +30,7 @@ use proto::{KernelKind, Message};
 use zenoh::query::ConsolidationMode;
 use zenoh::Wait;
 
-use super::counters::{add, Counters};
+use super::counters::{add_both, Counters};
 use super::pool::{
     BatchSource, Event, JobWire, ModelWire, Outcome, Part, Pool, Slot, MAX_ATTEMPTS, MIN_SPLIT,
 };
@@ -58,6 +58,22 @@ impl Pool {
     /// falls back to [`BatchSource::local`] as the options say (module doc). Returns when
     /// every point has its value.
     pub fn run(
+        &self,
+        job: &JobWire,
+        model: &ModelWire,
+        src: &dyn BatchSource,
+        counters: &Counters,
+    ) -> Result<(), String> {
+        // One request is one sequential round of the caller (it waits for all of it).
+        let t0 = Instant::now();
+        let res = self.run_request(job, model, src, counters);
+        add_both(&self.counters, counters, |c| &c.rounds, 1);
+        let nanos = u64::try_from(t0.elapsed().as_nanos()).unwrap_or(u64::MAX);
+        add_both(&self.counters, counters, |c| &c.round_nanos, nanos);
+        res
+    }
+
+    fn run_request(
         &self,
         job: &JobWire,
         model: &ModelWire,
@@ -155,8 +171,7 @@ impl Pool {
                         n = part.n,
                         "hedging batch: {age:.0} ms in flight"
                     );
-                    add(&self.counters.hedged, 1);
-                    add(&counters.hedged, 1);
+                    add_both(&self.counters, counters, |c| &c.hedged, 1);
                 } else {
                     queue.pop();
                 }
@@ -255,8 +270,12 @@ impl Pool {
                     match outcome {
                         Outcome::Failed(why) => failed.push((attempt, why)),
                         Outcome::Reply(bytes) => {
-                            add(&self.counters.bytes_received, bytes.len() as u64);
-                            add(&counters.bytes_received, bytes.len() as u64);
+                            add_both(
+                                &self.counters,
+                                counters,
+                                |c| &c.bytes_received,
+                                bytes.len() as u64,
+                            );
                             match proto::decode(&bytes) {
                                 Ok(Message::Missing(m)) => {
                                     // Evicted (or never given): provision again; not a fault.
@@ -276,15 +295,17 @@ impl Pool {
                                 Ok(msg) => match src.accept(&msg, attempt, part.start, part.n) {
                                     Ok(()) => {
                                         if let Message::Values(v) = &msg {
-                                            add(&self.counters.worker_busy_nanos, v.busy_nanos);
-                                            add(&counters.worker_busy_nanos, v.busy_nanos);
+                                            add_both(
+                                                &self.counters,
+                                                counters,
+                                                |c| &c.worker_busy_nanos,
+                                                v.busy_nanos,
+                                            );
                                         }
                                         flying.remove(&attempt);
                                         self.release(&worker, true);
-                                        add(&self.counters.batches, 1);
-                                        add(&counters.batches, 1);
-                                        add(&self.counters.points, part.n as u64);
-                                        add(&counters.points, part.n as u64);
+                                        add_both(&self.counters, counters, |c| &c.batches, 1);
+                                        add_both(&self.counters, counters, |c| &c.points, part.n as u64);
                                         answered.insert(part.start);
                                         self.record_batch_time(
                                             src.kernel(),
@@ -312,8 +333,7 @@ impl Pool {
                 let mut part = f.part;
                 part.attempts += 1;
                 avoid.insert(part.start, f.worker.clone());
-                add(&self.counters.redispatched, 1);
-                add(&counters.redispatched, 1);
+                add_both(&self.counters, counters, |c| &c.redispatched, 1);
                 tracing::warn!(
                     worker = f.worker,
                     start = part.start,
@@ -355,8 +375,7 @@ impl Pool {
         answered: &mut HashSet<usize>,
     ) -> Result<usize, String> {
         src.local(part.start, part.n)?;
-        add(&self.counters.local_batches, 1);
-        add(&counters.local_batches, 1);
+        add_both(&self.counters, counters, |c| &c.local_batches, 1);
         answered.insert(part.start);
         Ok(part.n)
     }
@@ -455,8 +474,7 @@ impl Pool {
                 slot.send(outcome);
             })
             .wait();
-        add(&self.counters.bytes_sent, len);
-        add(&counters.bytes_sent, len);
+        add_both(&self.counters, counters, |c| &c.bytes_sent, len);
         if let Err(e) = sent {
             // The slot was dropped with the query: its failure event is on its way.
             tracing::warn!(worker, "sending a request failed: {e}");
