@@ -2,7 +2,8 @@
 //! joined by veth links to a bridge in another namespace this test creates (private
 //! addresses `10.213.<net>.0/24`, nothing else touched), with an added one-way delay.
 //!
-//! This kernel has no `netem` qdisc, so the delay is a user-space TCP relay: a thread
+//! This kernel has no `netem` qdisc, so the delay is a user-space TCP relay
+//! (`examples/delay_relay.rs`, also a binary for manual measurements): a thread
 //! entered (`setns`) into the worker's namespace listens on that namespace's loopback,
 //! and forwards each chunk it reads to the coordinator over the bridge `delay` later, in
 //! both directions (chunks keep their order; throughput is not limited). The worker
@@ -14,8 +15,10 @@
 //! an earlier process are deleted at start. Without root (or without `ip`), each test
 //! prints why it skips and passes.
 
-use std::io::{Read, Write};
-use std::net::{SocketAddr, TcpListener, TcpStream};
+#[path = "../examples/delay_relay.rs"]
+mod relay;
+
+use std::net::{SocketAddr, TcpListener};
 use std::os::fd::AsRawFd;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
@@ -201,49 +204,9 @@ fn delay_relay(ns: &str, upstream: SocketAddr, delay: Duration, stop: Arc<Atomic
     in_ns(ns, move || {
         let l = TcpListener::bind("127.0.0.1:0").unwrap();
         tx.send(l.local_addr().unwrap().port()).unwrap();
-        l.set_nonblocking(true).unwrap();
-        while !stop.load(Ordering::Relaxed) {
-            match l.accept() {
-                Ok((down, _)) => {
-                    down.set_nonblocking(false).unwrap();
-                    let Ok(up) = TcpStream::connect_timeout(&upstream, Duration::from_secs(2)) else {
-                        continue; // the link is down: the worker will retry
-                    };
-                    let _ = (down.set_nodelay(true), up.set_nodelay(true));
-                    for (a, b) in [(down.try_clone().unwrap(), up.try_clone().unwrap()), (up, down)] {
-                        pump(a, b, delay);
-                    }
-                }
-                Err(_) => std::thread::sleep(Duration::from_millis(5)),
-            }
-        }
+        relay::serve(l, upstream, delay, stop);
     });
     rx.recv().unwrap()
-}
-
-/// Copies `from` to `to`, each chunk `delay` after it was read.
-fn pump(mut from: TcpStream, mut to: TcpStream, delay: Duration) {
-    let (tx, rx) = channel::<(Instant, Vec<u8>)>();
-    std::thread::spawn(move || {
-        let mut buf = vec![0u8; 1 << 16];
-        while let Ok(n) = from.read(&mut buf) {
-            if n == 0 || tx.send((Instant::now() + delay, buf[..n].to_vec())).is_err() {
-                break;
-            }
-        }
-    });
-    std::thread::spawn(move || {
-        for (at, chunk) in rx {
-            let now = Instant::now();
-            if at > now {
-                std::thread::sleep(at - now);
-            }
-            if to.write_all(&chunk).is_err() {
-                break;
-            }
-        }
-        let _ = to.shutdown(std::net::Shutdown::Both);
-    });
 }
 
 /// A child killed when dropped.

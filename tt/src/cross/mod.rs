@@ -53,8 +53,9 @@ pub struct CrossOptions {
     /// largest `|f|` of a random sample.
     pub initial_pivots: Option<Pivots>,
     /// Unique evaluations the caller expects (e.g. the previous run's count on a similar
-    /// function): sizes the evaluation cache so that it does not rehash while it fills.
-    /// A hint only; 0 starts small. Results do not depend on it.
+    /// function): sizes the evaluation cache (with a quarter more, as ranks grow between
+    /// TTPI iterations) so that it does not rehash while it fills. A hint only; 0 starts
+    /// small. Results do not depend on it.
     pub expected_evals: usize,
 }
 

@@ -15,7 +15,11 @@ where
     F: FnMut(&[u32], &mut [f64]) -> Result<()>,
 {
     let d = sizes.len();
-    let mut cache = Cache::new(sizes, opts.expected_evals.min(opts.max_evals), f);
+    let mut cache = Cache::new(
+        sizes,
+        (opts.expected_evals + opts.expected_evals / 4).min(opts.max_evals),
+        f,
+    );
     let mut rng = Rng::new(opts.seed);
     let (hidx, hval) = sample(&mut cache, &mut rng, sizes, opts.holdout)?;
     if d == 1 {
