@@ -265,76 +265,112 @@ fn reference() -> (Vec<u8>, Duration) {
     .clone()
 }
 
-/// The coordinator (host 0) training over `workers` workers (hosts 1..), each behind a
-/// relay adding `delay` each way; `during` runs while it trains. Returns the policy, the
-/// wall time, the coordinator's stderr and the worker processes.
-fn train_over(
-    net: &Net,
-    d: &Path,
-    workers: usize,
-    delay: Duration,
-    extra: &[&str],
-    worker_extra: &[&str],
-    during: impl FnOnce(&[Proc]),
-) -> (Vec<u8>, Duration, String, Vec<Proc>) {
-    let port = 7447;
-    let listen = format!("tcp/{}:{port}", net.addr(0));
-    let out = d.join("p.json");
-    let mut args = train_args(&out);
-    args.extend(["--workers", "zenoh", "--listen", &listen, "--min-workers"].map(String::from));
-    args.push(workers.to_string());
-    args.extend(extra.iter().map(|s| s.to_string()));
-    let t0 = Instant::now();
-    let coord = net
-        .ttpi(0)
-        .args(&args)
+const PORT: u16 = 7447;
+
+/// `ttpi ARGS --workers zenoh --listen <host 0>:7447 --min-workers N` in host 0.
+fn coordinator(net: &Net, args: &[String], min_workers: usize, extra: &[&str]) -> Child {
+    let listen = format!("tcp/{}:{PORT}", net.addr(0));
+    net.ttpi(0)
+        .args(args)
+        .args([
+            "--workers",
+            "zenoh",
+            "--listen",
+            &listen,
+            "--min-workers",
+            &min_workers.to_string(),
+        ])
+        .args(extra)
         .env("RUST_LOG", "warn,coordinator=info")
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()
+        .unwrap()
+}
+
+/// `ttpi worker` in host `h`, connected through a relay (in its namespace) that adds
+/// `delay` each way to the coordinator's port; logs to `d/w<h>.log`.
+fn worker(net: &Net, d: &Path, h: usize, delay: Duration, stop: &Arc<AtomicBool>, extra: &[&str]) -> Proc {
+    let upstream: SocketAddr = format!("{}:{PORT}", net.addr(0)).parse().unwrap();
+    let relay = delay_relay(net.ns(h), upstream, delay, stop.clone());
+    let log = d.join(format!("w{h}.log"));
+    let child = net
+        .ttpi(h)
+        .args(["worker", "--id", &format!("w{h}"), "--threads", "1"])
+        .args(["--connect", &format!("tcp/127.0.0.1:{relay}")])
+        .args(extra)
+        .env("RUST_LOG", "warn,worker=debug")
+        .stdout(Stdio::null())
+        .stderr(std::fs::File::create(&log).unwrap())
+        .spawn()
         .unwrap();
-    let stop = Arc::new(AtomicBool::new(false));
-    let upstream: SocketAddr = format!("{}:{port}", net.addr(0)).parse().unwrap();
-    let procs: Vec<Proc> = (1..=workers)
-        .map(|h| {
-            let relay = delay_relay(net.ns(h), upstream, delay, stop.clone());
-            let log = d.join(format!("w{h}.log"));
-            let child = net
-                .ttpi(h)
-                .args(["worker", "--id", &format!("w{h}"), "--threads", "1"])
-                .args(["--connect", &format!("tcp/127.0.0.1:{relay}")])
-                .args(worker_extra)
-                .env("RUST_LOG", "warn,worker=debug")
-                .stdout(Stdio::null())
-                .stderr(std::fs::File::create(&log).unwrap())
-                .spawn()
-                .unwrap();
-            Proc(child, log)
-        })
-        .collect();
-    during(&procs);
-    let o = finish(coord, Duration::from_secs(300));
-    let wall = t0.elapsed();
-    stop.store(true, Ordering::Relaxed);
-    let err = String::from_utf8_lossy(&o.stderr).into_owned() + &String::from_utf8_lossy(&o.stdout);
-    (std::fs::read(&out).unwrap(), wall, err, procs)
+    Proc(child, log)
+}
+
+/// Batches a worker's log shows it evaluated.
+fn batches(p: &Proc) -> usize {
+    p.log()
+        .lines()
+        .filter(|l| l.contains(" on ") && l.contains("batch "))
+        .count()
+}
+
+fn wait_until(what: &str, mut f: impl FnMut() -> bool) {
+    let t0 = Instant::now();
+    while !f() {
+        assert!(
+            t0.elapsed() < Duration::from_secs(120),
+            "timed out waiting for {what}"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+/// Stops the relays when dropped.
+struct Relays(Arc<AtomicBool>);
+
+impl Drop for Relays {
+    fn drop(&mut self) {
+        self.0.store(true, Ordering::Relaxed);
+    }
+}
+
+/// Everything a test prints of a finished process.
+fn text(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned() + &String::from_utf8_lossy(&o.stdout)
+}
+
+macro_rules! need_namespaces {
+    () => {
+        if let Some(why) = unsupported() {
+            eprintln!("skipped: {why}");
+            return;
+        }
+    };
 }
 
 #[test]
 fn delayed_namespaced_workers_give_the_in_process_policy() {
-    if let Some(why) = unsupported() {
-        eprintln!("skipped: {why}");
-        return;
-    }
+    need_namespaces!();
     let (want, t_local) = reference();
     let net = Net::new(1, 3).unwrap();
     let d = dir("delayed");
-    let (got, wall, log, procs) = train_over(&net, &d, 2, Duration::from_millis(2), &[], &[], |_| {});
-    assert_eq!(got, want, "policy over delayed namespaced workers differs");
-    for p in &procs {
-        assert!(p.log().contains(" on "), "a worker got no batch: {}", p.log());
-    }
+    let relays = Relays(Arc::new(AtomicBool::new(false)));
+    let t0 = Instant::now();
+    let c = coordinator(&net, &train_args(&d.join("p.json")), 2, &[]);
+    let w: Vec<Proc> = (1..=2)
+        .map(|h| worker(&net, &d, h, Duration::from_millis(2), &relays.0, &[]))
+        .collect();
+    let o = finish(c, Duration::from_secs(300));
+    let wall = t0.elapsed();
+    assert_eq!(
+        std::fs::read(d.join("p.json")).unwrap(),
+        want,
+        "policy over delayed namespaced workers differs"
+    );
+    assert!(w.iter().all(|p| batches(p) > 0), "a worker got no batch");
     // Reported, not asserted (timings belong to benchmarks): with --nocapture.
+    let log = text(&o);
     let rounds = log
         .lines()
         .find(|l| l.starts_with("rounds:"))
@@ -344,28 +380,131 @@ fn delayed_namespaced_workers_give_the_in_process_policy() {
 
 #[test]
 fn a_link_down_for_10_s_is_survived() {
-    if let Some(why) = unsupported() {
-        eprintln!("skipped: {why}");
-        return;
-    }
+    need_namespaces!();
     let (want, _) = reference();
     let net = Net::new(2, 3).unwrap();
     let d = dir("link-down");
+    let relays = Relays(Arc::new(AtomicBool::new(false)));
     let lease = ["--lease", "2"];
-    let (got, _, log, procs) = train_over(&net, &d, 2, Duration::ZERO, &lease, &lease, |w| {
-        let t0 = Instant::now();
-        while !w[0].log().contains(" on ") {
-            assert!(t0.elapsed() < Duration::from_secs(60), "worker 1 never evaluated");
-            std::thread::sleep(Duration::from_millis(20));
-        }
-        net.link(1, false);
-        std::thread::sleep(Duration::from_secs(10));
-        net.link(1, true);
-    });
-    assert_eq!(got, want, "policy differs after a partition");
+    let c = coordinator(&net, &train_args(&d.join("p.json")), 2, &lease);
+    // Slowed (60 ms a batch), so that the training outlasts the partition.
+    let slow = ["--lease", "2", "--debug-delay-ms", "60"];
+    let w: Vec<Proc> = (1..=2)
+        .map(|h| worker(&net, &d, h, Duration::ZERO, &relays.0, &slow))
+        .collect();
+    wait_until("worker 1 to evaluate", || batches(&w[0]) > 0);
+    net.link(1, false);
+    std::thread::sleep(Duration::from_secs(10));
+    let during = batches(&w[1]);
+    net.link(1, true);
+    let log = text(&finish(c, Duration::from_secs(300)));
+    assert_eq!(
+        std::fs::read(d.join("p.json")).unwrap(),
+        want,
+        "policy differs after a partition"
+    );
     assert!(
         log.contains("worker lost"),
         "the coordinator never noticed the partition: {log}"
     );
-    assert!(procs[1].log().contains(" on "), "worker 2 got no batch");
+    assert!(during > 0, "worker 2 did nothing while worker 1 was cut off");
+    let joined = |id: &str| {
+        log.lines()
+            .filter(|l| l.contains("worker joined") && l.ends_with(id))
+            .count()
+    };
+    assert!(
+        joined("w1") >= 2,
+        "worker 1 did not come back after the link did: {log}"
+    );
+}
+
+#[test]
+fn a_killed_namespaced_worker_is_survived() {
+    need_namespaces!();
+    let (want, _) = reference();
+    let net = Net::new(3, 3).unwrap();
+    let d = dir("kill");
+    let relays = Relays(Arc::new(AtomicBool::new(false)));
+    let c = coordinator(&net, &train_args(&d.join("p.json")), 2, &["--batch-size", "8"]);
+    let _a = worker(&net, &d, 1, Duration::from_millis(2), &relays.0, &[]);
+    let mut b = worker(
+        &net,
+        &d,
+        2,
+        Duration::from_millis(2),
+        &relays.0,
+        &["--debug-delay-ms", "30"],
+    );
+    wait_until("the victim to evaluate", || batches(&b) >= 5);
+    let _ = b.0.kill(); // SIGKILL
+    let log = text(&finish(c, Duration::from_secs(300)));
+    assert!(log.contains("worker lost"), "{log}");
+    assert_eq!(
+        std::fs::read(d.join("p.json")).unwrap(),
+        want,
+        "policy differs after a worker was killed"
+    );
+}
+
+#[test]
+fn a_late_namespaced_worker_joins_and_gets_work() {
+    need_namespaces!();
+    let (want, _) = reference();
+    let net = Net::new(4, 3).unwrap();
+    let d = dir("late");
+    let relays = Relays(Arc::new(AtomicBool::new(false)));
+    let c = coordinator(&net, &train_args(&d.join("p.json")), 1, &["--batch-size", "8"]);
+    let a = worker(
+        &net,
+        &d,
+        1,
+        Duration::from_millis(2),
+        &relays.0,
+        &["--debug-delay-ms", "5"],
+    );
+    wait_until("the first worker to evaluate", || batches(&a) >= 10);
+    let b = worker(&net, &d, 2, Duration::from_millis(2), &relays.0, &[]);
+    let log = text(&finish(c, Duration::from_secs(300)));
+    assert!(log.contains("worker joined") && log.contains("w2"), "{log}");
+    assert!(batches(&b) > 0, "the late worker got no batch: {}", b.log());
+    assert_eq!(std::fs::read(d.join("p.json")).unwrap(), want);
+}
+
+#[test]
+fn a_killed_coordinator_resumes_over_namespaced_workers() {
+    need_namespaces!();
+    let (want, _) = reference();
+    let net = Net::new(5, 3).unwrap();
+    let d = dir("resume");
+    let relays = Relays(Arc::new(AtomicBool::new(false)));
+    let (first, second) = (d.join("first.json"), d.join("second.json"));
+    let mut c = coordinator(&net, &train_args(&first), 2, &[]);
+    // Workers slowed down, so that the coordinator is killed before its last iteration.
+    let slow = ["--debug-delay-ms", "20"];
+    let w: Vec<Proc> = (1..=2)
+        .map(|h| worker(&net, &d, h, Duration::from_millis(2), &relays.0, &slow))
+        .collect();
+    wait_until("the first checkpoint", || first.exists());
+    let _ = c.kill(); // SIGKILL: the checkpoint holds the iterations done
+    let _ = c.wait();
+    let resume: Vec<String> = ["train", "hard-move", "--resume", first.to_str().unwrap()]
+        .iter()
+        .chain(&["--eval-episodes", "0", "--out", second.to_str().unwrap()])
+        .map(|s| s.to_string())
+        .collect();
+    let log = text(&finish(
+        coordinator(&net, &resume, 2, &[]),
+        Duration::from_secs(300),
+    ));
+    assert!(log.contains("trained hard-move"), "{log}");
+    assert_eq!(
+        std::fs::read(&second).unwrap(),
+        want,
+        "the resumed policy differs from an uninterrupted run"
+    );
+    assert!(
+        w.iter().all(|p| p.log().contains("coordinator lost")),
+        "workers did not see the crash"
+    );
 }
