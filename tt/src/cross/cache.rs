@@ -14,9 +14,9 @@ use crate::error::{Result, TtError};
 use crate::rng::Rng;
 
 /// How many keys ahead `fetch` prefetches their buckets: enough to overlap DRAM misses
-/// (~100 ns each) with the lookups in between, few enough to stay in L1. 16, 32 and 48
-/// were within noise of each other on `cross_bench` (ackley10: 0.19-0.20 s against 0.27 s
-/// with `HashMap`, median of 3).
+/// (~100 ns each) with the lookups in between, few enough to stay in L1. 16 and 48 were
+/// within noise of each other on `cross_bench` (ackley10: 0.19 and 0.20 s against 0.27 s
+/// with `HashMap`, medians of 3); 32 lies between them, not measured apart.
 const PREFETCH_AHEAD: usize = 32;
 
 /// A hasher for `u128` keys that are already well spread or structured mixed-radix
