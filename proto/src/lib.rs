@@ -80,11 +80,15 @@
 //! be consumed exactly by its fields.
 //!
 //! Bulk `f64[r x c]` is `r * c` IEEE-754 doubles, 8 bytes each, row-major. Bulk
-//! `u16[r x c]` / `u8[r x c]` is `r * c` little-endian u16 / bytes, row-major, then zero
-//! bytes to a multiple of 8; entry `(p, j)` is the index of a node of variable `j`'s grid, the grids being the
-//! job's system's (a batch's points: its state grids, in order; its actions: its action
-//! grids), as `tt::Grid::node` computes them. The sender uses them only where every value
-//! of the array is exactly a node; the receiver refuses an index past its grid's end.
+//! `bits[r x c]` with widths `w_0..w_{c-1}` (each 1 to 16) is one bit stream: row by row,
+//! column 0 of a row first, each index in `w_j` bits, least significant bit first,
+//! filling each byte from its least significant bit; then zero bits to the byte's end and
+//! zero bytes to a multiple of 8 (so a 2-node variable costs one bit a point). The sender
+//! gives each column the fewest bits that hold its largest index. Entry `(p, j)` is the
+//! index of a node of variable `j`'s grid, the grids being the job's system's (a batch's
+//! points: its state grids, in order; its actions: its action grids), as `tt::Grid::node`
+//! computes them; the receiver refuses an index past its grid's end, and more than
+//! `max_payload / 8` indices in one array.
 //! Model references `ref` are `(u8 role, id hash)`; roles: 1 value function, 2
 //! normalised advantage (policy). Kernel codes: 1 Backup, 2 Advantage, 3 Dynamics,
 //! 4 Policy, 5 BackupMax (no actions: the max over the job's action table),
@@ -95,7 +99,7 @@
 //! | 1 | `Hello` (worker hello / load report) | `str worker_id, u16 protocol, u32 threads, u32 in_flight, u32 capacity` | none |
 //! | 2 | `JobPut` | `id job_id, str system` (a name, as for keys), `list<(str key, str value)> params` (keys non-empty, no `=`, strictly ascending), `list<ref> models`; `job_id` must be the job's content id | none |
 //! | 3 | `ModelPut` | `id hash, u64 blob_len` | `blob_len` bytes of model blob; its SHA3-256 must equal `hash` |
-//! | 4 | `Batch` | `id job_id, u64 batch_id, u8 kernel, list<ref> models` (one per role), `u64 n, u32 dim, u32 action_dim, u8 point_nodes, u8 action_nodes` | points, then actions unless `action_dim` = 0; each `f64[n x cols]` when its `_nodes` byte is 0, grid-node indices `u16[n x cols]` when 1, `u8[n x cols]` when 2 (the sender picks u8 when every index is below 256) |
+//! | 4 | `Batch` | `id job_id, u64 batch_id, u8 kernel, list<ref> models` (one per role), `u64 n, u32 dim, u32 action_dim, list<u8> point_bits, list<u8> action_bits` | points, then actions unless `action_dim` = 0; each `f64[n x cols]` when its `_bits` list is empty, else `bits[n x cols]`: grid-node indices bit-packed with those widths, one per column |
 //! | 5 | `Cancel` | `id job_id, opt<u64> batch_id` (absent: the whole job) | none |
 //! | 6 | `Values` | `id job_id, u64 batch_id, u64 busy_nanos` (the worker process's CPU time since its previous `Values`), `u64 rows, u32 cols` | `f64[rows x cols]` |
 //! | 7 | `Missing` | `id job_id, bool job` (job spec unknown), `list<id> models` (hashes) | none |

@@ -77,8 +77,10 @@ impl Array2 {
 
 /// A row-major `rows x cols` array of grid-node indices (`u16`): entry `(p, j)` stands
 /// for node `data[p * cols + j]` of the grid of variable `j`, the grids being those of the
-/// job's system (a batch's points: its state grids; its actions: its action grids). Two
-/// bytes instead of eight for the points a cross asks for, which all lie on grid nodes.
+/// job's system (a batch's points: its state grids; its actions: its action grids). On
+/// the wire each column takes the bits its largest index needs (a switch: one bit, a
+/// 100-node grid: seven) instead of a 64-bit coordinate, for the points a cross asks
+/// for, which all lie on grid nodes.
 #[derive(Clone, Debug, PartialEq)]
 pub struct NodeArray {
     rows: usize,

@@ -57,7 +57,7 @@ fn batch_bulk_is_raw_little_endian() {
 }
 
 #[test]
-fn node_indices_are_u16_padded_to_8() {
+fn node_indices_are_bit_packed_and_padded_to_8() {
     let m = samples()
         .into_iter()
         .find(|m| matches!(m, Message::Batch(b) if matches!(b.points, Columns::Nodes(_))))
@@ -67,36 +67,61 @@ fn node_indices_are_u16_padded_to_8() {
         panic!("nodes then coordinates")
     };
     let bytes = encode(&m).unwrap();
-    // 9 indices: 18 bytes, 6 of padding, then the 6 f64 actions.
-    let bulk = &bytes[bytes.len() - 24 - 8 * a.data().len()..];
-    let want: Vec<u8> = p.data().iter().flat_map(|i| i.to_le_bytes()).collect();
-    assert_eq!(&bulk[..18], &want[..]);
-    assert_eq!(&bulk[18..24], &[0; 6]);
-    assert_eq!(bulk[24..32], a.data()[0].to_le_bytes());
-    // Non-zero padding and an unknown encoding byte are refused.
-    let mut bad = bytes.clone();
+    // Columns of max 65535, 7 and 300: 16, 3 and 9 bits, 28 a row; 3 rows = 84 bits = 11
+    // bytes, 5 of padding, then the 6 f64 actions.
+    let hlen = u32::from_le_bytes(bytes[8..12].try_into().unwrap()) as usize;
+    let header = &bytes[12..12 + hlen];
+    // point_bits: u64 count 3, then 16, 3, 9; action_bits: count 0.
+    let tail = [
+        3u64.to_le_bytes().to_vec(),
+        vec![16, 3, 9],
+        0u64.to_le_bytes().to_vec(),
+    ]
+    .concat();
+    assert!(header.ends_with(&tail), "{header:?}");
+    let bulk = &bytes[bytes.len() - 16 - 8 * a.data().len()..];
+    let mut want = [0u8; 16];
+    let mut at = 0;
+    for row in p.data().chunks(3) {
+        for (&x, w) in row.iter().zip([16, 3, 9]) {
+            for k in 0..w {
+                if x >> k & 1 == 1 {
+                    want[at / 8] |= 1 << (at % 8);
+                }
+                at += 1;
+            }
+        }
+    }
+    assert_eq!(&bulk[..16], &want[..]);
+    assert_eq!(bulk[16..24], a.data()[0].to_le_bytes());
+    // Non-zero padding, a width of 17 or 0, and a width count off the column count are
+    // refused.
     let pad_at = bytes.len() - 8 * a.data().len() - 1;
+    let mut bad = bytes.clone();
     bad[pad_at] = 1;
     assert!(matches!(decode(&bad), Err(ProtoError::Malformed(_))), "padding");
-    let hlen = u32::from_le_bytes(bytes[8..12].try_into().unwrap()) as usize;
     let mut bad = bytes.clone();
-    bad[12 + hlen - 2] = 2; // point_nodes
+    bad[pad_at - 5] |= 0x80; // the last bit of byte 11 (bits 84..88 are padding)
     assert!(
         matches!(decode(&bad), Err(ProtoError::Malformed(_))),
-        "encoding 2"
+        "padding bits"
     );
-    // Indices all below 256 travel as bytes (encoding 2) and decode to the same message.
+    for w in [17u8, 0] {
+        let mut bad = bytes.clone();
+        bad[12 + hlen - 9] = w; // the third width
+        assert!(decode(&bad).is_err(), "width {w}");
+    }
+    // A 2-node column costs one bit a point.
     let mut small_b = b.clone();
-    small_b.points = Columns::Nodes(NodeArray::new(3, 3, vec![0, 1, 2, 255, 4, 5, 6, 7, 8]).unwrap());
+    small_b.points = Columns::Nodes(NodeArray::new(3, 3, vec![0, 1, 1, 1, 0, 1, 0, 0, 1]).unwrap());
     let small_m = Message::Batch(small_b);
     let sb = encode(&small_m).unwrap();
-    assert_eq!(
-        sb.len(),
-        bytes.len() - 8,
-        "9 bytes + 7 of padding instead of 18 + 6"
-    );
-    assert_eq!(sb[12 + hlen - 2], 2);
     assert_eq!(decode(&sb).unwrap(), small_m);
+    assert_eq!(
+        sb.len() + 8,
+        bytes.len(),
+        "9 bits take one padded 8-byte word, 84 bits two"
+    );
     // Nodes resolve through the grids, and an index past a grid's end is an error.
     let g = tt::Grid::uniform(0.0, 1.0, 65536).unwrap();
     let grids = vec![g.clone(), g.clone(), g];
@@ -303,7 +328,7 @@ fn inconsistent_batches_are_refused() {
         u64s(&[0, 5]),
         3u32.to_le_bytes().to_vec(),
         vec![0; 4],
-        vec![0, 0], // f64 points, no actions
+        vec![0; 16], // two empty bit-width lists: f64 points, no actions
     ]
     .concat();
     let bulk = vec![0u8; 8 * 12];
@@ -314,7 +339,7 @@ fn inconsistent_batches_are_refused() {
     let bulk = vec![0u8; 8 * 15];
     assert!(decode(&raw_frame(4, &header, &bulk)).is_ok());
     // Dimension 0 declared.
-    let header = [job_and_batch(), vec![1], u64s(&[0, 5]), vec![0; 10]].concat();
+    let header = [job_and_batch(), vec![1], u64s(&[0, 5]), vec![0; 24]].concat();
     assert!(matches!(
         decode(&raw_frame(4, &header, &[])),
         Err(ProtoError::Inconsistent(_))
@@ -326,7 +351,7 @@ fn inconsistent_batches_are_refused() {
         u64s(&[0, 1]),
         1u32.to_le_bytes().to_vec(),
         vec![0; 4],
-        vec![0, 0], // f64 points, no actions
+        vec![0; 16], // two empty bit-width lists: f64 points, no actions
     ]
     .concat();
     assert!(matches!(
@@ -342,7 +367,7 @@ fn inconsistent_batches_are_refused() {
         u64s(&[1]),
         1u32.to_le_bytes().to_vec(),
         vec![0; 4],
-        vec![0, 0], // f64 points, no actions
+        vec![0; 16], // two empty bit-width lists: f64 points, no actions
     ]
     .concat();
     assert!(matches!(
@@ -463,7 +488,7 @@ fn oversized_declared_lengths_are_refused() {
         u64s(&[0, 1 << 40]),
         1u32.to_le_bytes().to_vec(),
         vec![0; 4],
-        vec![0, 0], // f64 points, no actions
+        vec![0; 16], // two empty bit-width lists: f64 points, no actions
     ]
     .concat();
     let f = raw_frame(4, &h, &[0; 64]);
@@ -483,7 +508,7 @@ fn oversized_declared_lengths_are_refused() {
         u64s(&[0, u64::MAX]),
         u32::MAX.to_le_bytes().to_vec(),
         vec![0; 4],
-        vec![0, 0],
+        vec![0; 16],
     ]
     .concat();
     let looser = Limits {
@@ -495,13 +520,17 @@ fn oversized_declared_lengths_are_refused() {
         decode_with(&raw_frame(4, &h, &[]), &looser),
         Err(ProtoError::Truncated { .. })
     ));
-    // The same as node indices (u16): no overflow either.
-    let mut hn = h.clone();
-    let at = hn.len() - 2;
-    hn[at] = 1;
+    // The same as bit-packed node indices (one 1-bit column): refused before any
+    // allocation, however loose the point limits.
+    let mut hn = h[..h.len() - 24].to_vec();
+    hn.extend(1u32.to_le_bytes());
+    hn.extend(0u32.to_le_bytes());
+    hn.extend(1u64.to_le_bytes());
+    hn.push(1);
+    hn.extend(0u64.to_le_bytes());
     assert!(matches!(
         decode_with(&raw_frame(4, &hn, &[]), &looser),
-        Err(ProtoError::Truncated { .. })
+        Err(ProtoError::TooLarge { .. })
     ));
     // A model blob of 2^50 bytes declared.
     let h = [vec![0; 32], u64s(&[1 << 50])].concat();
@@ -664,4 +693,38 @@ fn a_model_with_a_descending_discrete_grid_is_refused() {
     let e = decode_model(&desc).unwrap_err().to_string();
     assert!(e.contains("strictly ascending"), "{e}");
     assert!(decode_model(&blob).is_ok());
+}
+
+#[test]
+fn random_node_arrays_round_trip_bit_packed() {
+    // A small LCG: shapes and column ranges of every size, indices up to 2^16 - 1.
+    let mut x = 0x2545_f491_4f6c_dd1du64;
+    let mut next = |m: u64| {
+        x = x
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        (x >> 33) % m
+    };
+    let Message::Batch(b) = samples()[3].clone() else {
+        panic!("a batch")
+    };
+    for _ in 0..300 {
+        let (rows, cols) = (1 + next(40) as usize, 1 + next(12) as usize);
+        let tops: Vec<u64> = (0..cols)
+            .map(|_| {
+                let bits = 1 + next(16);
+                1 + next(1 << bits)
+            })
+            .collect();
+        let idx: Vec<u16> = (0..rows * cols)
+            .map(|k| next(tops[k % cols].min(65536)) as u16)
+            .collect();
+        let mut c = b.clone();
+        c.points = Columns::Nodes(NodeArray::new(rows, cols, idx).unwrap());
+        c.actions = None;
+        let m = Message::Batch(c);
+        let bytes = encode(&m).unwrap();
+        assert_eq!(bytes.len() % 8, 0);
+        assert_eq!(decode(&bytes).unwrap(), m);
+    }
 }

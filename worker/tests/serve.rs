@@ -158,9 +158,9 @@ async fn bad_requests_get_error_replies_and_the_worker_keeps_serving() {
     // Oversized: a header declaring 2^40 points (the bytes are not there either).
     let mut big = good.clone();
     let hlen = u32::from_le_bytes(big[8..12].try_into().unwrap()) as usize;
-    // n_points is the u64 right before the two u32 dims and the two u8 encodings that end
-    // the header.
-    let at = 12 + hlen - 18;
+    // n_points is the u64 right before the two u32 dims and the two (empty) bit-width
+    // lists that end the header.
+    let at = 12 + hlen - 32;
     big[at..at + 8].copy_from_slice(&(1u64 << 40).to_le_bytes());
     expect_error(&ask_msg(&s, key, big).await, ErrorCode::Malformed, "oversized");
     // A system name over the string limit.

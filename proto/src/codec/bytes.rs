@@ -107,27 +107,50 @@ pub(crate) fn put_f64s(out: &mut Vec<u8>, xs: &[f64]) {
     }
 }
 
-/// Appends `xs` as little-endian u16, then zero bytes to the next multiple of 8 (so
-/// what follows stays 8-aligned). O(len).
-pub(crate) fn put_u16s(out: &mut Vec<u8>, xs: &[u16]) {
-    let at = out.len();
-    out.resize(at + 2 * xs.len(), 0);
-    for (c, x) in out[at..].chunks_exact_mut(2).zip(xs) {
-        c.copy_from_slice(&x.to_le_bytes());
+/// The bit width of each column of `xs` (`cols` per row): the fewest bits that hold
+/// its largest index, at least 1. O(len).
+pub(crate) fn bit_widths(xs: &[u16], cols: usize) -> Vec<u8> {
+    let mut max = vec![0u16; cols];
+    for row in xs.chunks_exact(cols) {
+        for (m, &x) in max.iter_mut().zip(row) {
+            *m = (*m).max(x);
+        }
     }
-    out.resize(out.len() + pad_len(2 * xs.len()), 0);
+    max.iter()
+        .map(|&m| (16 - m.leading_zeros()).max(1) as u8)
+        .collect()
 }
 
-/// Appends `xs` as bytes (each below 256: the caller checked), then zero bytes to the
-/// next multiple of 8. O(len).
-pub(crate) fn put_u8s(out: &mut Vec<u8>, xs: &[u16]) {
-    out.extend(xs.iter().map(|&x| x as u8));
-    out.resize(out.len() + pad_len(xs.len()), 0);
+/// Bytes [`put_packed`] writes for `rows` rows of `widths`: the bits rounded up to
+/// whole bytes, then to a multiple of 8. `None` on overflow.
+pub(crate) fn packed_len(rows: u64, widths: &[u8]) -> Option<u64> {
+    let row_bits: u64 = widths.iter().map(|&w| u64::from(w)).sum();
+    let bytes = rows.checked_mul(row_bits)?.div_ceil(8);
+    bytes.checked_add((8 - bytes % 8) % 8)
 }
 
-/// Bytes [`put_u16s`] (`width` 2) or [`put_u8s`] (`width` 1) write for `n` indices.
-pub(crate) fn index_bytes(n: usize, width: usize) -> usize {
-    width * n + pad_len(width * n)
+/// Appends `xs` (`widths.len()` columns per row, each index below `2^width`) as one
+/// bit stream, row-major, column 0 of a row first, each index least significant bit
+/// first, then zero bytes to a multiple of 8. O(len).
+pub(crate) fn put_packed(out: &mut Vec<u8>, xs: &[u16], widths: &[u8]) {
+    let start = out.len();
+    let (mut acc, mut bits) = (0u64, 0u32);
+    for row in xs.chunks_exact(widths.len()) {
+        for (&x, &w) in row.iter().zip(widths) {
+            acc |= u64::from(x) << bits;
+            bits += u32::from(w);
+            while bits >= 8 {
+                out.push(acc as u8);
+                acc >>= 8;
+                bits -= 8;
+            }
+        }
+    }
+    if bits > 0 {
+        out.push(acc as u8);
+    }
+    let n = out.len() - start;
+    out.resize(out.len() + pad_len(n), 0);
 }
 
 /// A cursor over received bytes; every read checks the remaining length first.
@@ -226,48 +249,58 @@ impl<'a> Reader<'a> {
         Array2::new(rows as usize, cols as usize, data)
     }
 
-    /// A `(rows, cols)` array of node indices, `width` bytes each (1: u8, 2: little-endian
-    /// u16), and its zero padding to 8, after checking the shape against `limits` and the
-    /// byte count against what remains.
-    pub(crate) fn index_array(
+    /// `rows` rows of bit-packed node indices of the given column `widths` (each 1 to
+    /// 16; see [`put_packed`]) and the zero padding to 8, after checking the shape against
+    /// `limits` and the byte count against what remains (before allocating).
+    pub(crate) fn packed_array(
         &mut self,
         what: &'static str,
         rows: u64,
-        cols: u64,
-        width: u64,
+        widths: &[u8],
         limits: &Limits,
     ) -> Result<NodeArray> {
         check_limit(what, rows, limits.max_points as u64)?;
-        check_limit(what, cols, limits.max_dim as u64)?;
-        let bytes = rows
-            .checked_mul(cols)
-            .and_then(|n| n.checked_mul(width))
-            .map(|b| b + (8 - b % 8) % 8)
-            .filter(|&b| b <= self.remaining() as u64);
-        let Some(bytes) = bytes else {
+        check_limit(what, widths.len() as u64, limits.max_dim as u64)?;
+        if let Some(w) = widths.iter().find(|&&w| !(1..=16).contains(&w)) {
+            return Err(ProtoError::Malformed(format!(
+                "{what}: a column of {w} bits (1 to 16)"
+            )));
+        }
+        // As many indices as f64 values the payload could hold, so that decoding never
+        // allocates more than twice the payload limit's worth (a 1-bit column packs 8
+        // indices in a byte, each a u16 in memory).
+        let count = rows.saturating_mul(widths.len() as u64);
+        check_limit(what, count, limits.max_payload as u64 / 8)?;
+        let Some(bytes) = packed_len(rows, widths).filter(|&b| b <= self.remaining() as u64) else {
             return Err(ProtoError::Truncated {
                 what,
-                needed: rows.saturating_mul(cols).saturating_mul(width),
+                needed: packed_len(rows, widths).unwrap_or(u64::MAX),
                 available: self.remaining() as u64,
             });
         };
-        let len = (rows * cols * width) as usize; // at most the bytes present: no overflow
-        debug_assert!(bytes as usize >= len);
-        let raw = self.take(len, what)?;
-        let data = if width == 1 {
-            raw.iter().map(|&b| u16::from(b)).collect()
-        } else {
-            raw.chunks_exact(2)
-                .map(|c| u16::from_le_bytes([c[0], c[1]]))
-                .collect()
-        };
-        let pad = self.take(pad_len(len), "padding")?;
-        if pad.iter().any(|&b| b != 0) {
+        let raw = self.take(bytes as usize, what)?;
+        let cols = widths.len();
+        let mut data = Vec::with_capacity(rows as usize * cols);
+        let (mut acc, mut bits, mut next) = (0u64, 0u32, 0usize);
+        for _ in 0..rows {
+            for &w in widths {
+                while bits < u32::from(w) {
+                    acc |= u64::from(raw[next]) << bits;
+                    next += 1;
+                    bits += 8;
+                }
+                data.push((acc & ((1u64 << w) - 1)) as u16);
+                acc >>= w;
+                bits -= u32::from(w);
+            }
+        }
+        // What follows the last index: zero bits, then zero bytes.
+        if acc != 0 || raw[next..].iter().any(|&b| b != 0) {
             return Err(ProtoError::Malformed(format!(
                 "non-zero padding after the {what}"
             )));
         }
-        NodeArray::new(rows as usize, cols as usize, data)
+        NodeArray::new(rows as usize, cols, data)
     }
 
     /// Checks that `count` f64 fit in the remaining bytes; returns it as usize.

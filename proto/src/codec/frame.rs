@@ -4,7 +4,7 @@ use std::collections::BTreeMap;
 
 use bincode::{Decode, Encode};
 
-use super::bytes::{index_bytes, put_f64s, put_u16s, put_u8s, start, Reader};
+use super::bytes::{bit_widths, packed_len, put_f64s, put_packed, start, Reader};
 use crate::error::{check_limit, ProtoError, Result};
 use crate::hash::Digest;
 use crate::limits::Limits;
@@ -15,7 +15,7 @@ pub const MAGIC: [u8; 4] = *b"TTPI";
 /// Protocol version written in every frame; a frame of another version is refused.
 /// Version 2: job ids and model hashes are SHA3-256 digests (32 bytes), checked against
 /// the content by the receiver (version 1 used FNV-1a 64). Version 3: a batch's points
-/// and actions may travel as grid-node indices (u8 or u16) instead of f64 coordinates, and
+/// and actions may travel as bit-packed grid-node indices instead of f64 coordinates, and
 /// `Values.busy_nanos` is the worker's CPU time since its previous reply.
 pub const PROTOCOL_VERSION: u16 = 3;
 
@@ -54,10 +54,11 @@ struct BatchH {
     dim: u32,
     /// 0 when the batch has no actions.
     action_dim: u32,
-    /// 0: the points are f64 coordinates; 1: u16 grid-node indices; 2: u8 indices.
-    point_nodes: u8,
-    /// The same for the actions (0 when there are none).
-    action_nodes: u8,
+    /// Empty: the points are f64 coordinates; else grid-node indices, bit-packed with
+    /// these widths, one per column.
+    point_bits: Vec<u8>,
+    /// The same for the actions (empty when there are none).
+    action_bits: Vec<u8>,
 }
 
 #[derive(Encode, Decode)]
@@ -186,10 +187,11 @@ pub fn encode_with(msg: &Message, limits: &Limits) -> Result<Vec<u8>> {
         }
         Message::Batch(b) => {
             let action_dim = b.actions.as_ref().map_or(0, Columns::cols);
-            let nodes = |c: &Columns| match c {
-                Columns::Coords(_) => 0,
-                Columns::Nodes(a) => 3 - index_width(a) as u8,
+            let widths = |c: &Columns| match c {
+                Columns::Coords(_) => vec![],
+                Columns::Nodes(a) => bit_widths(a.data(), a.cols()),
             };
+            let (point_bits, action_bits) = (widths(&b.points), b.actions.as_ref().map_or(vec![], widths));
             let h = BatchH {
                 job_id: b.job_id.0,
                 batch_id: b.batch_id,
@@ -198,14 +200,15 @@ pub fn encode_with(msg: &Message, limits: &Limits) -> Result<Vec<u8>> {
                 n_points: b.points.rows() as u64,
                 dim: dim_u32("point dimension", b.points.cols())?,
                 action_dim: dim_u32("action dimension", action_dim)?,
-                point_nodes: nodes(&b.points),
-                action_nodes: b.actions.as_ref().map_or(0, nodes),
+                point_bits,
+                action_bits,
             };
-            let bulk = columns_len(&b.points) + b.actions.as_ref().map_or(0, columns_len);
+            let bulk = columns_len(&b.points, &h.point_bits)
+                + b.actions.as_ref().map_or(0, |a| columns_len(a, &h.action_bits));
             let mut out = f(kind::BATCH, &h, bulk, limits)?;
-            put_columns(&mut out, &b.points);
+            put_columns(&mut out, &b.points, &h.point_bits);
             if let Some(a) = &b.actions {
-                put_columns(&mut out, a);
+                put_columns(&mut out, a, &h.action_bits);
             }
             out
         }
@@ -256,27 +259,18 @@ pub fn encode_with(msg: &Message, limits: &Limits) -> Result<Vec<u8>> {
     Ok(out)
 }
 
-/// Bytes per node index on the wire: 1 when every index is below 256, else 2.
-fn index_width(a: &NodeArray) -> usize {
-    if a.data().iter().all(|&i| i < 256) {
-        1
-    } else {
-        2
-    }
-}
-
-fn columns_len(c: &Columns) -> usize {
+fn columns_len(c: &Columns, widths: &[u8]) -> usize {
     match c {
         Columns::Coords(a) => 8 * a.data().len(),
-        Columns::Nodes(a) => index_bytes(a.data().len(), index_width(a)),
+        // An encodable batch is bounded by the payload limit, far below usize::MAX.
+        Columns::Nodes(a) => packed_len(a.rows() as u64, widths).unwrap_or(u64::MAX) as usize,
     }
 }
 
-fn put_columns(out: &mut Vec<u8>, c: &Columns) {
+fn put_columns(out: &mut Vec<u8>, c: &Columns, widths: &[u8]) {
     match c {
         Columns::Coords(a) => put_f64s(out, a.data()),
-        Columns::Nodes(a) if index_width(a) == 1 => put_u8s(out, a.data()),
-        Columns::Nodes(a) => put_u16s(out, a.data()),
+        Columns::Nodes(a) => put_packed(out, a.data(), widths),
     }
 }
 
@@ -341,42 +335,32 @@ pub fn decode_with(bytes: &[u8], limits: &Limits) -> Result<Message> {
             let h: BatchH = r.header(limits)?;
             let kernel = KernelKind::from_code(h.kernel)?;
             let models = refs_from_wire(h.models, limits)?;
-            let mut columns = |what, cols: u32, nodes: u8| -> Result<Columns> {
-                match nodes {
-                    0 => Ok(Columns::Coords(r.f64_array(
+            let mut columns = |what, cols: u32, bits: &[u8]| -> Result<Columns> {
+                if bits.is_empty() {
+                    return Ok(Columns::Coords(r.f64_array(
                         what,
                         h.n_points,
                         cols.into(),
                         limits,
-                    )?)),
-                    1 => Ok(Columns::Nodes(r.index_array(
-                        what,
-                        h.n_points,
-                        cols.into(),
-                        2,
-                        limits,
-                    )?)),
-                    2 => Ok(Columns::Nodes(r.index_array(
-                        what,
-                        h.n_points,
-                        cols.into(),
-                        1,
-                        limits,
-                    )?)),
-                    k => Err(ProtoError::Malformed(format!(
-                        "{what} encoding {k}, expected 0, 1 or 2"
-                    ))),
+                    )?));
                 }
+                if bits.len() != cols as usize {
+                    return Err(ProtoError::Inconsistent(format!(
+                        "{what}: {} bit widths for {cols} columns",
+                        bits.len()
+                    )));
+                }
+                Ok(Columns::Nodes(r.packed_array(what, h.n_points, bits, limits)?))
             };
-            let points = columns("points", h.dim, h.point_nodes)?;
-            let actions = match (h.action_dim, h.action_nodes) {
-                (0, 0) => None,
-                (0, _) => {
+            let points = columns("points", h.dim, &h.point_bits)?;
+            let actions = match h.action_dim {
+                0 if h.action_bits.is_empty() => None,
+                0 => {
                     return Err(ProtoError::Malformed(
-                        "node-encoded actions of dimension 0".into(),
+                        "bit widths for actions of dimension 0".into(),
                     ))
                 }
-                (d, k) => Some(columns("actions", d, k)?),
+                d => Some(columns("actions", d, &h.action_bits)?),
             };
             Message::Batch(Batch {
                 job_id: Digest(h.job_id),
