@@ -10,6 +10,10 @@
 //! connects to the relay, so every byte between the two crosses the namespaces' link and
 //! the delay.
 //!
+//! Tests, each against the in-process policy byte for byte: 2 workers behind 2 ms; a
+//! link down for 10 s and back; a SIGKILLed worker; a late worker; a coordinator killed
+//! after its first checkpoint and resumed; a sweep against its single runs.
+//!
 //! The namespaces are deleted when the test's `Net` is dropped, also when the test
 //! fails (unwinding); names carry the process id, and namespaces left by a killed run of
 //! an earlier process are deleted at start. Without root (or without `ip`), each test
@@ -265,6 +269,16 @@ fn reference() -> (Vec<u8>, Duration) {
     .clone()
 }
 
+/// The in-process policy with `actuators` (not cached: for the sweep's other points).
+fn reference_with(d: &Path, actuators: u32) -> Vec<u8> {
+    let out = d.join(format!("ref-{actuators}.json"));
+    let mut args = train_args(&out);
+    args.extend(["--set".to_string(), format!("actuators={actuators}")]);
+    let o = Command::new(bin()).args(args).output().unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    std::fs::read(&out).unwrap()
+}
+
 const PORT: u16 = 7447;
 
 /// `ttpi ARGS --workers zenoh --listen <host 0>:7447 --min-workers N` in host 0.
@@ -507,4 +521,34 @@ fn a_killed_coordinator_resumes_over_namespaced_workers() {
         w.iter().all(|p| p.log().contains("coordinator lost")),
         "workers did not see the crash"
     );
+}
+
+#[test]
+fn a_sweep_over_delayed_namespaced_workers_gives_the_single_runs() {
+    need_namespaces!();
+    let net = Net::new(6, 3).unwrap();
+    let d = dir("sweep");
+    let relays = Relays(Arc::new(AtomicBool::new(false)));
+    let mut args: Vec<String> = ["sweep", "hard-move", "--grid", "actuators=3,4"]
+        .map(String::from)
+        .to_vec();
+    args.extend(HARD_MOVE.iter().map(|s| s.to_string()));
+    args.extend(["--eval-episodes", "0", "--json", "--out-dir"].map(String::from));
+    args.push(d.to_str().unwrap().into());
+    let c = coordinator(&net, &args, 2, &[]);
+    let w: Vec<Proc> = (1..=2)
+        .map(|h| worker(&net, &d, h, Duration::from_millis(2), &relays.0, &[]))
+        .collect();
+    let o = finish(c, Duration::from_secs(300));
+    let summary: serde_json::Value = serde_json::from_slice(&o.stdout).expect("JSON summary");
+    assert_eq!(summary["jobs"].as_array().map(Vec::len), Some(2), "{summary}");
+    let singles = [(3, reference().0), (4, reference_with(&d, 4))];
+    for (n, want) in singles {
+        let got = std::fs::read(d.join(format!("hard-move_actuators-{n}.json"))).unwrap();
+        assert!(
+            got == want,
+            "sweep policy for actuators={n} differs from its single run"
+        );
+    }
+    assert!(w.iter().all(|p| batches(p) > 0), "a worker got no batch");
 }
