@@ -121,6 +121,24 @@ fn batches_in(log: &str) -> usize {
         .count()
 }
 
+/// `log` without ANSI colour sequences (`ESC [ ... m`), for matching `key=value` fields.
+fn plain(log: &str) -> String {
+    let mut out = String::with_capacity(log.len());
+    let mut chars = log.chars();
+    while let Some(c) = chars.next() {
+        if c == '\u{1b}' {
+            for d in chars.by_ref() {
+                if d == 'm' {
+                    break;
+                }
+            }
+        } else {
+            out.push(c);
+        }
+    }
+    out
+}
+
 fn wait_until(what: &str, timeout: Duration, mut f: impl FnMut() -> bool) {
     let t0 = Instant::now();
     while !f() {
@@ -261,9 +279,14 @@ fn a_killed_worker_is_survived() {
     });
     b.kill(); // SIGKILL
     let o = ok(finish(coord, Duration::from_secs(120)));
-    let err = String::from_utf8_lossy(&o.stderr);
+    let err = plain(&String::from_utf8_lossy(&o.stderr));
     assert!(err.contains("worker lost"), "{err}");
-    assert!(err.contains("re-dispatching batch"), "{err}");
+    // Its batches in flight are sent again; it may have had none when it died (between
+    // two requests, or while a new model was being put to it), which the loss line says.
+    assert!(
+        err.contains("re-dispatching batch") || err.contains("in_flight=0"),
+        "{err}"
+    );
     assert_eq!(
         std::fs::read(&out).unwrap(),
         want,
