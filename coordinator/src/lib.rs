@@ -13,9 +13,13 @@
 //! - [`bench`]: the benchmark cases of `ttpi bench`; [`noise_bench`]: its `--stochastic`
 //!   comparison of the deterministic and stochastic policies under the same noise.
 //! - [`plot_cmd`]: the figures of `ttpi plot`.
+//! - [`app`] (feature `cluster`, default): the `ttpi` command line, [`app::main_with`]
+//!   for a program that adds its own systems.
 //! - [`cluster`] (feature `cluster`, default): remote `ttpi-worker`s over zenoh;
 //!   [`sweep`]: parameter sweeps; [`cluster::serve`]: serving a policy over zenoh.
 
+#[cfg(feature = "cluster")]
+pub mod app;
 pub mod bench;
 #[cfg(feature = "cluster")]
 pub mod cluster;

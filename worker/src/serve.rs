@@ -65,6 +65,43 @@ pub fn default_id() -> String {
     format!("{host}-{}", std::process::id())
 }
 
+/// `ttpi-worker`'s command line (the arguments of the process) with `extra` systems added
+/// to the built-in ones ([`crate::systems::register`]): the entry point of a worker
+/// binary of your own that knows your systems. Logs to stderr (`RUST_LOG`, default
+/// `info,zenoh=warn`); errors are one line and a non-zero exit code.
+pub fn main_with(extra: Vec<crate::systems::SystemInfo>) -> std::process::ExitCode {
+    use clap::Parser;
+    #[derive(clap::Parser)]
+    #[command(
+        name = "ttpi-worker",
+        version,
+        about = "Evaluates ttpi kernels for a coordinator over zenoh"
+    )]
+    struct Cli {
+        #[command(flatten)]
+        args: WorkerArgs,
+    }
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| "info,zenoh=warn".into()),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+    if let Err(e) = crate::systems::register(extra) {
+        eprintln!("error: {e}");
+        return std::process::ExitCode::from(2);
+    }
+    let cli = Cli::parse();
+    match run_worker(&cli.args) {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e}");
+            std::process::ExitCode::FAILURE
+        }
+    }
+}
+
 /// Runs a worker until SIGINT / SIGTERM: builds the rayon pool and a tokio runtime,
 /// opens the session and serves. Errors (bad id, bad config, no session) are one line.
 pub fn run_worker(args: &WorkerArgs) -> Result<(), String> {

@@ -72,6 +72,8 @@ pub(super) struct WorkerState {
     models: HashSet<Digest>,
     /// Jobs and models the worker refused (it gets no batch that needs them).
     refused: HashSet<Digest>,
+    /// The worker's reason for its latest refusal (its error message).
+    refusal: Option<String>,
     /// A job or model put is in flight: no batch until it is answered.
     putting: bool,
     /// When the worker last answered a batch (hedging looks for silent workers).
@@ -176,6 +178,7 @@ impl Drop for PutDone {
                 Ok(Message::Error(e)) => {
                     tracing::warn!(worker, what = ?put, code = ?e.code, "worker refused: {}", e.message);
                     s.refused.insert(self.id);
+                    s.refusal = Some(e.message);
                 }
                 Ok(other) => {
                     tracing::warn!(worker, what = ?put, "unexpected reply {}", proto::codec::kind_name(&other));
@@ -292,6 +295,7 @@ impl Pool {
                                     jobs: HashSet::new(),
                                     models: HashSet::new(),
                                     refused: HashSet::new(),
+                                    refusal: None,
                                     putting: false,
                                     last_answer: None,
                                     batches: 0,
@@ -340,6 +344,16 @@ impl Pool {
     /// The options the pool runs with.
     pub fn options(&self) -> &PoolOptions {
         &self.opts
+    }
+
+    /// The reason `worker` gave for its latest refusal of a job or model, if any.
+    pub(super) fn refusal(&self, worker: &str) -> Option<String> {
+        self.workers
+            .lock()
+            .expect("pool lock")
+            .get(worker)?
+            .refusal
+            .clone()
     }
 
     /// Ids of the alive workers, sorted.

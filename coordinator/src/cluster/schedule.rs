@@ -226,7 +226,13 @@ impl Pool {
                     continue;
                 }
                 if !usable && !refused.is_empty() && alive.iter().all(|w| refused.contains(w)) {
-                    return Err(format!("every worker refused the job or its model ({refused:?})"));
+                    let why = refused
+                        .iter()
+                        .find_map(|w| self.refusal(w).map(|m| format!(": worker '{w}': {m}")))
+                        .unwrap_or_default();
+                    return Err(format!(
+                        "every worker refused the job or its model ({refused:?}){why}"
+                    ));
                 }
                 if last_wait_log.elapsed() >= Duration::from_secs(5) {
                     tracing::warn!(batches = queue.len(), "waiting for a worker");

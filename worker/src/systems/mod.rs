@@ -2,9 +2,11 @@
 //!
 //! Each system lives in its own file and exposes two functions: `specs()` (its `--set`
 //! keys with defaults and help) and `build(&Params)` (the system, after range checks).
-//! [`registry`] lists them; [`build_system`] resolves `key=value` strings and builds one.
+//! [`registry`] lists them (the built-in ones, then those a program added with
+//! [`register`]); [`build_system`] resolves `key=value` strings and builds one.
 
 use std::collections::BTreeMap;
+use std::sync::RwLock;
 
 use crate::system::{EpisodeMonitor, EpisodeOutcome, ParamSpec, Params, System, SystemError};
 
@@ -29,8 +31,51 @@ pub struct SystemInfo {
     pub build: fn(&Params) -> Result<Box<dyn System>, SystemError>,
 }
 
-/// Every built-in system, in a fixed order. Cost: O(number of systems).
+/// Systems added by the program at startup ([`register`]), after the built-in ones.
+static REGISTERED: RwLock<Vec<SystemInfo>> = RwLock::new(Vec::new());
+
+/// Adds a program's own systems to the registry, so every command that takes a system
+/// name (`ttpi train`, `eval`, `sweep`, the workers' jobs) knows them. Call it once at
+/// startup, before any system is built (`coordinator::app::main_with` and
+/// `worker::serve::main_with` do). A name already taken (built in or registered) is an
+/// error naming it, and nothing is added. Cost: O(systems^2), a handful.
+pub fn register(systems: Vec<SystemInfo>) -> Result<(), SystemError> {
+    let mut taken: Vec<&str> = registry().iter().map(|s| s.name).collect();
+    for s in &systems {
+        if s.name.is_empty() || s.name.contains(|c: char| c.is_whitespace() || c == '/') {
+            return Err(SystemError(format!(
+                "system name '{}' must be non-empty, without spaces or '/'",
+                s.name
+            )));
+        }
+        if taken.contains(&s.name) {
+            return Err(SystemError(format!("system name '{}' is already taken", s.name)));
+        }
+        taken.push(s.name);
+    }
+    REGISTERED
+        .write()
+        .unwrap_or_else(|e| e.into_inner())
+        .extend(systems);
+    Ok(())
+}
+
+/// Every system: the built-in ones in a fixed order, then the [`register`]ed ones in
+/// the order they were added. Cost: O(number of systems).
 pub fn registry() -> Vec<SystemInfo> {
+    let mut all = builtin();
+    all.extend(
+        REGISTERED
+            .read()
+            .unwrap_or_else(|e| e.into_inner())
+            .iter()
+            .copied(),
+    );
+    all
+}
+
+/// The eight systems of SYSTEMS.md.
+fn builtin() -> Vec<SystemInfo> {
     vec![
         SystemInfo {
             name: "hard-move",
@@ -193,6 +238,28 @@ mod tests {
         }
         assert!((wrap_pi(PI + 0.1) - (-PI + 0.1)).abs() < 1e-12);
         assert_eq!(wrap_pi(PI), -PI);
+    }
+
+    #[test]
+    fn registered_systems_follow_the_builtin_ones_and_names_stay_unique() {
+        let mine = SystemInfo {
+            name: "my-pendulum",
+            summary: "the pendulum under another name",
+            specs: pendulum::specs,
+            build: pendulum::build,
+        };
+        let n = builtin().len();
+        register(vec![mine]).unwrap();
+        let all = registry();
+        assert_eq!(all.len(), n + 1);
+        assert_eq!(all[n].name, "my-pendulum");
+        assert!(build_system("my-pendulum", &BTreeMap::new()).is_ok());
+        // A clash with a built-in or registered name, or a bad name, adds nothing.
+        for name in ["pendulum", "my-pendulum", "", "a b", "a/b"] {
+            let e = register(vec![SystemInfo { name, ..mine }]).unwrap_err().0;
+            assert!(e.contains(&format!("'{name}'")), "{e}");
+        }
+        assert_eq!(registry().len(), n + 1);
     }
 
     #[test]
