@@ -46,29 +46,7 @@ struct Cli {
 #[derive(Subcommand)]
 enum Cmd {
     /// Train a policy for a system.
-    Train {
-        /// System name (see `ttpi systems`).
-        system: String,
-        /// Override a hyperparameter or system parameter: key=value (repeatable).
-        #[arg(long = "set", value_name = "KEY=VALUE")]
-        set: Vec<String>,
-        /// TOML file of hyperparameters.
-        #[arg(long)]
-        config: Option<PathBuf>,
-        /// Policy file to write (its run report, with the timings, goes next to it as
-        /// `<name>.report.json`).
-        #[arg(long, default_value = "policy.ttpi.json")]
-        out: PathBuf,
-        /// Continue from this checkpoint (a policy file written by an earlier run): its
-        /// configuration and parameters, then the --set overrides.
-        #[arg(long)]
-        resume: Option<PathBuf>,
-        /// Episodes of the evaluation run after training (0 = skip; default: the system's).
-        #[arg(long)]
-        eval_episodes: Option<usize>,
-        #[command(flatten)]
-        cluster: ClusterArgs,
-    },
+    Train(TrainArgs),
     /// Run a policy through its system's evaluation protocol.
     Eval {
         policy: PathBuf,
@@ -143,6 +121,35 @@ enum Cmd {
 
 /// `ttpi bench --stochastic` and its options.
 #[derive(clap::Args)]
+struct TrainArgs {
+    /// System name (see `ttpi systems`).
+    system: String,
+    /// Override a hyperparameter or system parameter: key=value (repeatable).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    set: Vec<String>,
+    /// TOML file of hyperparameters.
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Policy file to write (its run report, with the timings, goes next to it as
+    /// `<name>.report.json`).
+    #[arg(long, default_value = "policy.ttpi.json")]
+    out: PathBuf,
+    /// Continue from this checkpoint (a policy file written by an earlier run): its
+    /// configuration and parameters, then the --set overrides.
+    #[arg(long)]
+    resume: Option<PathBuf>,
+    /// Episodes of the evaluation run after training (0 = skip; default: the system's).
+    #[arg(long)]
+    eval_episodes: Option<usize>,
+    /// The spec of an `external` system (JSON; its dynamics answered by another
+    /// process over zenoh, e.g. `python/` of the repository).
+    #[arg(long, value_name = "FILE")]
+    spec: Option<PathBuf>,
+    #[command(flatten)]
+    cluster: ClusterArgs,
+}
+
+#[derive(clap::Args)]
 struct NoiseBenchArgs {
     /// Instead of the benchmark cases: per noise case, train the deterministic policy on
     /// the nominal model and the stochastic one on the noise (one training each, --runs
@@ -186,23 +193,7 @@ pub fn main_with(extra: Vec<SystemInfo>) -> ExitCode {
     let cli = Cli::parse();
     let ok = |r: Result<(), String>| r.map(|()| ExitCode::SUCCESS);
     let res = match cli.cmd {
-        Cmd::Train {
-            system,
-            set,
-            config,
-            out,
-            resume,
-            eval_episodes,
-            cluster,
-        } => ok(train(
-            &system,
-            &set,
-            config,
-            &out,
-            resume,
-            eval_episodes,
-            &cluster,
-        )),
+        Cmd::Train(t) => ok(train(&t)),
         Cmd::Eval {
             policy,
             episodes,
@@ -250,19 +241,62 @@ pub fn main_with(extra: Vec<SystemInfo>) -> ExitCode {
 }
 
 fn load_system(f: &PolicyFile) -> Result<Box<dyn System>, String> {
-    build_system(&f.system, &f.params).map_err(|e| e.to_string())
+    system_of(&f.system, &f.params)
 }
 
-fn train(
+/// A policy file's system with `params`.
+fn system_of(
     system: &str,
-    set: &[String],
-    config: Option<PathBuf>,
-    out: &Path,
-    resume: Option<PathBuf>,
-    eval_episodes: Option<usize>,
-    cluster: &ClusterArgs,
-) -> Result<(), String> {
-    let pairs = parse_sets(set)?;
+    params: &std::collections::BTreeMap<String, String>,
+) -> Result<Box<dyn System>, String> {
+    if system == "external" {
+        // eval, act and plot of an external system call its process too: it connects to
+        // this default endpoint, as for a training in process.
+        let net = worker::net::NetArgs::default();
+        worker::external::set_session_config(net.config(None, &["tcp/127.0.0.1:7447"], &[])?);
+    }
+    build_system(system, params).map_err(|e| e.to_string())
+}
+
+fn train(a: &TrainArgs) -> Result<(), String> {
+    let TrainArgs {
+        system,
+        set,
+        config,
+        out,
+        resume,
+        eval_episodes,
+        spec,
+        cluster,
+    } = a;
+    let (system, out) = (system.as_str(), out.as_path());
+    let mut pairs = parse_sets(set)?;
+    let external = system == "external";
+    if let Some(p) = spec {
+        if !external {
+            return Err(format!("--spec is for the system 'external', not '{system}'"));
+        }
+        let text = std::fs::read_to_string(p).map_err(|e| format!("reading {}: {e}", p.display()))?;
+        let spec = worker::spec::SystemSpec::from_json(&text).map_err(|e| format!("{}: {e}", p.display()))?;
+        // Canonical text: the same spec is the same job, however the file is laid out.
+        pairs.insert("spec".into(), spec.to_json());
+    }
+    // External dynamics are called from this process too (its crosses' own points in
+    // process, the evaluation after training): the pool's session, or one of its own.
+    let pool = if external {
+        let pool = cluster.open_pool()?;
+        match &pool {
+            Some(p) => worker::external::provide_session(p.session()),
+            None => worker::external::set_session_config(cluster.net.config(
+                cluster.zenoh_config.as_deref(),
+                &["tcp/127.0.0.1:7447"],
+                &[],
+            )?),
+        }
+        Some(pool)
+    } else {
+        None
+    };
     let file = match &config {
         Some(p) => Some(std::fs::read_to_string(p).map_err(|e| format!("reading {}: {e}", p.display()))?),
         None => None,
@@ -288,7 +322,10 @@ fn train(
         ProgressStyle::with_template("{spinner} iter {pos}/{len} [{elapsed_precise}] {msg}")
             .map_err(|e| e.to_string())?,
     );
-    let remote = cli_cluster::remote_evaluator(cluster, &run)?;
+    let remote = match pool {
+        Some(pool) => pool.map(|p| cli_cluster::evaluator_on(p, &run)).transpose()?,
+        None => cli_cluster::remote_evaluator(cluster, &run)?,
+    };
     let counters = remote.as_ref().map(|r| r.counters());
     let eval = remote.map(|r| Box::new(r) as Box<dyn crate::dispatch::Evaluator>);
     let mut dispatch_log = cli_cluster::DispatchLog::default();
@@ -381,7 +418,7 @@ fn eval_system(f: &PolicyFile, set: &[String]) -> Result<(Box<dyn System>, TtpiC
     cfg.apply(&acting)?;
     let mut params = f.params.clone();
     params.extend(sets);
-    let sys = build_system(&f.system, &params).map_err(|e| e.to_string())?;
+    let sys = system_of(&f.system, &params)?;
     let mut grids = sys.state_grids();
     grids.extend(sys.action_grids());
     if grids != f.state.advantage.grids {

@@ -194,9 +194,19 @@ impl<'a> InProcess<'a> {
     }
 }
 
+impl InProcess<'_> {
+    /// `seconds`, or the system's failure (external dynamics) if a step failed.
+    fn checked(&self, seconds: f64) -> Result<f64, String> {
+        match self.sys.failure() {
+            Some(e) => Err(e),
+            None => Ok(seconds),
+        }
+    }
+}
+
 impl Evaluator for InProcess<'_> {
     fn backup(&self, value: &Model, states: &[f64], actions: &[f64], out: &mut [f64]) -> Result<f64, String> {
-        Ok(kernels::backup(self.sys, &value.function, states, actions, out))
+        self.checked(kernels::backup(self.sys, &value.function, states, actions, out))
     }
 
     fn advantage(
@@ -206,7 +216,7 @@ impl Evaluator for InProcess<'_> {
         actions: &[f64],
         out: &mut [f64],
     ) -> Result<f64, String> {
-        Ok(kernels::advantage(
+        self.checked(kernels::advantage(
             self.sys,
             &value.function,
             states,
@@ -222,7 +232,7 @@ impl Evaluator for InProcess<'_> {
         states: &[f64],
         out: &mut [f64],
     ) -> Result<f64, String> {
-        Ok(kernels::backup_max(self.sys, &value.function, table, states, out))
+        self.checked(kernels::backup_max(self.sys, &value.function, table, states, out))
     }
 
     fn advantage_noisy(
@@ -233,7 +243,7 @@ impl Evaluator for InProcess<'_> {
         noise: &[f64],
         out: &mut [f64],
     ) -> Result<f64, String> {
-        Ok(kernels::advantage_noisy(
+        self.checked(kernels::advantage_noisy(
             self.sys,
             &value.function,
             states,
@@ -253,6 +263,7 @@ impl Evaluator for InProcess<'_> {
         self.policy
             .get(self.sys, advantage, opts)?
             .act(self.sys, states, actions)
-            .map_err(|e| format!("policy: {e}"))
+            .map_err(|e| format!("policy: {e}"))?;
+        self.checked(0.0).map(|_| ())
     }
 }

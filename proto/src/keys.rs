@@ -9,6 +9,7 @@
 //! | `ttpi/models/<hash>` | coordinator, queryable | model blobs by hash |
 //! | `ttpi/cancel` | coordinator, put | [`crate::Cancel`] broadcasts |
 //! | `ttpi/policy/<name>` | policy server, queryable | JSON or binary policy queries |
+//! | `ttpi/dynamics/<name>/{step,spec,episode}` | external dynamics process, queryables | step and episode frames, its spec as JSON |
 //!
 //! One key per worker because zenoh does not load-balance a key served by several
 //! queryables: the coordinator schedules.
@@ -94,6 +95,18 @@ pub fn model(hash: ModelHash) -> String {
 pub fn policy(name: &str) -> Result<String> {
     validate_id(name)?;
     Ok(format!("{ROOT}/policy/{name}"))
+}
+
+/// The keys of the external dynamics `name`: `ttpi/dynamics/<name>/` then `step`, `spec`
+/// and `episode`. O(len).
+pub fn dynamics(name: &str) -> Result<(String, String, String)> {
+    validate_id(name)?;
+    let base = format!("{ROOT}/dynamics/{name}");
+    Ok((
+        format!("{base}/step"),
+        format!("{base}/spec"),
+        format!("{base}/episode"),
+    ))
 }
 
 /// The worker id of a `ttpi/workers/<worker>` key (as a liveliness sample carries it).

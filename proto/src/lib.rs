@@ -22,6 +22,9 @@
 //! | `ttpi/load/<worker>` | worker: put | `Hello` frames as load reports |
 //! | `ttpi/models/<hash>` | coordinator: queryable | the model blob whose SHA3-256 is `<hash>` (64 lower-case hex digits) |
 //! | `ttpi/cancel` | coordinator: put (congestion control `Block`) | `Cancel` frames, to every worker |
+//! | `ttpi/dynamics/<name>/step` | external dynamics process: queryable | `StepQuery` frames -> `StepReply` (or `Error`) frames |
+//! | `ttpi/dynamics/<name>/spec` | external dynamics process: queryable | anything -> the system spec it serves, as JSON text (`worker::spec`) |
+//! | `ttpi/dynamics/<name>/episode` | external dynamics process, when it judges episodes: queryable | `EpisodeQuery` -> `EpisodeReply` (or `Error`) frames |
 //! | `ttpi/policy/<name>` | policy server: queryable | JSON `{"state":[..]}` -> `{"action":[..]}` or `{"error":".."}`; or a `PolicyQuery` frame -> `PolicyReply` frame |
 //!
 //! `<worker>` and `<name>` are 1 to 128 bytes of UTF-8 without `/ * $ ? #`, whitespace
@@ -107,6 +110,15 @@
 //! | 9 | `Ack` | `id id` (job id or model hash acknowledged) | none |
 //! | 10 | `PolicyQuery` | `u64 rows, u32 cols` | states `f64[rows x cols]` |
 //! | 11 | `PolicyReply` | `u64 rows, u32 cols` | actions `f64[rows x cols]` |
+//! | 12 | `StepQuery` | `u64 batch, u64 rows, u32 state_dim, u32 action_dim` | states `f64[rows x state_dim]`, actions `f64[rows x action_dim]` |
+//! | 13 | `StepReply` | `u64 batch` (the query's), `u64 rows, u32 state_dim` | next states `f64[rows x state_dim]`, rewards `f64[rows x 1]` (`R = r dt`) |
+//! | 14 | `EpisodeQuery` | `u64 steps, u32 state_dim, u32 action_dim` | states `f64[(steps + 1) x state_dim]` (initial state first), actions `f64[steps x action_dim]` |
+//! | 15 | `EpisodeReply` | `bool success, opt<f64> mu` (only for a success) | none |
+//!
+//! An external dynamics process answers a `StepQuery` it cannot compute with an `Error`
+//! frame (job id all zero, `batch_id` = the query's batch, code 6, its exception's message
+//! on one line); the caller turns it, a wrong shape, a non-finite entry (named by row and
+//! column) or a timeout into one error naming the system and the batch.
 //!
 //! Error codes: 1 malformed request, 2 version, 3 unknown system, 4 bad parameters,
 //! 5 unknown job, 6 kernel failed, 7 overloaded, 8 cancelled, 9 internal; others are kept
@@ -155,6 +167,7 @@
 
 pub mod codec;
 pub mod error;
+pub mod external;
 pub mod hash;
 pub mod keys;
 pub mod limits;
@@ -167,6 +180,7 @@ pub use codec::{
     encode_with, model_hash, JsonStates, PolicyRequest, MAGIC, MODEL_MAGIC, MODEL_VERSION, PROTOCOL_VERSION,
 };
 pub use error::{ProtoError, Result};
+pub use external::{EpisodeQuery, EpisodeReply, StepQuery, StepReply};
 pub use hash::{Digest, JobId, ModelHash};
 pub use limits::{Limits, HEADER_HARD_LIMIT};
 pub use message::{

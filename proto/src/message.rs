@@ -7,6 +7,7 @@
 use std::collections::BTreeMap;
 
 use crate::error::{check_limit, ProtoError, Result};
+pub use crate::external::{EpisodeQuery, EpisodeReply, StepQuery, StepReply};
 use crate::hash::{Digest, JobId, ModelHash};
 use crate::keys::validate_id;
 use crate::limits::Limits;
@@ -496,17 +497,21 @@ pub struct PolicyReply {
 /// Every message of the protocol. The wire kind byte is in brackets.
 #[derive(Clone, Debug, PartialEq)]
 pub enum Message {
-    Hello(WorkerHello),       // 1
-    JobPut(JobSpec),          // 2
-    ModelPut(ModelPut),       // 3
-    Batch(Batch),             // 4
-    Cancel(Cancel),           // 5
-    Values(Values),           // 6
-    Missing(Missing),         // 7
-    Error(ErrorReply),        // 8
-    Ack(Ack),                 // 9
-    PolicyQuery(PolicyQuery), // 10
-    PolicyReply(PolicyReply), // 11
+    Hello(WorkerHello),         // 1
+    JobPut(JobSpec),            // 2
+    ModelPut(ModelPut),         // 3
+    Batch(Batch),               // 4
+    Cancel(Cancel),             // 5
+    Values(Values),             // 6
+    Missing(Missing),           // 7
+    Error(ErrorReply),          // 8
+    Ack(Ack),                   // 9
+    PolicyQuery(PolicyQuery),   // 10
+    PolicyReply(PolicyReply),   // 11
+    StepQuery(StepQuery),       // 12
+    StepReply(StepReply),       // 13
+    EpisodeQuery(EpisodeQuery), // 14
+    EpisodeReply(EpisodeReply), // 15
 }
 
 fn check_string(what: &'static str, s: &str, limits: &Limits) -> Result<()> {
@@ -600,6 +605,10 @@ impl Message {
             Message::Error(e) => check_string("error message", &e.message, limits),
             Message::PolicyQuery(q) => q.states.check("states", limits),
             Message::PolicyReply(r) => r.actions.check("actions", limits),
+            Message::StepQuery(q) => q.validate(limits),
+            Message::StepReply(r) => r.validate(limits),
+            Message::EpisodeQuery(q) => q.validate(limits),
+            Message::EpisodeReply(r) => r.validate(),
         }
     }
 }

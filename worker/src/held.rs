@@ -100,4 +100,10 @@ impl System for Held<'_> {
     fn training_defaults(&self) -> Vec<(&'static str, &'static str)> {
         self.inner.training_defaults()
     }
+    fn failure(&self) -> Option<String> {
+        self.inner.failure()
+    }
+    fn step_rows(&self) -> Option<usize> {
+        self.inner.step_rows()
+    }
 }

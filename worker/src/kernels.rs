@@ -91,18 +91,7 @@ fn q_value(
         "actions buffer does not match the output length"
     );
     let gamma = sys.gamma();
-    out.par_chunks_mut(CHUNK).enumerate().for_each(|(c, o)| {
-        let p0 = c * CHUNK;
-        let s = &states[p0 * ds..(p0 + o.len()) * ds];
-        let a = &actions[p0 * da..(p0 + o.len()) * da];
-        let mut next = vec![0.0; s.len()];
-        let mut reward = vec![0.0; o.len()];
-        let t0 = Instant::now();
-        match noise {
-            Some(w) => sys.step_noisy(s, a, &w[p0 * dn..(p0 + o.len()) * dn], &mut next, &mut reward),
-            None => sys.step(s, a, &mut next, &mut reward),
-        }
-        step_nanos.fetch_add(t0.elapsed().as_nanos() as u64, Ordering::Relaxed);
+    let v_next_and_here = |s: &[f64], next: &[f64], reward: &[f64], o: &mut [f64]| {
         let mut scratch = EvalScratch::default();
         for p in 0..o.len() {
             let v_next = value.eval_with(&next[p * ds..(p + 1) * ds], &mut scratch);
@@ -113,7 +102,47 @@ fn q_value(
             };
             o[p] = reward[p] + gamma * (v_next - v_here);
         }
-    });
+    };
+    let step = |p0: usize, n: usize, next: &mut [f64], reward: &mut [f64]| {
+        let s = &states[p0 * ds..(p0 + n) * ds];
+        let a = &actions[p0 * da..(p0 + n) * da];
+        let t0 = Instant::now();
+        match noise {
+            Some(w) => sys.step_noisy(s, a, &w[p0 * dn..(p0 + n) * dn], next, reward),
+            None => sys.step(s, a, next, reward),
+        }
+        step_nanos.fetch_add(t0.elapsed().as_nanos() as u64, Ordering::Relaxed);
+    };
+    match sys.step_rows() {
+        // The common case: each chunk steps and evaluates its own points.
+        None => out.par_chunks_mut(CHUNK).enumerate().for_each(|(c, o)| {
+            let p0 = c * CHUNK;
+            let mut next = vec![0.0; o.len() * ds];
+            let mut reward = vec![0.0; o.len()];
+            step(p0, o.len(), &mut next, &mut reward);
+            v_next_and_here(&states[p0 * ds..(p0 + o.len()) * ds], &next, &reward, o);
+        }),
+        // A system that wants larger step calls (each a round trip): step in its chunks,
+        // then evaluate V in ours. Same arithmetic per point, so the same values.
+        Some(rows) => {
+            let rows = rows.max(1);
+            let n = out.len();
+            let mut next = vec![0.0; n * ds];
+            let mut reward = vec![0.0; n];
+            next.par_chunks_mut(rows * ds)
+                .zip(reward.par_chunks_mut(rows))
+                .enumerate()
+                .for_each(|(c, (nx, r))| step(c * rows, r.len(), nx, r));
+            out.par_chunks_mut(CHUNK).enumerate().for_each(|(c, o)| {
+                let p0 = c * CHUNK;
+                let (s, nx) = (
+                    &states[p0 * ds..(p0 + o.len()) * ds],
+                    &next[p0 * ds..(p0 + o.len()) * ds],
+                );
+                v_next_and_here(s, nx, &reward[p0..p0 + o.len()], o);
+            });
+        }
+    }
     step_nanos.into_inner() as f64 * 1e-9
 }
 

@@ -5,6 +5,10 @@
 //! values:
 //! - [`system`]: the [`System`] trait (batched dynamics, reward, grids, evaluation protocol)
 //!   and its parameters.
+//! - [`spec`]: a system's description (variables, grids, dt, gamma, protocol), and
+//!   [`spec::SpecSystem`], a system made of a description and its dynamics.
+//! - [`external`] (feature `serve`): the system `external`, whose step another process
+//!   answers over zenoh (any language; `python/` has the numpy client).
 //! - [`systems`]: the benchmark systems of SYSTEMS.md and the registry by name.
 //! - [`kernels`]: the batched Bellman backup and advantage evaluated by cross.
 //! - [`guard`]: keeps a policy's next state in the box where V is known.
@@ -13,6 +17,8 @@
 //! - [`service`], [`serve`], [`net`] (feature `serve`, on by default): the `ttpi-worker`
 //!   request handling, its zenoh loop, and the session configuration shared with `ttpi`.
 
+#[cfg(feature = "serve")]
+pub mod external;
 pub mod guard;
 pub mod held;
 pub mod kernels;
@@ -25,6 +31,7 @@ pub mod rollout;
 pub mod serve;
 #[cfg(feature = "serve")]
 pub mod service;
+pub mod spec;
 pub mod system;
 pub mod systems;
 

@@ -135,6 +135,8 @@ pub fn run_worker(args: &WorkerArgs) -> Result<(), String> {
                 }
             }
         };
+        // External systems' jobs call their dynamics process through this session.
+        crate::external::provide_session(session.clone());
         let svc = Arc::new(Service::new(&id, threads, capacity));
         let res = tokio::select! {
             r = serve(&session, svc, capacity, Duration::from_millis(args.debug_delay_ms)) => r,

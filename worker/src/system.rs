@@ -36,6 +36,14 @@ impl ParamSpec {
             help: help.into(),
         }
     }
+    /// A text parameter (e.g. an external system's spec, JSON).
+    pub fn text(key: &str, default: &str, help: &str) -> Self {
+        ParamSpec {
+            key: key.into(),
+            default: ParamValue::Text(default.into()),
+            help: help.into(),
+        }
+    }
     /// A list-of-numbers parameter.
     pub fn list(key: &str, default: Vec<f64>, help: &str) -> Self {
         ParamSpec {
@@ -54,6 +62,8 @@ pub enum ParamValue {
     Bool(bool),
     /// A list of numbers (e.g. obstacles as flat `cx, cy, r` triples).
     List(Vec<f64>),
+    /// Text, taken as given (it is part of a job's identity byte for byte).
+    Text(String),
 }
 
 /// The result of one evaluation episode.
@@ -152,6 +162,19 @@ pub trait System: Send + Sync {
         let _ = noise;
         self.step(states, actions, next, reward)
     }
+    /// The first failure of this system's dynamics, if any: a system whose step can fail
+    /// (an external process that timed out, raised or returned a bad row) writes NaN for
+    /// the rows it could not compute, keeps the first error here and fails fast from then
+    /// on. Every kernel caller checks it after a batch and turns it into an error, so a
+    /// failed step never becomes a value. Default: `None` (a step that cannot fail).
+    fn failure(&self) -> Option<String> {
+        None
+    }
+    /// Rows per [`System::step`] call the kernels should give this system (None: their
+    /// own chunk, 256). An external system asks for large calls, each a round trip.
+    fn step_rows(&self) -> Option<usize> {
+        None
+    }
     /// Number of noise variables.
     fn noise_dim(&self) -> usize {
         self.noise_grids().len()
@@ -230,6 +253,13 @@ impl Params {
             other => panic!("parameter {key} is not a boolean: {other:?}"),
         }
     }
+    /// A text parameter.
+    pub fn text(&self, key: &str) -> &str {
+        match self.values.get(key) {
+            Some(ParamValue::Text(v)) => v,
+            other => panic!("parameter {key} is not text: {other:?}"),
+        }
+    }
     /// A list parameter.
     pub fn list(&self, key: &str) -> Vec<f64> {
         match self.values.get(key) {
@@ -241,6 +271,9 @@ impl Params {
 
 fn parse_value(key: &str, default: &ParamValue, text: &str) -> Result<ParamValue, SystemError> {
     let bad = |what: &str| SystemError(format!("parameter '{key}': '{text}' is not {what}"));
+    if let ParamValue::Text(_) = default {
+        return Ok(ParamValue::Text(text.to_string()));
+    }
     // One spelling per value: a parameter's text is part of a job's identity on the wire
     // (its content id), so " 3", "+3" and "03" must not silently mean 3.
     if text.trim() != text {
@@ -266,6 +299,7 @@ fn parse_value(key: &str, default: &ParamValue, text: &str) -> Result<ParamValue
         }
         ParamValue::Float(_) => ParamValue::Float(number(text)?),
         ParamValue::Bool(_) => ParamValue::Bool(text.parse().map_err(|_| bad("true or false"))?),
+        ParamValue::Text(_) => ParamValue::Text(text.to_string()),
         ParamValue::List(_) => {
             let t = text.trim_start_matches('[').trim_end_matches(']');
             let mut out = Vec::new();

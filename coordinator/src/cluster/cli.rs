@@ -29,7 +29,7 @@ pub fn remote_evaluator(cluster: &ClusterArgs, run: &Run) -> Result<Option<Remot
 
 /// The evaluator of `run` on `pool`: its system and parameters, on its training model
 /// (`action_hold`, the `backup = max` table).
-fn evaluator_on(pool: Arc<super::Pool>, run: &Run) -> Result<RemoteEvaluator, String> {
+pub fn evaluator_on(pool: Arc<super::Pool>, run: &Run) -> Result<RemoteEvaluator, String> {
     let max = run.cfg.max_backup().map_err(|e| e.to_string())?;
     Ok(RemoteEvaluator::new(pool, &run.system, &run.params)?
         .with_training_model(run.cfg.action_hold, max.then_some(run.cfg.backup_actions)))

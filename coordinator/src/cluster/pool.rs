@@ -341,6 +341,11 @@ impl Pool {
         }))
     }
 
+    /// The pool's zenoh session (shared: a handle to the same session).
+    pub fn session(&self) -> zenoh::Session {
+        self.session.clone()
+    }
+
     /// The options the pool runs with.
     pub fn options(&self) -> &PoolOptions {
         &self.opts

@@ -102,6 +102,34 @@ struct ArrayH {
     cols: u32,
 }
 
+#[derive(Encode, Decode)]
+struct StepQueryH {
+    batch: u64,
+    rows: u64,
+    state_dim: u32,
+    action_dim: u32,
+}
+
+#[derive(Encode, Decode)]
+struct StepReplyH {
+    batch: u64,
+    rows: u64,
+    state_dim: u32,
+}
+
+#[derive(Encode, Decode)]
+struct EpisodeQueryH {
+    steps: u64,
+    state_dim: u32,
+    action_dim: u32,
+}
+
+#[derive(Encode, Decode)]
+struct EpisodeReplyH {
+    success: bool,
+    mu: Option<f64>,
+}
+
 mod kind {
     pub const HELLO: u8 = 1;
     pub const JOB_PUT: u8 = 2;
@@ -114,6 +142,10 @@ mod kind {
     pub const ACK: u8 = 9;
     pub const POLICY_QUERY: u8 = 10;
     pub const POLICY_REPLY: u8 = 11;
+    pub const STEP_QUERY: u8 = 12;
+    pub const STEP_REPLY: u8 = 13;
+    pub const EPISODE_QUERY: u8 = 14;
+    pub const EPISODE_REPLY: u8 = 15;
 }
 
 fn refs_to_wire(models: &[ModelRef]) -> Vec<(u8, [u8; 32])> {
@@ -255,6 +287,40 @@ pub fn encode_with(msg: &Message, limits: &Limits) -> Result<Vec<u8>> {
         Message::Ack(a) => f(kind::ACK, &AckH { id: a.id.0 }, 0, limits)?,
         Message::PolicyQuery(q) => array_message(kind::POLICY_QUERY, &q.states, limits)?,
         Message::PolicyReply(r) => array_message(kind::POLICY_REPLY, &r.actions, limits)?,
+        Message::StepQuery(q) => {
+            let h = StepQueryH {
+                batch: q.batch,
+                rows: q.states.rows() as u64,
+                state_dim: dim_u32("state dimension", q.states.cols())?,
+                action_dim: dim_u32("action dimension", q.actions.cols())?,
+            };
+            arrays_frame(kind::STEP_QUERY, &h, &[&q.states, &q.actions], limits)?
+        }
+        Message::StepReply(r) => {
+            let h = StepReplyH {
+                batch: r.batch,
+                rows: r.next.rows() as u64,
+                state_dim: dim_u32("state dimension", r.next.cols())?,
+            };
+            arrays_frame(kind::STEP_REPLY, &h, &[&r.next, &r.reward], limits)?
+        }
+        Message::EpisodeQuery(q) => {
+            let h = EpisodeQueryH {
+                steps: q.actions.rows() as u64,
+                state_dim: dim_u32("state dimension", q.states.cols())?,
+                action_dim: dim_u32("action dimension", q.actions.cols())?,
+            };
+            arrays_frame(kind::EPISODE_QUERY, &h, &[&q.states, &q.actions], limits)?
+        }
+        Message::EpisodeReply(r) => f(
+            kind::EPISODE_REPLY,
+            &EpisodeReplyH {
+                success: r.success,
+                mu: r.mu,
+            },
+            0,
+            limits,
+        )?,
     };
     Ok(out)
 }
@@ -277,6 +343,15 @@ fn put_columns(out: &mut Vec<u8>, c: &Columns, widths: &[u8]) {
 fn array_frame(kind: u8, header: &impl Encode, a: &Array2, limits: &Limits) -> Result<Vec<u8>> {
     let mut out = f(kind, header, 8 * a.data().len(), limits)?;
     put_f64s(&mut out, a.data());
+    Ok(out)
+}
+
+fn arrays_frame(kind: u8, header: &impl Encode, arrays: &[&Array2], limits: &Limits) -> Result<Vec<u8>> {
+    let bulk = arrays.iter().map(|a| 8 * a.data().len()).sum();
+    let mut out = f(kind, header, bulk, limits)?;
+    for a in arrays {
+        put_f64s(&mut out, a.data());
+    }
     Ok(out)
 }
 
@@ -418,6 +493,43 @@ pub fn decode_with(bytes: &[u8], limits: &Limits) -> Result<Message> {
             let h: ArrayH = r.header(limits)?;
             let actions = r.f64_array("actions", h.rows, h.cols.into(), limits)?;
             Message::PolicyReply(PolicyReply { actions })
+        }
+        kind::STEP_QUERY => {
+            let h: StepQueryH = r.header(limits)?;
+            let states = r.f64_array("states", h.rows, h.state_dim.into(), limits)?;
+            let actions = r.f64_array("actions", h.rows, h.action_dim.into(), limits)?;
+            Message::StepQuery(StepQuery {
+                batch: h.batch,
+                states,
+                actions,
+            })
+        }
+        kind::STEP_REPLY => {
+            let h: StepReplyH = r.header(limits)?;
+            let next = r.f64_array("next", h.rows, h.state_dim.into(), limits)?;
+            let reward = r.f64_array("reward", h.rows, 1, limits)?;
+            Message::StepReply(StepReply {
+                batch: h.batch,
+                next,
+                reward,
+            })
+        }
+        kind::EPISODE_QUERY => {
+            let h: EpisodeQueryH = r.header(limits)?;
+            let rows = h
+                .steps
+                .checked_add(1)
+                .ok_or_else(|| ProtoError::Malformed("steps overflow".into()))?;
+            let states = r.f64_array("states", rows, h.state_dim.into(), limits)?;
+            let actions = r.f64_array("actions", h.steps, h.action_dim.into(), limits)?;
+            Message::EpisodeQuery(EpisodeQuery { states, actions })
+        }
+        kind::EPISODE_REPLY => {
+            let h: EpisodeReplyH = r.header(limits)?;
+            Message::EpisodeReply(EpisodeReply {
+                success: h.success,
+                mu: h.mu,
+            })
         }
         k => return Err(ProtoError::Malformed(format!("unknown message kind {k}"))),
     };

@@ -35,5 +35,9 @@ pub fn kind_name(msg: &Message) -> &'static str {
         Message::Ack(_) => "ack",
         Message::PolicyQuery(_) => "policy query",
         Message::PolicyReply(_) => "policy reply",
+        Message::StepQuery(_) => "step query",
+        Message::StepReply(_) => "step reply",
+        Message::EpisodeQuery(_) => "episode query",
+        Message::EpisodeReply(_) => "episode reply",
     }
 }

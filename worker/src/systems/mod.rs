@@ -74,8 +74,21 @@ pub fn registry() -> Vec<SystemInfo> {
     all
 }
 
-/// The eight systems of SYSTEMS.md.
+/// The eight systems of SYSTEMS.md, then `external` (with feature `serve`).
 fn builtin() -> Vec<SystemInfo> {
+    #[allow(unused_mut)]
+    let mut all = eight();
+    #[cfg(feature = "serve")]
+    all.push(SystemInfo {
+        name: "external",
+        summary: "dynamics answered by another process over zenoh (--spec FILE; see worker::external)",
+        specs: crate::external::specs,
+        build: crate::external::build,
+    });
+    all
+}
+
+fn eight() -> Vec<SystemInfo> {
     vec![
         SystemInfo {
             name: "hard-move",
