@@ -580,7 +580,7 @@ mod tests {
             ),
             (PENDULUM.replace("[-0.3, 0.3]", "[0.3, -0.3]"), "initial[0]"),
             (PENDULUM.replace("\"radius\": 0.1", "\"radius\": 0"), "radius = 0"),
-            (PENDULUM.replace("null]", "]"), "one entry"),
+            (PENDULUM.replace(", null]", "]"), "one entry"),
             (PENDULUM.replace("\"gamma\"", "\"gama\""), "unknown field `gama`"),
             (PENDULUM.replace("pendulum-py", "a/b"), "name must be"),
             (

@@ -3,7 +3,10 @@
 //! This crate is the example of the README's "Add your own system": a hybrid system that
 //! is not among the eight of SYSTEMS.md, defined outside the ttpi workspace's engine, with
 //! the whole `ttpi` command line for free (`src/bin/gearbox-ttpi.rs` is one line, and so
-//! is its worker, `src/bin/gearbox-worker.rs`).
+//! is its worker, `src/bin/gearbox-worker.rs`). The system is a description
+//! ([`SystemSpec`]: variables and grids, dt, gamma, protocol) plus its dynamics
+//! ([`Dynamics`]: step, reward, success test); a system needing more (noise, a custom
+//! baseline, its own training defaults) implements [`System`] itself.
 //!
 //! ## The system (`gearbox`)
 //!
@@ -29,8 +32,7 @@
 
 use std::collections::BTreeMap;
 
-use tt::rng::Rng;
-use tt::Grid;
+use worker::spec::{Dynamics, ProtocolSpec, SpecSystem, SuccessRule, SystemSpec, VariableSpec};
 use worker::system::{check_int_range, EpisodeMonitor, EpisodeOutcome, ParamSpec, Params, SystemError};
 use worker::systems::SystemInfo;
 use worker::System;
@@ -74,27 +76,47 @@ pub fn specs() -> Vec<ParamSpec> {
     ]
 }
 
-/// Builds `gearbox` from resolved parameters (node counts 3..=10001). Cost: O(1).
+/// Builds `gearbox` from resolved parameters (node counts 3..=10001): its description
+/// ([`SystemSpec`]: variables, dt, gamma, protocol) and its dynamics. Cost: O(1).
 pub fn build(p: &Params) -> Result<Box<dyn System>, SystemError> {
     let nodes = |key: &str| -> Result<usize, SystemError> {
         let n = p.int(key);
         check_int_range(key, n, 3, 10_001)?;
         Ok(n as usize)
     };
-    Ok(Box::new(Gearbox {
-        x_nodes: nodes("x_nodes")?,
-        v_nodes: nodes("v_nodes")?,
-        u_nodes: nodes("u_nodes")?,
-    }))
+    let spec = SystemSpec {
+        name: "gearbox".into(),
+        dt: DT,
+        gamma: GAMMA,
+        states: vec![
+            VariableSpec::uniform("x", -X_MAX, X_MAX, nodes("x_nodes")?),
+            VariableSpec::uniform("v", -V_MAX, V_MAX, nodes("v_nodes")?),
+        ],
+        actions: vec![
+            VariableSpec::discrete("gear", vec![0.0, 1.0]),
+            VariableSpec::uniform("u", -1.0, 1.0, nodes("u_nodes")?),
+        ],
+        protocol: ProtocolSpec {
+            episodes: 100,
+            horizon: HORIZON,
+            initial: vec![[-0.9, 0.9], [-0.3, 0.3]],
+            // The box test below replaces the spec's rule (a disc); the rule is kept for
+            // the description.
+            success: SuccessRule::Goal {
+                goal: vec![Some(0.0), Some(0.0)],
+                radius: GOAL_X,
+                hold: 0,
+            },
+        },
+        training: Default::default(),
+        external: None,
+    };
+    Ok(Box::new(SpecSystem::new(spec, Gearbox)?))
 }
 
-/// The gearbox double integrator.
-#[derive(Clone, Debug)]
-pub struct Gearbox {
-    x_nodes: usize,
-    v_nodes: usize,
-    u_nodes: usize,
-}
+/// The gearbox's dynamics, reward and success test; everything else is its spec.
+#[derive(Clone, Copy, Debug)]
+pub struct Gearbox;
 
 /// One step of one cart: `(x', v')` from `(x, v)`, gear `g` (0 or 1) and command `u`.
 pub fn step_one(x: f64, v: f64, gear: f64, u: f64) -> (f64, f64) {
@@ -109,31 +131,7 @@ pub fn step_one(x: f64, v: f64, gear: f64, u: f64) -> (f64, f64) {
     }
 }
 
-impl System for Gearbox {
-    fn name(&self) -> &str {
-        "gearbox"
-    }
-    fn state_grids(&self) -> Vec<Grid> {
-        vec![
-            Grid::uniform(-X_MAX, X_MAX, self.x_nodes).expect("checked node count"),
-            Grid::uniform(-V_MAX, V_MAX, self.v_nodes).expect("checked node count"),
-        ]
-    }
-    fn action_grids(&self) -> Vec<Grid> {
-        vec![
-            Grid::discrete(vec![0.0, 1.0]).expect("distinct values"),
-            Grid::uniform(-1.0, 1.0, self.u_nodes).expect("checked node count"),
-        ]
-    }
-    fn variable_names(&self) -> Vec<String> {
-        ["x", "v", "gear", "u"].map(String::from).to_vec()
-    }
-    fn gamma(&self) -> f64 {
-        GAMMA
-    }
-    fn dt(&self) -> f64 {
-        DT
-    }
+impl Dynamics for Gearbox {
     /// O(N); allocates nothing.
     fn step(&self, states: &[f64], actions: &[f64], next: &mut [f64], reward: &mut [f64]) {
         for (i, r) in reward.iter_mut().enumerate() {
@@ -145,17 +143,8 @@ impl System for Gearbox {
             *r = -(x * x + W_V * v * v + W_U * u * u) / (1.0 + W_V + W_U) * DT;
         }
     }
-    fn horizon(&self) -> usize {
-        HORIZON
-    }
-    fn initial_state(&self, rng: &mut Rng) -> Vec<f64> {
-        vec![rng.range(-0.9, 0.9), rng.range(-0.3, 0.3)]
-    }
-    fn monitor(&self, _s0: &[f64]) -> Box<dyn EpisodeMonitor> {
-        Box::new(GoalMonitor::default())
-    }
-    fn baseline_action(&self, _state: &[f64], action: &mut [f64]) {
-        action.fill(0.0);
+    fn monitor(&self, _s0: &[f64]) -> Option<Box<dyn EpisodeMonitor>> {
+        Some(Box::new(GoalMonitor::default()))
     }
 }
 

@@ -15,13 +15,15 @@
 //!
 //! Evaluation: theta0 uniform in [-0.3, 0.3], omega0 = 0, horizon 10 s (1000 steps);
 //! success: `e <= 0.1` on every transition of the last second (100 steps). No metric.
+//!
+//! The system is a [`SystemSpec`] (grids, dt, gamma, protocol, training defaults) and its
+//! [`Dynamics`] (step, reward, success test): the same description an external system's
+//! JSON file is read into (`python/examples/pendulum.json` is this system's).
 
 use std::f64::consts::PI;
 
-use tt::rng::Rng;
-use tt::Grid;
-
 use super::{nodes_param, positive_param, wrap_pi as wrap, HoldMonitor};
+use crate::spec::{Dynamics, ProtocolSpec, SpecSystem, SuccessRule, SystemSpec, VariableSpec};
 use crate::system::{EpisodeMonitor, ParamSpec, Params, System, SystemError};
 
 /// Time step (s).
@@ -60,14 +62,54 @@ pub fn specs() -> Vec<ParamSpec> {
     ]
 }
 
-/// Builds `pendulum` from resolved parameters. Cost: O(1).
+/// Builds `pendulum` from resolved parameters: its description ([`SystemSpec`]) and its
+/// dynamics. Cost: O(1).
 pub fn build(p: &Params) -> Result<Box<dyn System>, SystemError> {
-    Ok(Box::new(Pendulum {
-        n_theta: nodes_param(p, "theta_nodes")?,
-        n_omega: nodes_param(p, "omega_nodes")?,
-        n_torque: nodes_param(p, "torque_nodes")?,
-        tau_max: positive_param(p, "tau_max_factor", 10.0)? * M * G * L,
-    }))
+    let tau_max = positive_param(p, "tau_max_factor", 10.0)? * M * G * L;
+    let training = [
+        ("value_tol", "1e-3"),
+        ("round_tol", "1e-3"),
+        ("advantage_tol", "1e-3"),
+        ("value_updates", "40"),
+        ("max_iterations", "10"),
+    ];
+    let spec = SystemSpec {
+        name: "pendulum".into(),
+        dt: DT,
+        gamma: GAMMA,
+        states: vec![
+            VariableSpec::periodic("theta", -PI, PI, nodes_param(p, "theta_nodes")?),
+            VariableSpec::uniform("omega", -OMEGA_MAX, OMEGA_MAX, nodes_param(p, "omega_nodes")?),
+        ],
+        actions: vec![VariableSpec::uniform(
+            "tau",
+            -tau_max,
+            tau_max,
+            nodes_param(p, "torque_nodes")?,
+        )],
+        protocol: ProtocolSpec {
+            episodes: 100,
+            horizon: HORIZON,
+            initial: vec![[-0.3, 0.3], [0.0, 0.0]],
+            // Stands for the test of [`Pendulum::monitor`] (which averages the error of
+            // both ends of a transition); the description keeps the rule's shape.
+            success: SuccessRule::Goal {
+                goal: vec![Some(PI), None],
+                radius: E_TOL,
+                hold: HOLD_STEPS,
+            },
+        },
+        // gamma = 0.999 and a swing-up of several pumps need V to look hundreds of steps
+        // ahead: 40 value updates per iteration, 10 iterations. Measured (release, 2
+        // cores): 100 % success (also on 1000 episodes, seeds 1 and 2), V rank 17, A rank
+        // 60, ~4 s.
+        training: training
+            .iter()
+            .map(|(k, v)| (k.to_string(), v.to_string()))
+            .collect(),
+        external: None,
+    };
+    Ok(Box::new(SpecSystem::new(spec, Pendulum { tau_max })?))
 }
 
 /// Distance from upright of one transition: `(| |theta| - pi | + | |theta'| - pi |) / 2`.
@@ -75,12 +117,9 @@ pub fn upright_error(theta: f64, theta_next: f64) -> f64 {
     ((wrap(theta).abs() - PI).abs() + (wrap(theta_next).abs() - PI).abs()) / 2.0
 }
 
-/// The pendulum swing-up system.
+/// The pendulum's dynamics, reward and success test; the rest is its [`SystemSpec`].
 #[derive(Clone, Debug)]
 pub struct Pendulum {
-    n_theta: usize,
-    n_omega: usize,
-    n_torque: usize,
     tau_max: f64,
 }
 
@@ -91,32 +130,11 @@ impl Pendulum {
     }
 }
 
-impl System for Pendulum {
-    fn name(&self) -> &str {
-        "pendulum"
-    }
-    fn state_grids(&self) -> Vec<Grid> {
-        vec![
-            Grid::periodic(-PI, PI, self.n_theta).expect("valid constant grid"),
-            Grid::uniform(-OMEGA_MAX, OMEGA_MAX, self.n_omega).expect("valid constant grid"),
-        ]
-    }
-    fn action_grids(&self) -> Vec<Grid> {
-        vec![Grid::uniform(-self.tau_max, self.tau_max, self.n_torque).expect("tau_max > 0 checked")]
-    }
-    fn variable_names(&self) -> Vec<String> {
-        ["theta", "omega", "tau"].map(String::from).to_vec()
-    }
-    fn gamma(&self) -> f64 {
-        GAMMA
-    }
-    fn dt(&self) -> f64 {
-        DT
-    }
+impl Dynamics for Pendulum {
     /// O(N); allocates nothing.
     fn step(&self, states: &[f64], actions: &[f64], next: &mut [f64], reward: &mut [f64]) {
-        debug_assert_eq!(states.len(), reward.len() * self.state_dim());
-        debug_assert_eq!(actions.len(), reward.len() * self.action_dim());
+        debug_assert_eq!(states.len(), reward.len() * 2);
+        debug_assert_eq!(actions.len(), reward.len());
         debug_assert_eq!(next.len(), states.len());
         for (i, r) in reward.iter_mut().enumerate() {
             let (theta, omega) = (states[2 * i], states[2 * i + 1]);
@@ -130,31 +148,17 @@ impl System for Pendulum {
             *r = -((1.0 / 1.1) * (e / 0.1).powi(2) + (0.1 / 1.1) * u * u) * DT;
         }
     }
-    fn horizon(&self) -> usize {
-        HORIZON
+    fn monitor(&self, _s0: &[f64]) -> Option<Box<dyn EpisodeMonitor>> {
+        Some(Box::new(HoldMonitor::new(
+            HORIZON,
+            HOLD_STEPS,
+            |s: &[f64], n: &[f64]| upright_error(s[0], n[0]) <= E_TOL,
+        )))
     }
-    fn initial_state(&self, rng: &mut Rng) -> Vec<f64> {
-        vec![rng.range(-0.3, 0.3), 0.0]
-    }
-    fn monitor(&self, _s0: &[f64]) -> Box<dyn EpisodeMonitor> {
-        Box::new(HoldMonitor::new(HORIZON, HOLD_STEPS, |s: &[f64], n: &[f64]| {
-            upright_error(s[0], n[0]) <= E_TOL
-        }))
-    }
-    fn baseline_action(&self, _state: &[f64], action: &mut [f64]) {
+    /// Zero torque (also on a torque grid without a node at 0).
+    fn baseline_action(&self, _state: &[f64], action: &mut [f64]) -> bool {
         action.fill(0.0);
-    }
-    /// gamma = 0.999 and a swing-up of several pumps need V to look hundreds of steps
-    /// ahead: 40 value updates per iteration, 10 iterations. Measured (release, 2 cores):
-    /// 100 % success (also on 1000 episodes, seeds 1 and 2), V rank 17, A rank 60, ~4 s.
-    fn training_defaults(&self) -> Vec<(&'static str, &'static str)> {
-        vec![
-            ("value_tol", "1e-3"),
-            ("round_tol", "1e-3"),
-            ("advantage_tol", "1e-3"),
-            ("value_updates", "40"),
-            ("max_iterations", "10"),
-        ]
+        true
     }
 }
 
