@@ -252,8 +252,7 @@ fn system_of(
     if system == "external" {
         // eval, act and plot of an external system call its process too: it connects to
         // this default endpoint, as for a training in process.
-        let net = worker::net::NetArgs::default();
-        worker::external::set_session_config(net.config(None, &["tcp/127.0.0.1:7447"], &[])?);
+        worker::external::use_default_session()?;
     }
     build_system(system, params).map_err(|e| e.to_string())
 }

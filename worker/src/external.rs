@@ -47,6 +47,15 @@ pub fn set_session_config(config: zenoh::Config) {
     *CONFIG.lock().unwrap_or_else(|e| e.into_inner()) = Some(config);
 }
 
+/// [`set_session_config`] with the default endpoint: listen on `tcp/127.0.0.1:7447`, where
+/// the Python package connects by default (what `ttpi eval`, `act`, `plot` and `serve` of
+/// an external system's policy use). Errors only on a bad built-in configuration.
+pub fn use_default_session() -> Result<(), String> {
+    let cfg = crate::net::NetArgs::default().config(None, &["tcp/127.0.0.1:7447"], &[])?;
+    set_session_config(cfg);
+    Ok(())
+}
+
 fn session() -> Result<zenoh::Session, SystemError> {
     if let Some(s) = SESSION.get() {
         return Ok(s.clone());

@@ -192,6 +192,9 @@ pub(super) fn runtime() -> Result<tokio::runtime::Runtime, String> {
 
 pub(super) fn load_policy(path: &Path) -> Result<(PolicyFile, PolicyServer), String> {
     let f = PolicyFile::load(path)?;
+    if f.system == "external" {
+        worker::external::use_default_session()?;
+    }
     let sys = build_system(&f.system, &f.params).map_err(|e| e.to_string())?;
     let p = acting_policy(&f.state, sys.as_ref(), &f.config)?;
     Ok((f, PolicyServer::new(p, sys)))
