@@ -35,7 +35,8 @@
 //!   the episode ends at the first such state, `mu = 1 - steps / horizon`; `hold` = k > 0:
 //!   the whole horizon runs and the last k states must all be within (no mu).
 //!   `"rule": "external"`: an external system's own process decides (see
-//!   [`crate::external`]).
+//!   [`crate::external`]); `"rule": "custom"`: the Rust system's own test
+//!   ([`Dynamics::monitor`]).
 //! - `training`: the system's training defaults (config keys and their text values),
 //!   applied over the generic defaults and under `--config` and `--set`.
 //! - `external` (external systems only): `timeout_s` per call (default 10), `max_rows`
@@ -134,6 +135,8 @@ pub enum SuccessRule {
     },
     /// The external process decides from the whole episode.
     External,
+    /// The system's own test decides ([`Dynamics::monitor`]; a system written in Rust).
+    Custom,
 }
 
 /// The evaluation protocol.
@@ -319,7 +322,7 @@ impl SystemSpec {
             .map(|&[lo, hi]| if lo == hi { lo } else { rng.range(lo, hi) })
             .collect()
     }
-    /// A monitor of the `goal` rule (None for the external rule).
+    /// A monitor of the `goal` rule (None for the other rules).
     pub fn goal_monitor(&self) -> Option<Box<dyn EpisodeMonitor>> {
         let SuccessRule::Goal { goal, radius, hold } = &self.protocol.success else {
             return None;
@@ -351,6 +354,14 @@ impl SystemSpec {
             .map(|(k, v)| (intern(k), intern(v)))
             .collect()
     }
+}
+
+/// Training defaults from `(key, value)` pairs, for a spec written in code.
+pub fn training(pairs: &[(&str, &str)]) -> BTreeMap<String, String> {
+    pairs
+        .iter()
+        .map(|(k, v)| (k.to_string(), v.to_string()))
+        .collect()
 }
 
 fn intern(s: &str) -> &'static str {
@@ -431,6 +442,11 @@ pub trait Dynamics: Send + Sync {
     fn baseline_action(&self, _state: &[f64], _action: &mut [f64]) -> bool {
         false
     }
+    /// An initial state of the dynamics' own (None: the spec's box, one uniform draw per
+    /// variable in order), for protocols a box cannot say (e.g. around an angle's wrap).
+    fn initial_state(&self, _rng: &mut Rng) -> Option<Vec<f64>> {
+        None
+    }
     /// As [`System::failure`].
     fn failure(&self) -> Option<String> {
         None
@@ -504,7 +520,10 @@ impl<D: Dynamics> System for SpecSystem<D> {
         self.spec.protocol.horizon
     }
     fn initial_state(&self, rng: &mut Rng) -> Vec<f64> {
-        self.spec.initial_state(rng)
+        match self.dynamics.initial_state(rng) {
+            Some(s) => s,
+            None => self.spec.initial_state(rng),
+        }
     }
     fn monitor(&self, s0: &[f64]) -> Box<dyn EpisodeMonitor> {
         self.dynamics

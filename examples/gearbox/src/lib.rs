@@ -100,13 +100,7 @@ pub fn build(p: &Params) -> Result<Box<dyn System>, SystemError> {
             episodes: 100,
             horizon: HORIZON,
             initial: vec![[-0.9, 0.9], [-0.3, 0.3]],
-            // The box test below replaces the spec's rule (a disc); the rule is kept for
-            // the description.
-            success: SuccessRule::Goal {
-                goal: vec![Some(0.0), Some(0.0)],
-                radius: GOAL_X,
-                hold: 0,
-            },
+            success: SuccessRule::Custom,
         },
         training: Default::default(),
         external: None,

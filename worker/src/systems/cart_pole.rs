@@ -19,9 +19,9 @@
 use std::f64::consts::PI;
 
 use tt::rng::Rng;
-use tt::Grid;
 
 use super::{nodes_param, wrap_pi, HoldMonitor};
+use crate::spec::{training, Dynamics, ProtocolSpec, SpecSystem, SuccessRule, SystemSpec, VariableSpec};
 use crate::system::{EpisodeMonitor, ParamSpec, Params, System, SystemError};
 
 /// Time step (s).
@@ -56,12 +56,65 @@ pub fn specs() -> Vec<ParamSpec> {
     ]
 }
 
-/// Builds `cart-pole` from resolved parameters. Cost: O(1).
+/// Builds `cart-pole` from resolved parameters: its description ([`SystemSpec`]) and its
+/// dynamics. Cost: O(1).
 pub fn build(p: &Params) -> Result<Box<dyn System>, SystemError> {
-    Ok(Box::new(CartPole {
-        n_state: nodes_param(p, "state_nodes")?,
-        n_force: nodes_param(p, "force_nodes")?,
-    }))
+    let n = nodes_param(p, "state_nodes")?;
+    let spec = SystemSpec {
+        name: "cart-pole".into(),
+        dt: DT,
+        gamma: GAMMA,
+        states: vec![
+            VariableSpec::uniform("x", -2.0, 2.0, n),
+            VariableSpec::uniform("x_dot", -4.0, 4.0, n),
+            VariableSpec::periodic("theta", -PI, PI, n),
+            VariableSpec::uniform("theta_dot", -10.0, 10.0, n),
+        ],
+        actions: vec![VariableSpec::uniform(
+            "force",
+            -F_MAX,
+            F_MAX,
+            nodes_param(p, "force_nodes")?,
+        )],
+        protocol: ProtocolSpec {
+            episodes: 100,
+            horizon: HORIZON,
+            // Drawn by [`CartPole::initial_state`] (theta first, around its wrap).
+            initial: vec![[-0.5, 0.5], [0.0, 0.0], [-PI, PI], [0.0, 0.0]],
+            success: SuccessRule::Custom,
+        },
+        // Value iteration on the 10-step held model, acting by exact lookahead on V.
+        //
+        // - `action_hold = 10`: a backup on the grid interpolates V once per step, and one
+        //   step (0.01 s) moves the pole by about a tenth of a node, so the interpolation
+        //   error is paid 200 times over the horizon `1/(1 - gamma)`. Measured by dense
+        //   value iteration on a 20^4 grid (21 forces, converged): 16 % success with one
+        //   step, 100 % with the action held for 5 or 10 steps.
+        // - `backup = "max"` over 21 forces (`backup_actions`; 11 gave 0 %): the policy
+        //   backup of a TTGO policy is rough, and under it the value crosses' ranks reached
+        //   the cap every time (0 % in all earlier settings). The optimal V is smooth: the
+        //   dense 40^4 V has TT ranks 3/5/18 at 3e-2.
+        // - One iteration of 60 updates (release, 2 cores): 100 % in 220 s; 40 gave 81 %,
+        //   80 gave 100 % in 388 s.
+        // - `lookahead = 1`: TTGO on A alone reached 1 % with the same V; one pass of the
+        //   polish on the held model is exact over the 101 forces.
+        // - `round_tol` 3e-2 above `value_tol` 1e-2: with both at 1e-2 the ranks climbed
+        //   to 80 and a cross took 1 min; with both at 3e-2 V was wrong (0 %).
+        training: training(&[
+            ("action_hold", "10"),
+            ("backup", "max"),
+            ("backup_actions", "21"),
+            ("value_updates", "60"),
+            ("max_iterations", "1"),
+            ("value_tol", "1e-2"),
+            ("round_tol", "3e-2"),
+            ("advantage_tol", "1e-3"),
+            ("max_rank", "40"),
+            ("lookahead", "1"),
+        ]),
+        external: None,
+    };
+    Ok(Box::new(SpecSystem::new(spec, CartPole)?))
 }
 
 /// Accelerations `(x_acc, theta_acc)` of the frictionless cart-pole. O(1).
@@ -74,48 +127,16 @@ pub fn accelerations(theta: f64, theta_dot: f64, force: f64) -> (f64, f64) {
     (x_acc, theta_acc)
 }
 
-/// The cart-pole swing-up system.
-#[derive(Clone, Debug)]
-pub struct CartPole {
-    n_state: usize,
-    n_force: usize,
-}
+/// The cart-pole's dynamics, reward, initial states and success test; the rest is its
+/// [`SystemSpec`].
+#[derive(Clone, Copy, Debug)]
+pub struct CartPole;
 
-fn grid(lo: f64, hi: f64, n: usize) -> Grid {
-    Grid::uniform(lo, hi, n).expect("valid constant grid")
-}
-
-impl System for CartPole {
-    fn name(&self) -> &str {
-        "cart-pole"
-    }
-    fn state_grids(&self) -> Vec<Grid> {
-        let n = self.n_state;
-        vec![
-            grid(-2.0, 2.0, n),
-            grid(-4.0, 4.0, n),
-            Grid::periodic(-PI, PI, n).expect("valid constant grid"),
-            grid(-10.0, 10.0, n),
-        ]
-    }
-    fn action_grids(&self) -> Vec<Grid> {
-        vec![grid(-F_MAX, F_MAX, self.n_force)]
-    }
-    fn variable_names(&self) -> Vec<String> {
-        ["x", "x_dot", "theta", "theta_dot", "force"]
-            .map(String::from)
-            .to_vec()
-    }
-    fn gamma(&self) -> f64 {
-        GAMMA
-    }
-    fn dt(&self) -> f64 {
-        DT
-    }
+impl Dynamics for CartPole {
     /// O(N); allocates nothing.
     fn step(&self, states: &[f64], actions: &[f64], next: &mut [f64], reward: &mut [f64]) {
-        debug_assert_eq!(states.len(), reward.len() * self.state_dim());
-        debug_assert_eq!(actions.len(), reward.len() * self.action_dim());
+        debug_assert_eq!(states.len(), reward.len() * 4);
+        debug_assert_eq!(actions.len(), reward.len());
         debug_assert_eq!(next.len(), states.len());
         for (i, r) in reward.iter_mut().enumerate() {
             let s = &states[4 * i..4 * i + 4];
@@ -135,51 +156,21 @@ impl System for CartPole {
             *r = -cost * DT;
         }
     }
-    fn horizon(&self) -> usize {
-        HORIZON
-    }
-    fn initial_state(&self, rng: &mut Rng) -> Vec<f64> {
+    fn initial_state(&self, rng: &mut Rng) -> Option<Vec<f64>> {
         let th = wrap_pi(PI + rng.range(-0.2, 0.2));
         let x = rng.range(-0.5, 0.5);
-        vec![x, 0.0, th, 0.0]
+        Some(vec![x, 0.0, th, 0.0])
     }
-    fn monitor(&self, _s0: &[f64]) -> Box<dyn EpisodeMonitor> {
-        Box::new(HoldMonitor::new(HORIZON, HOLD_STEPS, |_s: &[f64], n: &[f64]| {
-            wrap_pi(n[2]).abs() <= 0.2 && n[0].abs() <= 1.5
-        }))
+    fn monitor(&self, _s0: &[f64]) -> Option<Box<dyn EpisodeMonitor>> {
+        Some(Box::new(HoldMonitor::new(
+            HORIZON,
+            HOLD_STEPS,
+            |_s: &[f64], n: &[f64]| wrap_pi(n[2]).abs() <= 0.2 && n[0].abs() <= 1.5,
+        )))
     }
-    fn baseline_action(&self, _state: &[f64], action: &mut [f64]) {
+    /// Zero force (also on a force grid without a node at 0).
+    fn baseline_action(&self, _state: &[f64], action: &mut [f64]) -> bool {
         action.fill(0.0);
-    }
-    /// Value iteration on the 10-step held model, acting by exact lookahead on V.
-    ///
-    /// - `action_hold = 10`: a backup on the grid interpolates V once per step, and one
-    ///   step (0.01 s) moves the pole by about a tenth of a node, so the interpolation
-    ///   error is paid 200 times over the horizon `1/(1 - gamma)`. Measured by dense value
-    ///   iteration on a 20^4 grid (21 forces, converged): 16 % success with one step, 100 %
-    ///   with the action held for 5 or 10 steps.
-    /// - `backup = "max"` over 21 forces (`backup_actions`; 11 gave 0 %): the policy
-    ///   backup of a TTGO policy is rough, and under it the value crosses' ranks reached
-    ///   the cap every time (0 % in all earlier settings). The optimal V is smooth: the
-    ///   dense 40^4 V has TT ranks 3/5/18 at 3e-2.
-    /// - One iteration of 60 updates (release, 2 cores): 100 % in 220 s; 40 gave 81 %, 80
-    ///   gave 100 % in 388 s.
-    /// - `lookahead = 1`: TTGO on A alone reached 1 % with the same V; one pass of the
-    ///   polish on the held model is exact over the 101 forces.
-    /// - `round_tol` 3e-2 above `value_tol` 1e-2: with both at 1e-2 the ranks climbed to
-    ///   80 and a cross took 1 min; with both at 3e-2 V was wrong (0 %).
-    fn training_defaults(&self) -> Vec<(&'static str, &'static str)> {
-        vec![
-            ("action_hold", "10"),
-            ("backup", "max"),
-            ("backup_actions", "21"),
-            ("value_updates", "60"),
-            ("max_iterations", "1"),
-            ("value_tol", "1e-2"),
-            ("round_tol", "3e-2"),
-            ("advantage_tol", "1e-3"),
-            ("max_rank", "40"),
-            ("lookahead", "1"),
-        ]
+        true
     }
 }

@@ -23,7 +23,7 @@
 use std::f64::consts::PI;
 
 use super::{nodes_param, positive_param, wrap_pi as wrap, HoldMonitor};
-use crate::spec::{Dynamics, ProtocolSpec, SpecSystem, SuccessRule, SystemSpec, VariableSpec};
+use crate::spec::{training, Dynamics, ProtocolSpec, SpecSystem, SuccessRule, SystemSpec, VariableSpec};
 use crate::system::{EpisodeMonitor, ParamSpec, Params, System, SystemError};
 
 /// Time step (s).
@@ -66,13 +66,6 @@ pub fn specs() -> Vec<ParamSpec> {
 /// dynamics. Cost: O(1).
 pub fn build(p: &Params) -> Result<Box<dyn System>, SystemError> {
     let tau_max = positive_param(p, "tau_max_factor", 10.0)? * M * G * L;
-    let training = [
-        ("value_tol", "1e-3"),
-        ("round_tol", "1e-3"),
-        ("advantage_tol", "1e-3"),
-        ("value_updates", "40"),
-        ("max_iterations", "10"),
-    ];
     let spec = SystemSpec {
         name: "pendulum".into(),
         dt: DT,
@@ -91,22 +84,19 @@ pub fn build(p: &Params) -> Result<Box<dyn System>, SystemError> {
             episodes: 100,
             horizon: HORIZON,
             initial: vec![[-0.3, 0.3], [0.0, 0.0]],
-            // Stands for the test of [`Pendulum::monitor`] (which averages the error of
-            // both ends of a transition); the description keeps the rule's shape.
-            success: SuccessRule::Goal {
-                goal: vec![Some(PI), None],
-                radius: E_TOL,
-                hold: HOLD_STEPS,
-            },
+            success: SuccessRule::Custom,
         },
         // gamma = 0.999 and a swing-up of several pumps need V to look hundreds of steps
         // ahead: 40 value updates per iteration, 10 iterations. Measured (release, 2
         // cores): 100 % success (also on 1000 episodes, seeds 1 and 2), V rank 17, A rank
         // 60, ~4 s.
-        training: training
-            .iter()
-            .map(|(k, v)| (k.to_string(), v.to_string()))
-            .collect(),
+        training: training(&[
+            ("value_tol", "1e-3"),
+            ("round_tol", "1e-3"),
+            ("advantage_tol", "1e-3"),
+            ("value_updates", "40"),
+            ("max_iterations", "10"),
+        ]),
         external: None,
     };
     Ok(Box::new(SpecSystem::new(spec, Pendulum { tau_max })?))

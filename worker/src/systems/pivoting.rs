@@ -27,10 +27,8 @@
 
 use std::f64::consts::FRAC_PI_2;
 
-use tt::rng::Rng;
-use tt::Grid;
-
 use super::{nodes_param, HoldMonitor};
+use crate::spec::{training, Dynamics, ProtocolSpec, SpecSystem, SuccessRule, SystemSpec, VariableSpec};
 use crate::system::{EpisodeMonitor, ParamSpec, Params, System, SystemError};
 
 /// Box half length (m).
@@ -77,12 +75,60 @@ pub fn specs() -> Vec<ParamSpec> {
     ]
 }
 
-/// Builds `pivoting` from resolved parameters. Cost: O(1).
+/// Builds `pivoting` from resolved parameters: its description ([`SystemSpec`]) and its
+/// dynamics. Cost: O(1).
 pub fn build(p: &Params) -> Result<Box<dyn System>, SystemError> {
-    Ok(Box::new(Pivoting {
-        n_state: nodes_param(p, "state_nodes")?,
-        n_action: nodes_param(p, "action_nodes")?,
-    }))
+    let (n, m) = (nodes_param(p, "state_nodes")?, nodes_param(p, "action_nodes")?);
+    let spec = SystemSpec {
+        name: "pivoting".into(),
+        dt: DT,
+        gamma: GAMMA,
+        states: vec![
+            VariableSpec::uniform("theta", 0.0, FRAC_PI_2, n),
+            VariableSpec::uniform("theta_dot", -THETA_DOT_MAX, THETA_DOT_MAX, n),
+            VariableSpec::uniform("p_y", -PY_MAX, PY_MAX, n),
+            VariableSpec::uniform("theta_des", 0.0, FRAC_PI_2, n),
+        ],
+        actions: vec![
+            VariableSpec::uniform("f1", 0.0, F1_MAX, m),
+            VariableSpec::uniform("f2", -F2_MAX, F2_MAX, m),
+            VariableSpec::uniform("v_y", 0.0, VY_MAX, m),
+        ],
+        protocol: ProtocolSpec {
+            episodes: 100,
+            horizon: HORIZON,
+            initial: vec![[0.0, 0.0], [0.0, 0.0], [-0.01, 0.01], [0.2, FRAC_PI_2]],
+            success: SuccessRule::Custom,
+        },
+        // Why this recipe (release, 2 cores): with `dt` = 1 ms one step moves theta by at
+        // most a tenth of a node, and the paper's policy backup from `A_0 = R` evaluated
+        // the zero-force policy (the box falls), then one greedy step on it: 29 %, the
+        // acting policy full-speed back and forth through theta_des. Later iterations made
+        // the policy bang-bang with friction-cone switches, and B^pi V rank 77-100. Here
+        // instead: a 10-step held model ([`crate::held::Held`]), the max backup over 5
+        // nodes per action variable (125 actions), 10 updates (0.1 s ahead, the discount's
+        // horizon) keep V at rank 12 and A at the cap of 40; acting is TTGO on A, then the
+        // best of the same 125-action table on the held model, then one lookahead pass
+        // over the whole grid. Measured: 100 % of 1000 episodes after 21 s of training
+        // (TTGO alone 59 %, without the table 96-100 % by seed). Dense value iteration on
+        // a 50 x 50 x 9 grid per theta_des reaches 100 % with holds of 1, 5 or 10, so the
+        // hold buys speed (10x fewer updates), not accuracy.
+        training: training(&[
+            ("action_hold", "10"),
+            ("backup", "max"),
+            ("backup_actions", "5"),
+            ("value_updates", "10"),
+            ("max_iterations", "1"),
+            ("value_tol", "1e-3"),
+            ("round_tol", "1e-3"),
+            ("advantage_tol", "1e-2"),
+            ("max_rank", "40"),
+            ("lookahead", "1"),
+            ("lookahead_table", "5"),
+        ]),
+        external: None,
+    };
+    Ok(Box::new(SpecSystem::new(spec, Pivoting)?))
 }
 
 /// sign with sign(0) = 0 (`f64::signum` gives 1 for +0).
@@ -96,53 +142,15 @@ fn sign(x: f64) -> f64 {
     }
 }
 
-/// The box-pivoting system.
-#[derive(Clone, Debug)]
-pub struct Pivoting {
-    n_state: usize,
-    n_action: usize,
-}
+/// The box-pivoting dynamics, reward and success test; the rest is its [`SystemSpec`].
+#[derive(Clone, Copy, Debug)]
+pub struct Pivoting;
 
-fn grid(lo: f64, hi: f64, n: usize) -> Grid {
-    Grid::uniform(lo, hi, n).expect("valid constant grid")
-}
-
-impl System for Pivoting {
-    fn name(&self) -> &str {
-        "pivoting"
-    }
-    fn state_grids(&self) -> Vec<Grid> {
-        let n = self.n_state;
-        vec![
-            grid(0.0, FRAC_PI_2, n),
-            grid(-THETA_DOT_MAX, THETA_DOT_MAX, n),
-            grid(-PY_MAX, PY_MAX, n),
-            grid(0.0, FRAC_PI_2, n),
-        ]
-    }
-    fn action_grids(&self) -> Vec<Grid> {
-        let n = self.n_action;
-        vec![
-            grid(0.0, F1_MAX, n),
-            grid(-F2_MAX, F2_MAX, n),
-            grid(0.0, VY_MAX, n),
-        ]
-    }
-    fn variable_names(&self) -> Vec<String> {
-        ["theta", "theta_dot", "p_y", "theta_des", "f1", "f2", "v_y"]
-            .map(String::from)
-            .to_vec()
-    }
-    fn gamma(&self) -> f64 {
-        GAMMA
-    }
-    fn dt(&self) -> f64 {
-        DT
-    }
+impl Dynamics for Pivoting {
     /// O(N); allocates nothing.
     fn step(&self, states: &[f64], actions: &[f64], next: &mut [f64], reward: &mut [f64]) {
-        debug_assert_eq!(states.len(), reward.len() * self.state_dim());
-        debug_assert_eq!(actions.len(), reward.len() * self.action_dim());
+        debug_assert_eq!(states.len(), reward.len() * 4);
+        debug_assert_eq!(actions.len(), reward.len() * 3);
         debug_assert_eq!(next.len(), states.len());
         let r_corner = M * G * (L1 * L1 + L2 * L2).sqrt();
         let corner_angle = (L2 / L1).atan();
@@ -167,48 +175,14 @@ impl System for Pivoting {
             *r = -(100.0 * d * d + 0.1 * f1.hypot(f2)) * DT;
         }
     }
-    fn horizon(&self) -> usize {
-        HORIZON
-    }
-    fn initial_state(&self, rng: &mut Rng) -> Vec<f64> {
-        let p_y = rng.range(-0.01, 0.01);
-        let theta_des = rng.range(0.2, FRAC_PI_2);
-        vec![0.0, 0.0, p_y, theta_des]
-    }
-    fn monitor(&self, _s0: &[f64]) -> Box<dyn EpisodeMonitor> {
-        Box::new(HoldMonitor::new(HORIZON, 1, |_s: &[f64], n: &[f64]| {
+    fn monitor(&self, _s0: &[f64]) -> Option<Box<dyn EpisodeMonitor>> {
+        Some(Box::new(HoldMonitor::new(HORIZON, 1, |_s: &[f64], n: &[f64]| {
             (n[0] - n[3]).abs() <= THETA_TOL
-        }))
+        })))
     }
-    fn baseline_action(&self, _state: &[f64], action: &mut [f64]) {
+    /// No force (the zero action is a node only of f2's grid).
+    fn baseline_action(&self, _state: &[f64], action: &mut [f64]) -> bool {
         action.fill(0.0);
-    }
-    /// Why this recipe (release, 2 cores): with `dt` = 1 ms one step moves theta by at most
-    /// a tenth of a node, and the paper's policy backup from `A_0 = R` evaluated the
-    /// zero-force policy (the box falls), then one greedy step on it: 29 %, the acting
-    /// policy full-speed back and forth through theta_des. Later iterations made the
-    /// policy bang-bang with friction-cone switches, and B^pi V rank 77-100. Here instead:
-    /// a 10-step held model ([`crate::held::Held`]), the max backup over 5 nodes per
-    /// action variable (125 actions), 10 updates (0.1 s ahead, the discount's horizon)
-    /// keep V at rank 12 and A at the cap of 40; acting is TTGO on A, then the best of
-    /// the same 125-action table on the held model, then one lookahead pass over the
-    /// whole grid. Measured: 100 % of 1000 episodes after 21 s of training (TTGO alone
-    /// 59 %, without the table 96-100 % by seed). Dense value iteration on a 50 x 50 x 9
-    /// grid per theta_des reaches 100 % with holds of 1, 5 or 10, so the hold buys speed
-    /// (10x fewer updates), not accuracy.
-    fn training_defaults(&self) -> Vec<(&'static str, &'static str)> {
-        vec![
-            ("action_hold", "10"),
-            ("backup", "max"),
-            ("backup_actions", "5"),
-            ("value_updates", "10"),
-            ("max_iterations", "1"),
-            ("value_tol", "1e-3"),
-            ("round_tol", "1e-3"),
-            ("advantage_tol", "1e-2"),
-            ("max_rank", "40"),
-            ("lookahead", "1"),
-            ("lookahead_table", "5"),
-        ]
+        true
     }
 }
