@@ -2,8 +2,10 @@
 //!
 //! A system fixes its variables (state grids, then action grids, in TT order), its batched
 //! dynamics and reward, its discount, and its evaluation protocol (initial states, horizon,
-//! success test, metric). Users add their own system by implementing [`System`] in their
-//! own crate and linking this library; nothing else in ttpi needs to change.
+//! success test, metric). Users add their own system in their own crate: a
+//! [`crate::spec::SystemSpec`] with its [`crate::spec::Dynamics`] (or [`System`] itself),
+//! registered by `coordinator::app::main_with` / [`crate::serve::main_with`] (see
+//! `examples/gearbox`); nothing else in ttpi needs to change.
 
 use std::collections::BTreeMap;
 
