@@ -1,10 +1,12 @@
 //! Cross-approximation benchmark on the functions of `shared/bench/cross-functions.json`.
 //!
-//! Run: `cargo run --release -p tt --example cross_bench [-- path/to/cross-functions.json]`
-//! (or set `CROSS_FUNCTIONS`; default `../shared/bench/cross-functions.json` relative to the
-//! workspace root). JSON keys used: `grid_points_per_dim`, and per entry of `functions`:
-//! `d`, `lo`, `hi`, `kind` (`gmm` | `ackley` | `rosenbrock` | `sines`), and for `gmm` also
-//! `mu` (K x d), `s2` (K), `w` (K). Only the formulas are written here.
+//! Run: `cargo run --release -p tt --example cross_bench [-- [--seeds N] [--only NAME]
+//! [path/to/cross-functions.json]]` (or set `CROSS_FUNCTIONS`; default
+//! `../shared/bench/cross-functions.json` relative to the workspace root). Every function
+//! runs with cross seeds `0..N` (default 8): one line per seed, then the worst case. JSON keys used: `grid_points_per_dim`, and per entry of `functions`:
+//! `d`, `lo`, `hi`, `kind` (`gmm` | `ackley` | `rosenbrock` | `sines` | `quadexp`), and for
+//! `gmm` also `mu` (K x d), `s2` (K), `w` (K), for `quadexp` `P` (d x d). Only the formulas
+//! are written here.
 //!
 //! Per function: unique evaluations, wall time of the cross call, max rank, termination,
 //! relative L2 error on 10,000 random grid points (fixed seed), TTGO extrema (wired in by
@@ -29,6 +31,8 @@ enum Bench {
     Rosen { x: Vec<f64> },
     /// Table of `sin(x)`.
     Sines { s: Vec<f64> },
+    /// `exp(-0.5 x^T P x)`, grid nodes `x` and the `d x d` matrix `P` (row-major).
+    QuadExp { x: Vec<f64>, p: Vec<f64> },
 }
 
 impl Bench {
@@ -77,6 +81,19 @@ impl Bench {
             "sines" => Bench::Sines {
                 s: x.iter().map(|v| v.sin()).collect(),
             },
+            "quadexp" => {
+                let p: Vec<f64> = v["P"]
+                    .as_array()
+                    .ok_or("missing `P`")?
+                    .iter()
+                    .map(vecf)
+                    .collect::<Result<Vec<_>, _>>()?
+                    .concat();
+                if p.len() != d * d {
+                    return Err(format!("`P` has {} entries, not d^2 = {}", p.len(), d * d));
+                }
+                Bench::QuadExp { x, p }
+            }
             k => return Err(format!("unknown kind `{k}`")),
         };
         Ok((b, d))
@@ -105,6 +122,20 @@ impl Bench {
                 })
                 .sum(),
             Bench::Sines { s } => p.iter().map(|&i| s[i as usize]).sum(),
+            Bench::QuadExp { x, p: m } => {
+                let d = p.len();
+                let mut q = 0.0;
+                for (a, &i) in p.iter().enumerate() {
+                    let xa = x[i as usize];
+                    let row: f64 = p
+                        .iter()
+                        .enumerate()
+                        .map(|(b, &j)| m[a * d + b] * x[j as usize])
+                        .sum();
+                    q += xa * row;
+                }
+                (-0.5 * q).exp()
+            }
         }
     }
 }
@@ -124,39 +155,179 @@ fn ttgo_extrema(tt: &TensorTrain, b: &Bench) -> Result<(f64, f64, f64), Box<dyn 
     Ok((b.eval(&idx(&hi)), b.eval(&idx(&lo)), ms))
 }
 
-/// Cyclic coordinate search for the max (`sign = 1`) or min (`sign = -1`) over the grid,
-/// from a few random starts; each variable in turn moves to its best of the `n` nodes,
-/// until a full cycle changes nothing.
-fn coordinate_search(b: &Bench, d: usize, n: usize, sign: f64, rng: &mut Rng) -> f64 {
-    let mut best = f64::NEG_INFINITY;
-    for _ in 0..5 {
-        let mut p: Vec<u32> = (0..d).map(|_| rng.below(n) as u32).collect();
-        let mut cur = sign * b.eval(&p);
-        loop {
-            let mut changed = false;
-            for k in 0..d {
-                let keep = p[k];
-                let (mut bi, mut bv) = (keep, cur);
-                for i in 0..n as u32 {
-                    p[k] = i;
-                    let v = sign * b.eval(&p);
-                    if v > bv {
-                        (bi, bv) = (i, v);
-                    }
-                }
-                p[k] = bi;
-                if bi != keep {
-                    changed = true;
-                    cur = bv;
+/// Cyclic coordinate search for the max (`sign = 1`) or min (`sign = -1`) over the grid
+/// from `start`; each variable in turn moves to its best of the `n` nodes, until a full
+/// cycle changes nothing.
+fn coordinate_search_from(b: &Bench, n: usize, sign: f64, mut p: Vec<u32>) -> f64 {
+    let mut cur = sign * b.eval(&p);
+    loop {
+        let mut changed = false;
+        for k in 0..p.len() {
+            let keep = p[k];
+            let (mut bi, mut bv) = (keep, cur);
+            for i in 0..n as u32 {
+                p[k] = i;
+                let v = sign * b.eval(&p);
+                if v > bv {
+                    (bi, bv) = (i, v);
                 }
             }
-            if !changed {
-                break;
+            p[k] = bi;
+            if bi != keep {
+                changed = true;
+                cur = bv;
             }
         }
-        best = best.max(cur);
+        if !changed {
+            return sign * cur;
+        }
     }
-    sign * best
+}
+
+/// Reference extrema of the true function: coordinate search from 20 random starts, and
+/// (for mixtures) from each component's centre, (for `quadexp`) from the node nearest 0.
+/// A narrow component is invisible from random starts (needles6), so the centre starts
+/// are what makes the reference reliable there.
+fn reference_extrema(b: &Bench, v: &Value, d: usize, n: usize) -> (f64, f64) {
+    let (lo, hi) = (v["lo"].as_f64().unwrap_or(-1.0), v["hi"].as_f64().unwrap_or(1.0));
+    let node = |x: f64| {
+        (((x - lo) / (hi - lo) * (n - 1) as f64)
+            .round()
+            .clamp(0.0, (n - 1) as f64)) as u32
+    };
+    let mut starts: Vec<Vec<u32>> = Vec::new();
+    let mut rng = Rng::new(777);
+    for _ in 0..20 {
+        starts.push((0..d).map(|_| rng.below(n) as u32).collect());
+    }
+    if let Some(mu) = v["mu"].as_array() {
+        for m in mu {
+            if let Some(c) = m.as_array() {
+                starts.push(c.iter().map(|x| node(x.as_f64().unwrap_or(0.0))).collect());
+            }
+        }
+    }
+    if matches!(b, Bench::QuadExp { .. }) {
+        starts.push(vec![node(0.0); d]);
+    }
+    let best = |sign: f64| {
+        starts
+            .iter()
+            .map(|s| coordinate_search_from(b, n, sign, s.clone()))
+            .fold(f64::NEG_INFINITY, |acc, x| acc.max(sign * x))
+            * sign
+    };
+    (best(1.0), best(-1.0))
+}
+
+/// For a mixture: the worst, over its components, relative L2 error of `tt` on 10,000
+/// grid points drawn around the component's centre (normal with the component's spread,
+/// rounded to the nearest node): whether each bump was found. None for other kinds.
+fn near_centre_error(tt: &TensorTrain, b: &Bench, v: &Value, d: usize, n: usize) -> Option<f64> {
+    let (mu, s2) = (v["mu"].as_array()?, v["s2"].as_array()?);
+    let (lo, hi) = (v["lo"].as_f64()?, v["hi"].as_f64()?);
+    let mut rng = Rng::new(4242);
+    let mut worst: f64 = 0.0;
+    for (m, s) in mu.iter().zip(s2) {
+        let sd = (s.as_f64()? * d as f64).sqrt();
+        let c: Vec<f64> = m.as_array()?.iter().filter_map(Value::as_f64).collect();
+        let mut pts = Vec::with_capacity(10_000 * d);
+        for _ in 0..10_000 {
+            for &cj in &c {
+                // Box-Muller.
+                let (u1, u2) = (rng.uniform().max(1e-300), rng.uniform());
+                let z = (-2.0 * u1.ln()).sqrt() * (2.0 * std::f64::consts::PI * u2).cos();
+                let x = (cj + sd * z).clamp(lo, hi);
+                pts.push(((x - lo) / (hi - lo) * (n - 1) as f64).round() as u32);
+            }
+        }
+        let mut approx = vec![0.0; 10_000];
+        tt.eval_batch(&pts, &mut approx).ok()?;
+        let (mut e2, mut f2) = (0.0, 0.0);
+        for (a, p) in approx.iter().zip(pts.chunks_exact(d)) {
+            let f = b.eval(p);
+            e2 += (a - f) * (a - f);
+            f2 += f * f;
+        }
+        worst = worst.max((e2 / f2).sqrt());
+    }
+    Some(worst)
+}
+
+/// Tolerance of each function's cross: ackley10's target is 1e-6, corrgauss5's 1e-3
+/// (error), the rest run to 1e-10.
+fn tolerance(v: &Value) -> f64 {
+    match v["kind"].as_str() {
+        Some("ackley") => 1e-6,
+        Some("quadexp") => std::env::var("QUADEXP_TOL")
+            .ok()
+            .and_then(|t| t.parse().ok())
+            .unwrap_or(1e-4),
+        _ => 1e-10,
+    }
+}
+
+/// One cross run's figures.
+struct Run {
+    evals: usize,
+    secs: f64,
+    rank: usize,
+    term: String,
+    rel: f64,
+    near: Option<f64>,
+    tmax: f64,
+    tmin: f64,
+    tms: f64,
+}
+
+fn run_one(
+    bench: &Bench,
+    v: &Value,
+    d: usize,
+    n: usize,
+    seed: u64,
+) -> Result<Run, Box<dyn std::error::Error>> {
+    let opts = CrossOptions {
+        tol: tolerance(v),
+        seed,
+        ..Default::default()
+    };
+    let sizes = vec![n; d];
+    let t0 = Instant::now();
+    let res = cross(
+        &sizes,
+        |idx: &[u32], out: &mut [f64]| {
+            for (o, p) in out.iter_mut().zip(idx.chunks_exact(d)) {
+                *o = bench.eval(p);
+            }
+            Ok(())
+        },
+        &opts,
+    )?;
+    let secs = t0.elapsed().as_secs_f64();
+    // Test error on 10,000 random grid points (fixed seed, independent of the hold-out).
+    let mut rng = Rng::new(12345);
+    let pts: Vec<u32> = (0..10_000 * d).map(|_| rng.below(n) as u32).collect();
+    let mut approx = vec![0.0; 10_000];
+    res.tt.eval_batch(&pts, &mut approx)?;
+    let (mut e2, mut f2) = (0.0, 0.0);
+    for (a, p) in approx.iter().zip(pts.chunks_exact(d)) {
+        let f = bench.eval(p);
+        e2 += (a - f) * (a - f);
+        f2 += f * f;
+    }
+    let (tmax, tmin, tms) = ttgo_extrema(&res.tt, bench)?;
+    Ok(Run {
+        evals: res.evals,
+        secs,
+        rank: res.tt.max_rank(),
+        term: format!("{:?}", res.termination),
+        rel: (e2 / f2).sqrt(),
+        near: near_centre_error(&res.tt, bench, v, d, n),
+        tmax,
+        tmin,
+        tms,
+    })
 }
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
@@ -164,8 +335,20 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         env!("CARGO_MANIFEST_DIR"),
         "/../../shared/bench/cross-functions.json"
     );
-    let path = std::env::args()
-        .nth(1)
+    let mut args: Vec<String> = std::env::args().skip(1).collect();
+    let mut seeds = 8u64;
+    if let Some(k) = args.iter().position(|a| a == "--seeds") {
+        seeds = args.get(k + 1).and_then(|s| s.parse().ok()).ok_or("--seeds N")?;
+        args.drain(k..k + 2);
+    }
+    let mut only: Option<String> = None;
+    if let Some(k) = args.iter().position(|a| a == "--only") {
+        only = Some(args.get(k + 1).cloned().ok_or("--only NAME")?);
+        args.drain(k..k + 2);
+    }
+    let path = args
+        .first()
+        .cloned()
         .or_else(|| std::env::var("CROSS_FUNCTIONS").ok())
         .unwrap_or_else(|| default.to_string());
     let spec: Value = serde_json::from_str(&std::fs::read_to_string(&path)?)?;
@@ -173,87 +356,93 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         .as_u64()
         .ok_or("missing grid_points_per_dim")? as usize;
     let funcs = spec["functions"].as_object().ok_or("missing functions")?;
-    let order = ["gmm10", "gmm20", "ackley10", "rosen10", "sines30"];
-    let mut names: Vec<&String> = funcs.keys().collect();
+    let order = [
+        "gmm10",
+        "gmm20",
+        "ackley10",
+        "rosen10",
+        "sines30",
+        "needles6",
+        "corrgauss5",
+    ];
+    let mut names: Vec<&String> = funcs
+        .keys()
+        .filter(|k| only.as_ref().is_none_or(|o| o == *k))
+        .collect();
     names.sort_by_key(|k| order.iter().position(|o| o == k).unwrap_or(order.len()));
     let mut json_lines = Vec::new();
+    let mut summary = Vec::new();
     println!(
-        "{:<10} {:>9} {:>9} {:>5} {:>11} {:>10} {:>6} {:>12} {:>12} {:>12} {:>12} {:>7}",
+        "{:<10} {:>4} {:>9} {:>8} {:>5} {:>11} {:>10} {:>10} {:>12} {:>12} {:>7}",
         "function",
+        "seed",
         "evals",
         "seconds",
         "rank",
         "termination",
         "rel_error",
-        "sweeps",
+        "near_err",
         "ttgo_max",
-        "ref_max",
         "ttgo_min",
-        "ref_min",
         "ttgo_ms"
     );
     for name in names {
-        let (bench, d) = Bench::from_json(&funcs[name], n)?;
-        let tol = if funcs[name]["kind"] == "ackley" {
-            1e-6
-        } else {
-            1e-10
-        };
-        let opts = CrossOptions {
-            tol,
-            seed: 1,
-            ..Default::default()
-        };
-        let sizes = vec![n; d];
-        let t0 = Instant::now();
-        let res = cross(
-            &sizes,
-            |idx: &[u32], out: &mut [f64]| {
-                for (o, p) in out.iter_mut().zip(idx.chunks_exact(d)) {
-                    *o = bench.eval(p);
-                }
-                Ok(())
-            },
-            &opts,
-        )?;
-        let secs = t0.elapsed().as_secs_f64();
-        // Test error on 10,000 random grid points (fixed seed, independent of the hold-out).
-        let mut rng = Rng::new(12345);
-        let pts: Vec<u32> = (0..10_000 * d).map(|_| rng.below(n) as u32).collect();
-        let mut approx = vec![0.0; 10_000];
-        res.tt.eval_batch(&pts, &mut approx)?;
-        let (mut e2, mut f2) = (0.0, 0.0);
-        for (a, p) in approx.iter().zip(pts.chunks_exact(d)) {
-            let f = bench.eval(p);
-            e2 += (a - f) * (a - f);
-            f2 += f * f;
+        let v = &funcs[name];
+        let (bench, d) = Bench::from_json(v, n)?;
+        let (ref_max, ref_min) = reference_extrema(&bench, v, d, n);
+        let mut runs = Vec::new();
+        for seed in 0..seeds {
+            let r = run_one(&bench, v, d, n, seed)?;
+            let near = r.near.map_or("-".to_string(), |e| format!("{e:.2e}"));
+            println!(
+                "{:<10} {:>4} {:>9} {:>8.4} {:>5} {:>11} {:>10.2e} {:>10} {:>12.6} {:>12.6} {:>7.2}",
+                name, seed, r.evals, r.secs, r.rank, r.term, r.rel, near, r.tmax, r.tmin, r.tms
+            );
+            json_lines.push(serde_json::json!({
+                "name": name, "seed": seed, "evals": r.evals, "seconds": r.secs, "max_rank": r.rank,
+                "termination": r.term, "rel_error": r.rel, "near_centre_error": r.near,
+                "ttgo_max": r.tmax, "ttgo_min": r.tmin, "ttgo_ms": r.tms,
+                "ref_max": ref_max, "ref_min": ref_min,
+            }));
+            runs.push(r);
         }
-        let rel = (e2 / f2).sqrt();
-        let ref_max = coordinate_search(&bench, d, n, 1.0, &mut rng);
-        let ref_min = coordinate_search(&bench, d, n, -1.0, &mut rng);
-        let (tmax, tmin, tms) = ttgo_extrema(&res.tt, &bench)?;
-        let term = format!("{:?}", res.termination);
+        summary.push((name.clone(), ref_max, ref_min, runs));
+    }
+    println!("\nworst case over seeds 0..{seeds} (evals: median / max; errors and TTGO: the worst seed)");
+    println!(
+        "{:<10} {:>9} {:>9} {:>10} {:>10} {:>12} {:>12} {:>12} {:>12} {:>10}",
+        "function",
+        "evals_med",
+        "evals_max",
+        "rel_error",
+        "near_err",
+        "ttgo_max",
+        "true_max",
+        "ttgo_min",
+        "true_min",
+        "not_conv"
+    );
+    for (name, ref_max, ref_min, runs) in summary {
+        let mut ev: Vec<usize> = runs.iter().map(|r| r.evals).collect();
+        ev.sort_unstable();
+        let worst = |f: &dyn Fn(&Run) -> f64| runs.iter().map(f).fold(f64::NEG_INFINITY, f64::max);
+        let near = runs
+            .iter()
+            .filter_map(|r| r.near)
+            .fold(None, |a: Option<f64>, e| Some(a.map_or(e, |a| a.max(e))));
         println!(
-            "{:<10} {:>9} {:>9.4} {:>5} {:>11} {:>10.2e} {:>6} {:>12.6} {:>12.6} {:>12.6} {:>12.6} {:>7.2}",
+            "{:<10} {:>9} {:>9} {:>10.2e} {:>10} {:>12.6} {:>12.6} {:>12.6} {:>12.6} {:>10}",
             name,
-            res.evals,
-            secs,
-            res.tt.max_rank(),
-            term,
-            rel,
-            res.sweeps,
-            tmax,
+            ev[ev.len() / 2],
+            ev[ev.len() - 1],
+            worst(&|r| r.rel),
+            near.map_or("-".to_string(), |e| format!("{e:.2e}")),
+            runs.iter().map(|r| r.tmax).fold(f64::INFINITY, f64::min),
             ref_max,
-            tmin,
+            worst(&|r| r.tmin),
             ref_min,
-            tms
+            runs.iter().filter(|r| r.term != "Converged").count(),
         );
-        json_lines.push(serde_json::json!({
-            "name": name, "evals": res.evals, "seconds": secs, "max_rank": res.tt.max_rank(),
-            "termination": term, "rel_error": rel,
-            "ttgo_max": tmax, "ttgo_min": tmin, "ttgo_ms": tms,
-            "ref_max": ref_max, "ref_min": ref_min,
-        }));
     }
     for l in json_lines {
         println!("{l}");
