@@ -241,6 +241,11 @@ fn faulty_spec(d: &Path) -> PathBuf {
 
 /// Trains against `python/tests/faulty.py MODE`; returns the error line.
 fn fails_with(py: &Path, mode: &str, spec: &Path, d: &Path) -> String {
+    fails_on(py, mode, spec, d, false)
+}
+
+/// [`fails_with`], with `worker`: on a worker.
+fn fails_on(py: &Path, mode: &str, spec: &Path, d: &Path, worker: bool) -> String {
     let ep = free_endpoint();
     let spec_arg = spec.to_str().unwrap();
     let _py = serve_py(
@@ -249,8 +254,23 @@ fn fails_with(py: &Path, mode: &str, spec: &Path, d: &Path) -> String {
         &[mode, spec_arg, &ep],
         &d.join(format!("{mode}.log")),
     );
+    let _w = worker.then(|| {
+        Proc(
+            ttpi()
+                .args(["worker", "--id", "wf", "--threads", "1", "--connect", &ep])
+                .stdout(Stdio::null())
+                .stderr(Stdio::null())
+                .spawn()
+                .unwrap(),
+        )
+    });
+    let remote: &[&str] = if worker {
+        &["--workers", "zenoh", "--min-workers", "1"]
+    } else {
+        &[]
+    };
     let o = finish(
-        train_external(&faulty_spec(d), &d.join(format!("{mode}.json")), &ep, &[]),
+        train_external(&faulty_spec(d), &d.join(format!("{mode}.json")), &ep, remote),
         Duration::from_secs(120),
     );
     assert!(!o.status.success(), "{mode}: training went on");
@@ -308,4 +328,11 @@ fn a_faulty_step_stops_training_with_one_line() {
     .unwrap();
     let line = fails_with(&py, "ok", &other, &d);
     assert!(line.contains("serves another spec (actions differs)"), "{line}");
+    // On a worker: the worker's batches fail (re-dispatched, then evaluated here, where
+    // the step fails again): one line, no hang.
+    let line = fails_on(&py, "always", &spec, &d, true);
+    assert!(
+        line.contains("system 'faulty', batch ") && line.contains("ValueError: boom"),
+        "{line}"
+    );
 }

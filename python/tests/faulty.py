@@ -2,8 +2,9 @@
 
     python faulty.py MODE SPEC ENDPOINT
 
-MODE: nan (row 3 of the 3rd call is NaN), raise (the 2nd call raises), shape (the 2nd
-call returns one row too few), hang (the 2nd call sleeps 30 s). Otherwise a pendulum.
+MODE: nan (row 3 of the 3rd call is NaN), raise (the 2nd call raises), always (every call
+from the 2nd on raises), shape (the 2nd call returns one row too few), hang (the 2nd call
+sleeps 30 s). Otherwise a pendulum.
 """
 
 import sys
@@ -25,7 +26,7 @@ def step(states, actions):
     k = calls[0]
     if mode == "nan" and k == 3:
         nxt[3, 1] = np.nan
-    if mode == "raise" and k == 2:
+    if (mode == "raise" and k == 2) or (mode == "always" and k >= 2):
         raise ValueError("boom in the user's step")
     if mode == "shape" and k == 2:
         return nxt[:-1], rew[:-1]

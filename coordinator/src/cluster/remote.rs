@@ -85,6 +85,15 @@ impl RemoteEvaluator {
         self
     }
 
+    /// The system's failure (external dynamics) after batches evaluated here (a batch that
+    /// failed on every worker falls back to this process).
+    fn check_failure(&self) -> Result<(), String> {
+        match self.sys.failure() {
+            Some(e) => Err(e),
+            None => Ok(()),
+        }
+    }
+
     /// Runs `f` on the training model: the system, or it held `hold` steps.
     fn with_model<R>(&self, f: impl FnOnce(&dyn System) -> R) -> R {
         if self.hold > 1 {
@@ -203,6 +212,7 @@ impl RemoteEvaluator {
             },
         };
         self.pool.run(&job, &model, &src, &self.counters)?;
+        self.check_failure()?;
         // Thread-seconds in `step` are the workers' and not reported back.
         Ok(0.0)
     }
@@ -379,6 +389,7 @@ impl Evaluator for RemoteEvaluator {
             },
         };
         self.pool.run(&job, &model, &src, &self.counters)?;
+        self.check_failure()?;
         Ok(0.0)
     }
 
@@ -446,6 +457,7 @@ impl Evaluator for RemoteEvaluator {
             },
         };
         self.pool.run(&job, &model, &src, &self.counters)?;
+        self.check_failure()?;
         Ok(0.0)
     }
 
@@ -498,6 +510,7 @@ impl Evaluator for RemoteEvaluator {
             },
         };
         self.pool.run(&job, &model, &src, &self.counters)?;
+        self.check_failure()?;
         Ok(0.0)
     }
 
@@ -547,6 +560,7 @@ impl Evaluator for RemoteEvaluator {
             cols: da,
             local: &local,
         };
-        self.pool.run(&job, &model, &src, &self.counters)
+        self.pool.run(&job, &model, &src, &self.counters)?;
+        self.check_failure()
     }
 }
