@@ -17,7 +17,7 @@ use std::time::Instant;
 use serde_json::Value;
 use tt::cross::{cross, CrossOptions};
 use tt::rng::Rng;
-use tt::ttgo::{maximize, minimize, TtgoOptions};
+use tt::ttgo::{maximize_from, minimize_from, TtgoOptions};
 use tt::TensorTrain;
 
 /// A benchmark function on the grid, with every per-coordinate factor precomputed so that a
@@ -140,16 +140,18 @@ impl Bench {
     }
 }
 
-/// TTGO extrema of the TT: to be wired to `tt::ttgo` by the lead. Returns None until then.
-// TODO(lead): wire in tt::ttgo (max and min of `tt`).
 /// TTGO max and min of the built TT (default options: beam 20, peak priority, three
-/// refinement passes), each scored by the TRUE function at the index TTGO returned, and
+/// refinement passes; also refined from `starts`, the cross's pivots), each scored by the TRUE function at the index TTGO returned, and
 /// the wall time of the two searches in milliseconds.
-fn ttgo_extrema(tt: &TensorTrain, b: &Bench) -> Result<(f64, f64, f64), Box<dyn std::error::Error>> {
+fn ttgo_extrema(
+    tt: &TensorTrain,
+    b: &Bench,
+    starts: &[Vec<usize>],
+) -> Result<(f64, f64, f64), Box<dyn std::error::Error>> {
     let opts = TtgoOptions::default();
     let t0 = Instant::now();
-    let hi = maximize(tt, &opts)?;
-    let lo = minimize(tt, &opts)?;
+    let hi = maximize_from(tt, &opts, starts)?;
+    let lo = minimize_from(tt, &opts, starts)?;
     let ms = 1e3 * t0.elapsed().as_secs_f64() / 2.0;
     let idx = |o: &tt::ttgo::Optimum| o.index.iter().map(|&i| i as u32).collect::<Vec<u32>>();
     Ok((b.eval(&idx(&hi)), b.eval(&idx(&lo)), ms))
@@ -185,7 +187,8 @@ fn coordinate_search_from(b: &Bench, n: usize, sign: f64, mut p: Vec<u32>) -> f6
 }
 
 /// Reference extrema of the true function: coordinate search from 20 random starts, and
-/// (for mixtures) from each component's centre, (for `quadexp`) from the node nearest 0.
+/// (for mixtures) from each component's centre, from the node nearest a known optimum
+/// (quadexp and ackley: 0; rosenbrock: 1).
 /// A narrow component is invisible from random starts (needles6), so the centre starts
 /// are what makes the reference reliable there.
 fn reference_extrema(b: &Bench, v: &Value, d: usize, n: usize) -> (f64, f64) {
@@ -207,8 +210,11 @@ fn reference_extrema(b: &Bench, v: &Value, d: usize, n: usize) -> (f64, f64) {
             }
         }
     }
-    if matches!(b, Bench::QuadExp { .. }) {
-        starts.push(vec![node(0.0); d]);
+    // The known optima: quadexp and ackley at 0, rosenbrock at 1 (the grid's nearest node).
+    match b {
+        Bench::QuadExp { .. } | Bench::Ackley { .. } => starts.push(vec![node(0.0); d]),
+        Bench::Rosen { .. } => starts.push(vec![node(1.0); d]),
+        _ => {}
     }
     let best = |sign: f64| {
         starts
@@ -316,7 +322,8 @@ fn run_one(
         e2 += (a - f) * (a - f);
         f2 += f * f;
     }
-    let (tmax, tmin, tms) = ttgo_extrema(&res.tt, bench)?;
+    // TTGO also refines from the cross's pivots (where the rrLU found |f| large).
+    let (tmax, tmin, tms) = ttgo_extrema(&res.tt, bench, &res.pivots.points())?;
     Ok(Run {
         evals: res.evals,
         secs,

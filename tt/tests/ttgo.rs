@@ -325,3 +325,67 @@ fn bad_arguments_are_errors() {
         .argmax_row_with(&[1.0; 5], &mut Default::default(), &mut idx[..1])
         .is_err());
 }
+
+/// A broad rank-1 background (max 0.05 at the centre) plus a spike of height 1 at one grid
+/// point far from it: rank 2. The norm beam follows the background's mass.
+fn spike_over_background(x: &[usize], n: usize) -> TensorTrain {
+    let d = x.len();
+    let centre = (n / 2) as f64;
+    let background: Vec<Core> = (0..d)
+        .map(|k| {
+            let a = if k == 0 { 0.05 } else { 1.0 };
+            Core::from_fn(1, n, 1, |_, i, _| {
+                a * (-((i as f64 - centre) / 12.0).powi(2)).exp()
+            })
+        })
+        .collect();
+    let spike: Vec<Core> = (0..d)
+        .map(|k| Core::from_fn(1, n, 1, |_, i, _| if i == x[k] { 1.0 } else { 0.0 }))
+        .collect();
+    let (b, s) = (
+        TensorTrain::new(background).unwrap(),
+        TensorTrain::new(spike).unwrap(),
+    );
+    tt::algebra::add(&b, &s).unwrap()
+}
+
+#[test]
+fn a_spike_the_beam_misses_is_found_from_a_start_near_it() {
+    let x = [2usize, 17, 3, 16, 1, 18];
+    let tt = spike_over_background(&x, 20);
+    let peak = tt.eval(&x).unwrap();
+    assert!(peak > 1.0 && peak < 1.06, "{peak}");
+    let opts = TtgoOptions::default();
+    // The documented limitation: the beam (K = 20) keeps the background's heavy prefixes.
+    let plain = maximize(&tt, &opts).unwrap();
+    assert!(
+        plain.value < 0.06,
+        "the beam found the spike after all: {plain:?}"
+    );
+    // From a start on it (as a cross's pivot on a peak it found), refinement keeps it. (A
+    // one-point spike is invisible one coordinate away; a smooth bump is climbed from near.)
+    let found = tt::ttgo::maximize_from(&tt, &opts, &[vec![10; 6], x.to_vec()]).unwrap();
+    assert_eq!(found.index, x.to_vec());
+    assert!(close(found.value, peak));
+    // Starts that lead nowhere better leave the beam's answer; a bad start is an error.
+    let same = tt::ttgo::maximize_from(&tt, &opts, &[vec![10; 6]]).unwrap();
+    assert!(close(same.value, plain.value));
+    assert!(tt::ttgo::maximize_from(&tt, &opts, &[vec![20; 6]]).is_err());
+    let low = tt::ttgo::minimize_from(&tt, &opts, &[x.to_vec()]).unwrap();
+    assert!(low.value <= plain.value);
+}
+
+#[test]
+fn pivot_points_are_the_pivots_prefix_then_suffix() {
+    let sizes = [4usize, 5, 6];
+    let p = tt::cross::Pivots::from_point(&sizes, &[1, 2, 3]);
+    assert_eq!(p.points(), vec![vec![1usize, 2, 3]]);
+    // Two pivots on bond 0 ((0 | 4, 5) and (3 | 1, 2)), one on bond 1 ((1, 2 | 3)).
+    let p = tt::cross::Pivots {
+        sizes: sizes.to_vec(),
+        rows: vec![vec![0, 3], vec![1, 2]],
+        cols: vec![vec![4, 5, 1, 2], vec![3]],
+    };
+    p.validate(&sizes).unwrap();
+    assert_eq!(p.points(), vec![vec![0usize, 4, 5], vec![3, 1, 2], vec![1, 2, 3]]);
+}

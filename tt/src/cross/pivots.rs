@@ -37,6 +37,24 @@ impl Pivots {
         }
     }
 
+    /// The pivot points: for each bond, each pivot's prefix followed by its suffix (a full
+    /// multi-index where the rrLU found `|f|` or its residual large). Deduplicated, in bond
+    /// order. O(d^2 r).
+    pub fn points(&self) -> Vec<Vec<usize>> {
+        let d = self.dim();
+        let mut out: Vec<Vec<usize>> = Vec::new();
+        for (b, (rows, cols)) in self.rows.iter().zip(&self.cols).enumerate() {
+            let (lw, rw) = (b + 1, d - 1 - b);
+            for (p, s) in rows.chunks_exact(lw).zip(cols.chunks(rw.max(1))) {
+                let x: Vec<usize> = p.iter().chain(&s[..rw]).map(|&i| i as usize).collect();
+                if !out.contains(&x) {
+                    out.push(x);
+                }
+            }
+        }
+        out
+    }
+
     /// Number of variables.
     pub fn dim(&self) -> usize {
         self.sizes.len()

@@ -12,6 +12,14 @@
 //!   `|value|` the largest value. The whole final beam is scored by exact (signed) values
 //!   and the best point is refined coordinate by coordinate on exact values.
 //! - [`minimize`] maximises `-T`.
+//! - [`maximize_from`] / [`minimize_from`] also refine given starting points (a cross's
+//!   pivots) and keep the best.
+//!
+//! What is guaranteed: the returned value is the TT's exact value at the returned point,
+//! no coordinate change improves it (after refinement), and with `K >= prod_{k<d} n_k` it
+//! is the exact optimum. What is not: with a smaller beam, a narrow peak whose completions
+//! carry little mass (a spike over a broad background) can be missed by the beam; only a
+//! start near it ([`maximize_from`]) finds it then.
 //! - [`Ttgo`] does the same for many states at once (policy retrieval, A.12): the shifted,
 //!   orthogonalised TT is built once; each state is folded into a row vector and the beam
 //!   runs over the remaining variables.
@@ -221,7 +229,40 @@ pub fn maximize(tt: &TensorTrain, opts: &TtgoOptions) -> Result<Optimum> {
 
 /// Smallest value of `tt` over its grid: [`maximize`] of `-tt`. Same cost.
 pub fn minimize(tt: &TensorTrain, opts: &TtgoOptions) -> Result<Optimum> {
-    let mut o = maximize(&scale(tt, -1.0), opts)?;
+    minimize_from(tt, opts, &[])
+}
+
+/// [`maximize`], then also each of `starts` (grid points, e.g. a cross's pivots:
+/// `tt::cross::Pivots::points`) refined on exact values; the best of all. A norm beam
+/// weighs the mass of completions, so a tall narrow peak loses to a broad background
+/// even when the TT holds the peak exactly; the cross's rrLU picked its pivots where
+/// `|f|` stood out, so a peak the cross found is among them. Cost: that of [`maximize`]
+/// plus O(refine_passes d n r^2) per start.
+pub fn maximize_from(tt: &TensorTrain, opts: &TtgoOptions, starts: &[Vec<usize>]) -> Result<Optimum> {
+    let mut best = maximize(tt, opts)?;
+    let sizes = tt.sizes();
+    let mut r = Refine::default();
+    for s in starts {
+        ensure_shape!(
+            s.len() == sizes.len() && s.iter().zip(&sizes).all(|(&i, &n)| i < n),
+            "start {s:?} is not a point of a grid of sizes {sizes:?}"
+        );
+        let mut idx = s.clone();
+        let value = if opts.refine_passes > 0 {
+            r.maximize(tt.cores(), &[1.0], &mut idx, opts.refine_passes, None)
+        } else {
+            tt.eval(&idx)?
+        };
+        if value > best.value {
+            best = Optimum { index: idx, value };
+        }
+    }
+    Ok(best)
+}
+
+/// [`minimize`] with `starts`, as [`maximize_from`].
+pub fn minimize_from(tt: &TensorTrain, opts: &TtgoOptions, starts: &[Vec<usize>]) -> Result<Optimum> {
+    let mut o = maximize_from(&scale(tt, -1.0), opts, starts)?;
     o.value = -o.value;
     Ok(o)
 }
