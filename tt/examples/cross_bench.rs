@@ -3,7 +3,9 @@
 //! Run: `cargo run --release -p tt --example cross_bench [-- [--seeds N] [--only NAME]
 //! [path/to/cross-functions.json]]` (or set `CROSS_FUNCTIONS`; default
 //! `../shared/bench/cross-functions.json` relative to the workspace root). Every function
-//! runs with cross seeds `0..N` (default 8): one line per seed, then the worst case. JSON keys used: `grid_points_per_dim`, and per entry of `functions`:
+//! runs with cross seeds `0..N` (default 8): one line per seed, then the worst case.
+//! `ERROR_SEARCH=K` (and `ERROR_SEARCH_CYCLES`) turn on the cross's error search from `K`
+//! pivot points (`CrossOptions::error_search`, off by default). JSON keys used: `grid_points_per_dim`, and per entry of `functions`:
 //! `d`, `lo`, `hi`, `kind` (`gmm` | `ackley` | `rosenbrock` | `sines` | `quadexp`), and for
 //! `gmm` also `mu` (K x d), `s2` (K), `w` (K), for `quadexp` `P` (d x d). Only the formulas
 //! are written here.
@@ -293,9 +295,12 @@ fn run_one(
     n: usize,
     seed: u64,
 ) -> Result<Run, Box<dyn std::error::Error>> {
+    let env = |k: &str| std::env::var(k).ok().and_then(|t| t.parse().ok());
     let opts = CrossOptions {
         tol: tolerance(v),
         seed,
+        error_search: env("ERROR_SEARCH").unwrap_or(0),
+        error_search_cycles: env("ERROR_SEARCH_CYCLES").unwrap_or(3),
         ..Default::default()
     };
     let sizes = vec![n; d];

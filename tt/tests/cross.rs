@@ -412,3 +412,79 @@ fn skeleton_interpolation_on_fixed_pivots() {
     let err = tt::cross::interpolate(&[6, 7, 5], f, &res.pivots, 10, 0).unwrap_err();
     assert!(matches!(err, TtError::InvalidArgument(_)), "{err}");
 }
+
+/// needles6 of the cross benchmark: a broad background and three narrow bumps (std 0.06,
+/// three grid steps) on 100^6 nodes.
+fn needles(p: &[u32]) -> f64 {
+    const MU: [[f64; 6]; 4] = [
+        [0.0; 6],
+        [-0.478, -0.096, 0.493, -0.429, -0.057, -0.547],
+        [-0.286, -0.136, 0.361, -0.02, 0.11, 0.231],
+        [0.303, 0.277, 0.561, 0.335, -0.559, -0.303],
+    ];
+    const S2: [f64; 4] = [1.0 / 3.0, 0.0006, 0.0006, 0.0006];
+    const W: [f64; 4] = [0.05, 1.0, 0.8, 0.6];
+    (0..4)
+        .map(|k| {
+            let e: f64 = p
+                .iter()
+                .zip(&MU[k])
+                .map(|(&i, m)| (-1.0 + 2.0 * i as f64 / 99.0 - m).powi(2))
+                .sum();
+            W[k] * (-e / (2.0 * S2[k] * 6.0)).exp()
+        })
+        .sum()
+}
+
+fn node(x: f64) -> u32 {
+    ((x + 1.0) / 2.0 * 99.0).round() as u32
+}
+
+#[test]
+fn the_error_search_finds_bumps_the_stopping_rule_missed() {
+    let f = |idx: &[u32], out: &mut [f64]| {
+        for (o, p) in out.iter_mut().zip(idx.chunks_exact(6)) {
+            *o = needles(p);
+        }
+        Ok(())
+    };
+    let bump1: Vec<u32> = [-0.478, -0.096, 0.493, -0.429, -0.057, -0.547].map(node).to_vec();
+    let bump2: Vec<u32> = [-0.286, -0.136, 0.361, -0.02, 0.11, 0.231].map(node).to_vec();
+    let at = |tt: &tt::TensorTrain, p: &[u32]| {
+        tt.eval(&p.iter().map(|&i| i as usize).collect::<Vec<_>>())
+            .unwrap()
+    };
+    let opts = CrossOptions {
+        tol: 1e-10,
+        seed: 2,
+        ..Default::default()
+    };
+    // Without the search: "Converged", and the tallest bump is missing (~0 in the TT).
+    let plain = cross(&[100; 6], f, &opts).unwrap();
+    assert_eq!(plain.termination, Termination::Converged);
+    assert!(plain.search_error.is_none());
+    assert!((at(&plain.tt, &bump1) - needles(&bump1)).abs() > 0.5 * needles(&bump1));
+    // With it: both found, exact to 1e-6 at their centres, within the benchmark's budget.
+    let searched = cross(
+        &[100; 6],
+        f,
+        &CrossOptions {
+            error_search: 32,
+            ..opts
+        },
+    )
+    .unwrap();
+    assert_eq!(searched.termination, Termination::Converged);
+    for b in [&bump1, &bump2] {
+        let (t, v) = (at(&searched.tt, b), needles(b));
+        assert!((t - v).abs() <= 1e-6 * v, "bump {b:?}: TT {t} vs {v}");
+    }
+    assert!(searched.evals <= 50_000, "{} evaluations", searched.evals);
+    assert!(searched.search_evals > 0 && searched.search_evals < searched.evals);
+    // The last search found nothing above the tolerance, and says how far it looked.
+    assert!(
+        searched.search_error.is_some_and(|e| e <= 1e-10),
+        "{:?}",
+        searched.search_error
+    );
+}

@@ -13,11 +13,13 @@
 //!
 //! Modules: [`lu`] (rrLU and solves), [`cache`] (evaluation cache), [`slots`] (its key table), [`pivots`] (index sets
 //! and rook search), [`sweep`] (the sweep driver, stopping rule and TT assembly),
+//! [`search`] (the error search before convergence),
 //! [`skeleton`] (a new function on fixed pivots, no search: [`interpolate`]).
 
 mod cache;
 mod lu;
 mod pivots;
+mod search;
 mod skeleton;
 mod slots;
 mod sweep;
@@ -57,6 +59,13 @@ pub struct CrossOptions {
     /// TTPI iterations) so that it does not rehash while it fills. A hint only; 0 starts
     /// small. Results do not depend on it.
     pub expected_evals: usize,
+    /// Error search before `Converged` ([`search`]): climb `|f - f_TT|` from at most this
+    /// many pivot points (0: off, the stopping rule trusts its pivot and hold-out errors).
+    /// A point whose error exceeds the tolerance becomes a global pivot and the sweeps go
+    /// on; the search repeats at the next convergence.
+    pub error_search: usize,
+    /// Passes over the variables of each climb of the error search.
+    pub error_search_cycles: usize,
 }
 
 impl Default for CrossOptions {
@@ -71,6 +80,8 @@ impl Default for CrossOptions {
             rook_passes: 3,
             initial_pivots: None,
             expected_evals: 0,
+            error_search: 0,
+            error_search_cycles: 3,
         }
     }
 }
@@ -104,6 +115,11 @@ pub struct CrossResult {
     pub holdout_error: Option<f64>,
     /// Final pivots, for a warm start of a later call.
     pub pivots: Pivots,
+    /// The last error search ([`CrossOptions::error_search`]): the largest `|f - f_TT|` it
+    /// met, relative to `max|f|` (`None`: no search ran).
+    pub search_error: Option<f64>,
+    /// Evaluations spent by the error searches (included in `evals`).
+    pub search_evals: usize,
 }
 
 /// Cross approximation of `f` on the grid `sizes` (`n_k >= 1` values of variable `k`).

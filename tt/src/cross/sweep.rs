@@ -4,6 +4,7 @@
 use super::cache::Cache;
 use super::lu::solve_right;
 use super::pivots::{update_bond, BondParams, Pivots};
+use super::search;
 use super::{CrossOptions, CrossResult, Termination};
 use crate::error::{Result, TtError};
 use crate::rng::Rng;
@@ -37,6 +38,8 @@ where
     let (mut sweeps, mut capped_streak) = (0usize, 0usize);
     let mut prev: Option<(f64, Vec<usize>)> = None;
     let mut missed_before = false;
+    let (mut search_error, mut search_evals) = (None, 0usize);
+    let mut climbed: Vec<Vec<u32>> = Vec::new();
     let termination = 'outer: loop {
         let forward = sweeps % 2 == 0;
         for step in 0..bonds {
@@ -74,10 +77,46 @@ where
                 Some(e) => e <= opts.tol,
                 None => prev.as_ref().is_some_and(|(p, r)| *p <= opts.tol && *r == ranks),
             };
+        if converged && opts.error_search > 0 {
+            // Pivot points not climbed from before: each search starts somewhere new.
+            let starts: Vec<Vec<u32>> = piv
+                .points()
+                .into_iter()
+                .map(|x| x.into_iter().map(|i| i as u32).collect::<Vec<u32>>())
+                .filter(|x| !climbed.contains(x))
+                .take(opts.error_search)
+                .collect();
+            climbed.extend(starts.iter().cloned());
+            let before = cache.evals();
+            let abstol = opts.tol * cache.max_abs();
+            let found = search::error_search(&tt, &mut cache, &starts, opts.error_search_cycles, abstol)?;
+            search_evals += cache.evals() - before;
+            search_error = Some(found.max_error / cache.max_abs());
+            if !found.val.is_empty() {
+                // Every end point (one per start at most): two climbs may end on two features.
+                let limit = found.val.len();
+                insert_global_pivots(
+                    &mut piv,
+                    &tt,
+                    &found.idx,
+                    &found.val,
+                    opts.tol * cache.max_abs(),
+                    opts.max_rank,
+                    limit,
+                )?;
+                built = None;
+                if sweeps >= opts.max_sweeps {
+                    break Termination::MaxSweeps;
+                }
+                prev = None;
+                continue;
+            }
+        }
         if converged {
             built = Some((tt, he));
             break Termination::Converged;
         }
+
         // Global pivots: the rook search only sees blocks near the current pivots and can
         // miss a feature entirely (a narrow peak), while the pivot error looks perfect.
         // Hold-out points with large errors are proof of what was missed: insert the worst
@@ -100,6 +139,7 @@ where
                 &hval,
                 opts.tol * cache.max_abs(),
                 opts.max_rank,
+                GLOBAL_PIVOTS,
             )?;
         }
         built = Some((tt, he));
@@ -135,6 +175,8 @@ where
         pivot_error: pivot_error(&bond_err, cache.max_abs()),
         holdout_error,
         pivots: piv,
+        search_error,
+        search_evals,
     })
 }
 
@@ -226,13 +268,15 @@ where
             rows: vec![],
             cols: vec![],
         },
+        search_error: None,
+        search_evals: 0,
     })
 }
 
 /// Most hold-out points inserted as global pivots per half-sweep.
 const GLOBAL_PIVOTS: usize = 2;
 
-/// Adds the (at most [`GLOBAL_PIVOTS`]) hold-out points whose error exceeds `abstol` most
+/// Adds the (at most `limit`, [`GLOBAL_PIVOTS`] for the hold-out set) hold-out points whose error exceeds `abstol` most
 /// to the pivot sets of every bond that is below `max_rank` and lacks them. O(N d r^2).
 fn insert_global_pivots(
     piv: &mut Pivots,
@@ -241,6 +285,7 @@ fn insert_global_pivots(
     hval: &[f64],
     abstol: f64,
     max_rank: usize,
+    limit: usize,
 ) -> Result<()> {
     let d = piv.dim();
     let mut out = vec![0.0; hval.len()];
@@ -254,7 +299,7 @@ fn insert_global_pivots(
         .collect();
     // Largest error first; ties by position, so the choice is deterministic.
     worst.sort_by(|x, y| y.0.total_cmp(&x.0).then(x.1.cmp(&y.1)));
-    for &(_, p) in worst.iter().take(GLOBAL_PIVOTS) {
+    for &(_, p) in worst.iter().take(limit) {
         let x = &hidx[p * d..(p + 1) * d];
         for b in 0..d - 1 {
             let (pre, suf) = (&x[..=b], &x[b + 1..]);
