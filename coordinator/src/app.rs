@@ -119,7 +119,7 @@ enum Cmd {
     Worker(cli_cluster::WorkerCmd),
 }
 
-/// `ttpi bench --stochastic` and its options.
+/// `ttpi train` and its options.
 #[derive(clap::Args)]
 struct TrainArgs {
     /// System name (see `ttpi systems`).
@@ -149,6 +149,7 @@ struct TrainArgs {
     cluster: ClusterArgs,
 }
 
+/// `ttpi bench --stochastic` and its options.
 #[derive(clap::Args)]
 struct NoiseBenchArgs {
     /// Instead of the benchmark cases: per noise case, train the deterministic policy on
@@ -286,11 +287,7 @@ fn train(a: &TrainArgs) -> Result<(), String> {
         let pool = cluster.open_pool()?;
         match &pool {
             Some(p) => worker::external::provide_session(p.session()),
-            None => worker::external::set_session_config(cluster.net.config(
-                cluster.zenoh_config.as_deref(),
-                &["tcp/127.0.0.1:7447"],
-                &[],
-            )?),
+            None => worker::external::set_session_config(cluster.session_config()?),
         }
         Some(pool)
     } else {

@@ -197,10 +197,7 @@ impl<'a> InProcess<'a> {
 impl InProcess<'_> {
     /// `seconds`, or the system's failure (external dynamics) if a step failed.
     fn checked(&self, seconds: f64) -> Result<f64, String> {
-        match self.sys.failure() {
-            Some(e) => Err(e),
-            None => Ok(seconds),
-        }
+        self.sys.check_failure().map(|()| seconds)
     }
 }
 
@@ -264,6 +261,6 @@ impl Evaluator for InProcess<'_> {
             .get(self.sys, advantage, opts)?
             .act(self.sys, states, actions)
             .map_err(|e| format!("policy: {e}"))?;
-        self.checked(0.0).map(|_| ())
+        self.sys.check_failure()
     }
 }

@@ -310,9 +310,8 @@ pub fn evaluate_policy(
         }
     };
     let rep = evaluate(sys, &act, episodes, seed);
-    if let Some(e) = sys.failure() {
-        return Err(format!("policy evaluation: {e}"));
-    }
+    sys.check_failure()
+        .map_err(|e| format!("policy evaluation: {e}"))?;
     match failure.into_inner().expect("no panics while held") {
         Some(e) => Err(format!("policy evaluation: {e}")),
         None => Ok(rep),

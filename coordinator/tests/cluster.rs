@@ -9,11 +9,13 @@
 //! own free port and multicast scouting is off, so tests in parallel do not meet.
 
 use std::io::{BufRead, BufReader};
-use std::net::TcpListener;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
 use std::sync::OnceLock;
 use std::time::{Duration, Instant};
+
+mod common;
+use common::{finish, free_endpoint};
 
 /// hard-move, 3 actuators, 16 state nodes: a small training that still takes several
 /// hundred batches of the size used below.
@@ -45,15 +47,6 @@ fn dir(name: &str) -> PathBuf {
     let _ = std::fs::remove_dir_all(&d);
     std::fs::create_dir_all(&d).unwrap();
     d
-}
-
-fn free_endpoint() -> String {
-    let port = TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port();
-    format!("tcp/127.0.0.1:{port}")
 }
 
 /// A child process killed when dropped (a failing test leaves nothing running).
@@ -154,22 +147,6 @@ fn train_args(system_extra: &[&str], out: &Path) -> Vec<String> {
     a.extend(["--eval-episodes", "0", "--out"].map(String::from));
     a.push(out.to_str().unwrap().into());
     a
-}
-
-fn finish(child: Child, timeout: Duration) -> Output {
-    let t0 = Instant::now();
-    let mut child = child;
-    loop {
-        if child.try_wait().unwrap().is_some() {
-            return child.wait_with_output().unwrap();
-        }
-        if t0.elapsed() > timeout {
-            let _ = child.kill();
-            let o = child.wait_with_output().unwrap();
-            panic!("timed out; stderr: {}", String::from_utf8_lossy(&o.stderr));
-        }
-        std::thread::sleep(Duration::from_millis(20));
-    }
 }
 
 fn ok(o: Output) -> Output {

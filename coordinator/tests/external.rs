@@ -7,12 +7,14 @@
 //! venv), else `python3`. Without them the tests say so and skip, unless `TTPI_PYTHON` is
 //! set, when they fail.
 
-use std::net::TcpListener;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use coordinator::policy_file::PolicyFile;
+
+mod common;
+use common::{finish, free_endpoint};
 
 fn ttpi() -> Command {
     Command::new(env!("CARGO_BIN_EXE_ttpi"))
@@ -30,15 +32,6 @@ fn dir(name: &str) -> PathBuf {
     let _ = std::fs::remove_dir_all(&d);
     std::fs::create_dir_all(&d).unwrap();
     d
-}
-
-fn free_endpoint() -> String {
-    let port = TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port();
-    format!("tcp/127.0.0.1:{port}")
 }
 
 /// The Python interpreter with zenoh and numpy, or None (the test skips).
@@ -85,19 +78,6 @@ fn serve_py(py: &Path, script: &str, args: &[&str], log: &Path) -> Proc {
             .spawn()
             .expect("python starts"),
     )
-}
-
-fn finish(mut child: Child, timeout: Duration) -> Output {
-    let t0 = Instant::now();
-    while child.try_wait().unwrap().is_none() {
-        if t0.elapsed() > timeout {
-            let _ = child.kill();
-            let o = child.wait_with_output().unwrap();
-            panic!("timed out; stderr: {}", String::from_utf8_lossy(&o.stderr));
-        }
-        std::thread::sleep(Duration::from_millis(20));
-    }
-    child.wait_with_output().unwrap()
 }
 
 fn ok(o: Output) -> String {

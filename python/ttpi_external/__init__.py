@@ -77,7 +77,9 @@ def _answer_step(spec_dims, step, query):
         if not (isinstance(out, tuple) and len(out) == 2):
             raise TypeError("step must return (next_states, reward)")
         nxt = np.asarray(out[0], dtype=np.float64)
-        rew = np.asarray(out[1], dtype=np.float64).reshape(-1) if np.ndim(out[1]) == 2 and np.shape(out[1])[1] == 1 else np.asarray(out[1], dtype=np.float64)
+        rew = np.asarray(out[1], dtype=np.float64)
+        if rew.ndim == 2 and rew.shape[1] == 1:  # an (N, 1) column is accepted too
+            rew = rew[:, 0]
         if nxt.shape != (n, ds):
             raise ValueError(f"step returned next states of shape {nxt.shape}, expected {(n, ds)}")
         if rew.shape != (n,):

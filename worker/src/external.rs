@@ -150,6 +150,35 @@ impl ZenohDynamics {
     }
 }
 
+/// One query on `key` (with `payload`), waiting up to `timeout`: the first reply's bytes,
+/// `Ok(None)` when nobody answered in time, `Err` for a query that could not be sent or an
+/// error reply.
+fn ask(
+    session: &zenoh::Session,
+    key: &str,
+    payload: Option<Vec<u8>>,
+    timeout: Duration,
+) -> Result<Option<Vec<u8>>, String> {
+    let get = session.get(key).timeout(timeout);
+    let get = match payload {
+        Some(p) => get.payload(p),
+        None => get,
+    };
+    let replies = get.wait().map_err(|e| format!("query {key}: {e}"))?;
+    let Ok(reply) = replies.recv() else {
+        return Ok(None);
+    };
+    match reply.result() {
+        Ok(s) => Ok(Some(s.payload().to_bytes().into_owned())),
+        // zenoh answers a query nobody replied to in time with an error "Timeout".
+        Err(e) if &*e.payload().to_bytes() == b"Timeout" => Ok(None),
+        Err(e) => Err(format!(
+            "error reply: {}",
+            String::from_utf8_lossy(&e.payload().to_bytes())
+        )),
+    }
+}
+
 /// The spec text served on `key`, waiting up to `timeout` for a process to answer.
 fn ask_spec(session: &zenoh::Session, key: &str, timeout: Duration) -> Result<String, SystemError> {
     let t0 = Instant::now();
@@ -157,20 +186,9 @@ fn ask_spec(session: &zenoh::Session, key: &str, timeout: Duration) -> Result<St
         let left = timeout
             .saturating_sub(t0.elapsed())
             .max(Duration::from_millis(100));
-        let replies = session
-            .get(key)
-            .timeout(left)
-            .wait()
-            .map_err(|e| SystemError(format!("query {key}: {e}")))?;
-        if let Ok(reply) = replies.recv() {
-            return match reply.result() {
-                Ok(s) => String::from_utf8(s.payload().to_bytes().into_owned())
-                    .map_err(|_| SystemError(format!("the spec on {key} is not UTF-8"))),
-                Err(e) => Err(SystemError(format!(
-                    "{key}: {}",
-                    String::from_utf8_lossy(&e.payload().to_bytes())
-                ))),
-            };
+        if let Some(bytes) = ask(session, key, None, left).map_err(|e| SystemError(format!("{key}: {e}")))? {
+            return String::from_utf8(bytes)
+                .map_err(|_| SystemError(format!("the spec on {key} is not UTF-8")));
         }
         if t0.elapsed() >= timeout {
             return Err(SystemError(format!(
@@ -212,31 +230,12 @@ impl Link {
     /// One query on `key`; the decoded reply frame.
     fn call(&self, key: &str, msg: &Message) -> Result<Message, String> {
         let frame = proto::encode(msg).map_err(|e| format!("encoding the query: {e}"))?;
-        let replies = self
-            .session
-            .get(key)
-            .payload(frame)
-            .timeout(self.timeout)
-            .wait()
-            .map_err(|e| format!("query {key}: {e}"))?;
-        let no_answer = || {
+        let bytes = ask(&self.session, key, Some(frame), self.timeout)?.ok_or_else(|| {
             format!(
                 "no answer on {key} within {:.0} s (is the dynamics process running and connected?)",
                 self.timeout.as_secs_f64()
             )
-        };
-        let reply = replies.recv().map_err(|_| no_answer())?;
-        let bytes = match reply.result() {
-            Ok(s) => s.payload().to_bytes().into_owned(),
-            // zenoh answers a query nobody replied to in time with an error "Timeout".
-            Err(e) if &*e.payload().to_bytes() == b"Timeout" => return Err(no_answer()),
-            Err(e) => {
-                return Err(format!(
-                    "error reply: {}",
-                    String::from_utf8_lossy(&e.payload().to_bytes())
-                ))
-            }
-        };
+        })?;
         match proto::decode(&bytes).map_err(|e| format!("bad reply: {e}"))? {
             Message::Error(e) => Err(format!("the process failed: {}", e.message)),
             m => Ok(m),

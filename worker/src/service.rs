@@ -454,10 +454,7 @@ impl Service {
             KernelKind::Dynamics => unreachable!("refused above"),
         };
         // A system whose step failed (external dynamics) says so; its rows are NaN.
-        let res = match job.sys.failure() {
-            Some(e) => Err(e),
-            None => res,
-        };
+        let res = job.sys.check_failure().and(res);
         let cols = res.map_err(|m| err(ErrorCode::KernelFailed, m))?;
         // Finite points far outside the system's range (1e308) overflow in the dynamics:
         // that is the request's fault, so it is a bad-input error naming the first such

@@ -172,6 +172,10 @@ pub trait System: Send + Sync {
     fn failure(&self) -> Option<String> {
         None
     }
+    /// [`System::failure`] as a result, for the kernel callers that check it.
+    fn check_failure(&self) -> Result<(), String> {
+        self.failure().map_or(Ok(()), Err)
+    }
     /// Rows per [`System::step`] call the kernels should give this system (None: their
     /// own chunk, 256). An external system asks for large calls, each a round trip.
     fn step_rows(&self) -> Option<usize> {

@@ -60,6 +60,14 @@ impl ClusterArgs {
         }
     }
 
+    /// The coordinator's session configuration: `--zenoh-config` and the endpoint flags,
+    /// by default listening on `tcp/127.0.0.1:7447` (where workers and external dynamics
+    /// processes connect by default).
+    pub fn session_config(&self) -> Result<zenoh::Config, String> {
+        self.net
+            .config(self.zenoh_config.as_deref(), &["tcp/127.0.0.1:7447"], &[])
+    }
+
     /// Opens the pool when `--workers zenoh` (None otherwise) and waits for
     /// `--min-workers`. Default endpoint: listen on `tcp/127.0.0.1:7447`.
     pub fn open_pool(&self) -> Result<Option<Arc<Pool>>, String> {
@@ -69,11 +77,8 @@ impl ClusterArgs {
         if !(self.batch_timeout > 0.0 && self.batch_timeout.is_finite()) {
             return Err(format!("--batch-timeout {} must be positive", self.batch_timeout));
         }
-        let cfg = self
-            .net
-            .config(self.zenoh_config.as_deref(), &["tcp/127.0.0.1:7447"], &[])?;
         let pool = Pool::open(
-            cfg,
+            self.session_config()?,
             PoolOptions {
                 batch_size: self.batch_size,
                 max_in_flight: self.max_in_flight,

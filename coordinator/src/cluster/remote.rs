@@ -85,15 +85,6 @@ impl RemoteEvaluator {
         self
     }
 
-    /// The system's failure (external dynamics) after batches evaluated here (a batch that
-    /// failed on every worker falls back to this process).
-    fn check_failure(&self) -> Result<(), String> {
-        match self.sys.failure() {
-            Some(e) => Err(e),
-            None => Ok(()),
-        }
-    }
-
     /// Runs `f` on the training model: the system, or it held `hold` steps.
     fn with_model<R>(&self, f: impl FnOnce(&dyn System) -> R) -> R {
         if self.hold > 1 {
@@ -212,7 +203,8 @@ impl RemoteEvaluator {
             },
         };
         self.pool.run(&job, &model, &src, &self.counters)?;
-        self.check_failure()?;
+        // A batch that failed on every worker was evaluated here: its step may have failed.
+        self.sys.check_failure()?;
         // Thread-seconds in `step` are the workers' and not reported back.
         Ok(0.0)
     }
@@ -389,7 +381,8 @@ impl Evaluator for RemoteEvaluator {
             },
         };
         self.pool.run(&job, &model, &src, &self.counters)?;
-        self.check_failure()?;
+        // A batch that failed on every worker was evaluated here: its step may have failed.
+        self.sys.check_failure()?;
         Ok(0.0)
     }
 
@@ -457,7 +450,8 @@ impl Evaluator for RemoteEvaluator {
             },
         };
         self.pool.run(&job, &model, &src, &self.counters)?;
-        self.check_failure()?;
+        // A batch that failed on every worker was evaluated here: its step may have failed.
+        self.sys.check_failure()?;
         Ok(0.0)
     }
 
@@ -510,7 +504,8 @@ impl Evaluator for RemoteEvaluator {
             },
         };
         self.pool.run(&job, &model, &src, &self.counters)?;
-        self.check_failure()?;
+        // A batch that failed on every worker was evaluated here: its step may have failed.
+        self.sys.check_failure()?;
         Ok(0.0)
     }
 
@@ -561,6 +556,6 @@ impl Evaluator for RemoteEvaluator {
             local: &local,
         };
         self.pool.run(&job, &model, &src, &self.counters)?;
-        self.check_failure()
+        self.sys.check_failure()
     }
 }

@@ -2,6 +2,10 @@
 
 #![allow(dead_code)] // each test binary uses its own part
 
+use std::net::TcpListener;
+use std::process::{Child, Output};
+use std::time::{Duration, Instant};
+
 use coordinator::run::{evaluate_policy, parse_sets, Run};
 use coordinator::ttpi::{acting_policy, TrainState};
 use worker::rollout::EvalReport;
@@ -35,4 +39,28 @@ pub fn train_and_evaluate(system: &str, sets: &[&str], episodes: usize) -> (Run,
     let policy = acting_policy(&st, sys, &run.cfg).unwrap();
     let report = evaluate_policy(sys, Some(&policy), episodes, 0).unwrap();
     (run, st, report)
+}
+
+/// A free loopback TCP endpoint, `tcp/127.0.0.1:PORT`.
+pub fn free_endpoint() -> String {
+    let port = TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port();
+    format!("tcp/127.0.0.1:{port}")
+}
+
+/// Waits for `child` at most `timeout`; past that, kills it and fails with its stderr.
+pub fn finish(mut child: Child, timeout: Duration) -> Output {
+    let t0 = Instant::now();
+    while child.try_wait().unwrap().is_none() {
+        if t0.elapsed() > timeout {
+            let _ = child.kill();
+            let o = child.wait_with_output().unwrap();
+            panic!("timed out; stderr: {}", String::from_utf8_lossy(&o.stderr));
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    child.wait_with_output().unwrap()
 }

@@ -45,8 +45,9 @@ impl Pivots {
         let mut out: Vec<Vec<usize>> = Vec::new();
         for (b, (rows, cols)) in self.rows.iter().zip(&self.cols).enumerate() {
             let (lw, rw) = (b + 1, d - 1 - b);
-            for (p, s) in rows.chunks_exact(lw).zip(cols.chunks(rw.max(1))) {
-                let x: Vec<usize> = p.iter().chain(&s[..rw]).map(|&i| i as usize).collect();
+            // rw >= 1: bond b < d - 1 leaves at least one variable to its right.
+            for (p, s) in rows.chunks_exact(lw).zip(cols.chunks_exact(rw)) {
+                let x: Vec<usize> = p.iter().chain(s).map(|&i| i as usize).collect();
                 if !out.contains(&x) {
                     out.push(x);
                 }
