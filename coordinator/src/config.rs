@@ -95,6 +95,13 @@ pub struct TtpiConfig {
     /// `lookahead` > 0 (validated). Costs `n^da` held steps and V evaluations per state.
     #[serde(default)]
     pub lookahead_table: usize,
+    /// The order of a cross's bond updates ([`tt::cross::BondOrder`]): "sequential" (one
+    /// bond after the other) or "even-odd" (the even bonds together, then the odd ones:
+    /// one call of the evaluator per rook pass for a whole group, so a cluster waits for
+    /// far fewer round trips). Crosses run on the coordinator, so in process and on workers
+    /// alike the same order gives the same policy.
+    #[serde(default = "sequential")]
+    pub bond_order: String,
 }
 
 /// At most this many actions are tried per state by the max backup (the workers' bound).
@@ -102,6 +109,10 @@ pub const MAX_BACKUP_ACTIONS: usize = worker::kernels::MAX_TABLE_ACTIONS;
 
 fn policy_backup() -> String {
     "policy".into()
+}
+
+fn sequential() -> String {
+    "sequential".into()
 }
 
 fn one() -> usize {
@@ -145,6 +156,7 @@ impl Default for TtpiConfig {
             backup: policy_backup(),
             backup_actions: 0,
             lookahead_table: 0,
+            bond_order: sequential(),
         }
     }
 }
@@ -223,6 +235,10 @@ pub const CONFIG_KEYS: &[(&str, &str)] = &[
     (
         "lookahead_table",
         "acting: the lookahead also tries a table of this many nodes per action variable first (0 = off)",
+    ),
+    (
+        "bond_order",
+        "cross bond updates: sequential, or even-odd (groups share each call: fewer cluster round trips)",
     ),
 ];
 
@@ -365,7 +381,19 @@ impl TtpiConfig {
         self.interp_kind()?;
         self.advantage_interp_kind()?;
         self.max_backup()?;
+        self.bond_order_kind()?;
         Ok(())
+    }
+
+    /// The bond order as a [`tt::cross::BondOrder`].
+    pub fn bond_order_kind(&self) -> Result<tt::cross::BondOrder, String> {
+        match self.bond_order.as_str() {
+            "sequential" => Ok(tt::cross::BondOrder::Sequential),
+            "even-odd" => Ok(tt::cross::BondOrder::EvenOdd),
+            o => Err(format!(
+                "config key 'bond_order' = '{o}' must be 'sequential' or 'even-odd'"
+            )),
+        }
     }
 
     /// How the policy queried inside training is read off the advantage: its own beam
@@ -429,6 +457,15 @@ mod tests {
         let mut p = BTreeMap::new();
         p.insert("value_tol".to_string(), "2".to_string());
         assert!(c.apply(&p).unwrap_err().contains("value_tol"));
+        let mut p = BTreeMap::new();
+        p.insert("bond_order".to_string(), "random".to_string());
+        assert!(c
+            .apply(&p)
+            .unwrap_err()
+            .contains("'bond_order' = 'random' must be"));
+        p.insert("bond_order".to_string(), "even-odd".to_string());
+        c.apply(&p).unwrap();
+        assert_eq!(c.bond_order_kind().unwrap(), tt::cross::BondOrder::EvenOdd);
         assert!(TtpiConfig::resolve(&[], Some("nope = 1"), &BTreeMap::new()).is_err());
         // Precedence: defaults < system < file < --set.
         let mut sets = BTreeMap::new();

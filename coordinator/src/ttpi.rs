@@ -85,6 +85,8 @@ pub(crate) fn cross_opts(cfg: &TtpiConfig, tol: f64, warm: Option<&Pivots>, seed
         holdout: cfg.holdout,
         seed,
         initial_pivots: if cfg.warm_start { warm.cloned() } else { None },
+        // Validated with the config.
+        bond_order: cfg.bond_order_kind().unwrap_or_default(),
         ..CrossOptions::default()
     }
 }
@@ -288,7 +290,7 @@ impl<'a> Trainer<'a> {
         )
         .map_err(|e| format!("advantage cross: {e}"))?;
         tracing::debug!(
-            ranks = ?res.tt.ranks(), evals = res.evals, termination = ?res.termination,
+            ranks = ?res.tt.ranks(), evals = res.evals, calls = res.calls, termination = ?res.termination,
             sweeps = res.sweeps, holdout = ?res.holdout_error, "advantage cross"
         );
         rec.advantage_evals += res.evals;
@@ -357,7 +359,7 @@ impl<'a> Trainer<'a> {
                 res
             };
             tracing::debug!(
-                update = j + 1, ranks = ?res.tt.ranks(), evals = res.evals, termination = ?res.termination,
+                update = j + 1, ranks = ?res.tt.ranks(), evals = res.evals, calls = res.calls, termination = ?res.termination,
                 sweeps = res.sweeps, holdout = ?res.holdout_error, "value cross"
             );
             rec.value_evals += res.evals;
@@ -398,6 +400,7 @@ impl<'a> Trainer<'a> {
                     update = j + 1,
                     skeleton = u + 1,
                     evals = skel.evals,
+                    calls = skel.calls,
                     error = err,
                     "skeleton update"
                 );

@@ -17,7 +17,7 @@
 use std::time::Instant;
 
 use serde_json::Value;
-use tt::cross::{cross, CrossOptions};
+use tt::cross::{cross, BondOrder, CrossOptions};
 use tt::rng::Rng;
 use tt::ttgo::{maximize_from, minimize_from, TtgoOptions};
 use tt::TensorTrain;
@@ -278,6 +278,7 @@ fn tolerance(v: &Value) -> f64 {
 /// One cross run's figures.
 struct Run {
     evals: usize,
+    calls: usize,
     secs: f64,
     rank: usize,
     term: String,
@@ -301,6 +302,10 @@ fn run_one(
         seed,
         error_search: env("ERROR_SEARCH").unwrap_or(0),
         error_search_cycles: env("ERROR_SEARCH_CYCLES").unwrap_or(3),
+        bond_order: match std::env::var("BOND_ORDER").as_deref() {
+            Ok("even-odd") => BondOrder::EvenOdd,
+            _ => BondOrder::Sequential,
+        },
         ..Default::default()
     };
     let sizes = vec![n; d];
@@ -331,6 +336,7 @@ fn run_one(
     let (tmax, tmin, tms) = ttgo_extrema(&res.tt, bench, &res.pivots.points())?;
     Ok(Run {
         evals: res.evals,
+        calls: res.calls,
         secs,
         rank: res.tt.max_rank(),
         term: format!("{:?}", res.termination),
@@ -385,10 +391,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mut json_lines = Vec::new();
     let mut summary = Vec::new();
     println!(
-        "{:<10} {:>4} {:>9} {:>8} {:>5} {:>11} {:>10} {:>10} {:>12} {:>12} {:>7}",
+        "{:<10} {:>4} {:>9} {:>6} {:>8} {:>5} {:>11} {:>10} {:>10} {:>12} {:>12} {:>7}",
         "function",
         "seed",
         "evals",
+        "calls",
         "seconds",
         "rank",
         "termination",
@@ -407,11 +414,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             let r = run_one(&bench, v, d, n, seed)?;
             let near = r.near.map_or("-".to_string(), |e| format!("{e:.2e}"));
             println!(
-                "{:<10} {:>4} {:>9} {:>8.4} {:>5} {:>11} {:>10.2e} {:>10} {:>12.6} {:>12.6} {:>7.2}",
-                name, seed, r.evals, r.secs, r.rank, r.term, r.rel, near, r.tmax, r.tmin, r.tms
+                "{:<10} {:>4} {:>9} {:>6} {:>8.4} {:>5} {:>11} {:>10.2e} {:>10} {:>12.6} {:>12.6} {:>7.2}",
+                name, seed, r.evals, r.calls, r.secs, r.rank, r.term, r.rel, near, r.tmax, r.tmin, r.tms
             );
             json_lines.push(serde_json::json!({
-                "name": name, "seed": seed, "evals": r.evals, "seconds": r.secs, "max_rank": r.rank,
+                "name": name, "seed": seed, "evals": r.evals, "calls": r.calls, "seconds": r.secs, "max_rank": r.rank,
                 "termination": r.term, "rel_error": r.rel, "near_centre_error": r.near,
                 "ttgo_max": r.tmax, "ttgo_min": r.tmin, "ttgo_ms": r.tms,
                 "ref_max": ref_max, "ref_min": ref_min,
@@ -422,10 +429,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     }
     println!("\nworst case over seeds 0..{seeds} (evals: median / max; errors and TTGO: the worst seed)");
     println!(
-        "{:<10} {:>9} {:>9} {:>10} {:>10} {:>12} {:>12} {:>12} {:>12} {:>10}",
+        "{:<10} {:>9} {:>9} {:>9} {:>10} {:>10} {:>12} {:>12} {:>12} {:>12} {:>10}",
         "function",
         "evals_med",
         "evals_max",
+        "calls_med",
         "rel_error",
         "near_err",
         "ttgo_max",
@@ -437,16 +445,19 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     for (name, ref_max, ref_min, runs) in summary {
         let mut ev: Vec<usize> = runs.iter().map(|r| r.evals).collect();
         ev.sort_unstable();
+        let mut calls: Vec<usize> = runs.iter().map(|r| r.calls).collect();
+        calls.sort_unstable();
         let worst = |f: &dyn Fn(&Run) -> f64| runs.iter().map(f).fold(f64::NEG_INFINITY, f64::max);
         let near = runs
             .iter()
             .filter_map(|r| r.near)
             .fold(None, |a: Option<f64>, e| Some(a.map_or(e, |a| a.max(e))));
         println!(
-            "{:<10} {:>9} {:>9} {:>10.2e} {:>10} {:>12.6} {:>12.6} {:>12.6} {:>12.6} {:>10}",
+            "{:<10} {:>9} {:>9} {:>9} {:>10.2e} {:>10} {:>12.6} {:>12.6} {:>12.6} {:>12.6} {:>10}",
             name,
             ev[ev.len() / 2],
             ev[ev.len() - 1],
+            calls[calls.len() / 2],
             worst(&|r| r.rel),
             near.map_or("-".to_string(), |e| format!("{e:.2e}")),
             runs.iter().map(|r| r.tmax).fold(f64::INFINITY, f64::min),

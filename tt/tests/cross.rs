@@ -2,7 +2,7 @@
 
 use std::collections::HashSet;
 
-use tt::cross::{cross, CrossOptions, Termination};
+use tt::cross::{cross, BondOrder, CrossOptions, Termination};
 use tt::rng::Rng;
 use tt::{Core, TensorTrain, TtError};
 
@@ -90,6 +90,67 @@ fn recovers_exact_low_rank_tensors() {
         for (k, (&g, &t)) in got[1..sizes.len()].iter().zip(ranks.iter()).enumerate() {
             assert_eq!(g, t, "case {c}: bond {k} rank {g} vs true {t}");
         }
+    }
+}
+
+/// The even-odd order updates the bonds of one parity together: the same exact recovery
+/// as the sequential order (same ranks, every index asked once), deterministic, in fewer
+/// calls of `f` on every case, and far fewer once there are many bonds.
+#[test]
+fn even_odd_bond_order_recovers_exact_tensors_in_fewer_calls() {
+    let cases: [(&[usize], &[usize]); 3] = [
+        (&[6, 5, 8, 7, 6], &[3, 4, 4, 2]),
+        (&[8, 7, 6, 5, 8, 6], &[4, 4, 4, 4, 4]),
+        (&[4, 5, 4, 5, 4, 5, 4, 5, 4, 5], &[2, 3, 3, 3, 3, 3, 3, 3, 2]),
+    ];
+    for (c, (sizes, ranks)) in cases.iter().enumerate() {
+        let truth = random_tt(sizes, ranks, 300 + c as u64);
+        let dense = truth.to_dense();
+        let run = |order| {
+            let mut seen = HashSet::new();
+            let opts = CrossOptions {
+                holdout: 200,
+                bond_order: order,
+                ..Default::default()
+            };
+            let res = cross(sizes, counted(&truth, &mut seen), &opts).unwrap();
+            assert_eq!(res.evals, seen.len(), "case {c}: evals must count unique indices");
+            res
+        };
+        let seq = run(BondOrder::Sequential);
+        let eo = run(BondOrder::EvenOdd);
+        println!(
+            "case {c}: calls {} sequential, {} even-odd; evals {} / {}",
+            seq.calls, eo.calls, seq.evals, eo.evals
+        );
+        let err = rel_err(&eo.tt.to_dense(), &dense);
+        assert!(
+            err <= 1e-10,
+            "case {c}: even-odd error {err:e} ({:?})",
+            eo.termination
+        );
+        assert_eq!(eo.termination, Termination::Converged);
+        assert_eq!(eo.tt.ranks(), seq.tt.ranks(), "case {c}");
+        assert!(
+            eo.calls < seq.calls,
+            "case {c}: {} calls even-odd, {} sequential",
+            eo.calls,
+            seq.calls
+        );
+        if sizes.len() >= 10 {
+            assert!(
+                2 * eo.calls <= seq.calls,
+                "case {c}: {} calls even-odd, {} sequential",
+                eo.calls,
+                seq.calls
+            );
+        }
+        let again = run(BondOrder::EvenOdd);
+        assert_eq!(
+            (again.tt, again.pivots),
+            (eo.tt, eo.pivots),
+            "case {c}: not deterministic"
+        );
     }
 }
 

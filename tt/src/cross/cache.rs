@@ -108,6 +108,7 @@ pub(crate) struct Cache<F> {
     map: SlotTable,
     values: Vec<f64>,
     max_abs: f64,
+    calls: usize,
     f: F,
     req: Vec<u32>,
     out: Vec<f64>,
@@ -127,6 +128,7 @@ where
             map: SlotTable::with_capacity(expected),
             values: Vec::new(),
             max_abs: 0.0,
+            calls: 0,
             f,
             req: Vec::new(),
             out: Vec::new(),
@@ -137,6 +139,11 @@ where
     /// Unique evaluations so far.
     pub fn evals(&self) -> usize {
         self.values.len()
+    }
+
+    /// Calls of `f` so far: each is one round a remote caller waits for.
+    pub fn calls(&self) -> usize {
+        self.calls
     }
 
     /// Largest `|f|` seen so far.
@@ -184,6 +191,7 @@ where
         if fresh > 0 {
             self.out.clear();
             self.out.resize(fresh, 0.0);
+            self.calls += 1;
             (self.f)(&self.req, &mut self.out)?;
             for (j, &v) in self.out.iter().enumerate() {
                 if !v.is_finite() {

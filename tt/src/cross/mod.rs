@@ -11,14 +11,15 @@
 //! The function is called with large batches (whole blocks at once, only indices not yet
 //! in the cache), so a caller may evaluate them in parallel or remotely.
 //!
-//! Modules: [`lu`] (rrLU and solves), [`cache`] (evaluation cache), [`slots`] (its key table), [`pivots`] (index sets
-//! and rook search), [`sweep`] (the sweep driver, stopping rule and TT assembly),
+//! Modules: [`lu`] (rrLU and solves), [`cache`] (evaluation cache), [`slots`] (its key table), [`pivots`] (index sets),
+//! [`rook`] (the rook search of a bond, alone or several in lockstep), [`sweep`] (the sweep driver, stopping rule and TT assembly),
 //! [`search`] (the error search before convergence),
 //! [`skeleton`] (a new function on fixed pivots, no search: [`interpolate`]).
 
 mod cache;
 mod lu;
 mod pivots;
+mod rook;
 mod search;
 mod skeleton;
 mod slots;
@@ -66,6 +67,26 @@ pub struct CrossOptions {
     pub error_search: usize,
     /// Passes over the variables of each climb of the error search.
     pub error_search_cycles: usize,
+    /// The order of the bond updates within a half-sweep ([`BondOrder`]).
+    pub bond_order: BondOrder,
+}
+
+/// The order of the 2-site bond updates within a half-sweep.
+///
+/// Bond `b`'s update reads the pivot sets of bonds `b - 1` and `b + 1` and writes its own,
+/// so bonds of the same parity are independent and may be searched together.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum BondOrder {
+    /// One bond after the other, in the sweep's direction: each update sees its
+    /// neighbour's new pivots. `(d - 1) x passes` calls of `f` per half-sweep.
+    #[default]
+    Sequential,
+    /// All even bonds together, then all odd ones (odd first on backward half-sweeps): the
+    /// rook passes of one group share each call of `f`, about `2 x passes` calls per
+    /// half-sweep whatever `d`. For a remote `f`, where every call is a round trip. A new
+    /// pivot then travels two bonds per half-sweep instead of all of them, so a cross from
+    /// a cold start may need more half-sweeps.
+    EvenOdd,
 }
 
 impl Default for CrossOptions {
@@ -82,6 +103,7 @@ impl Default for CrossOptions {
             expected_evals: 0,
             error_search: 0,
             error_search_cycles: 3,
+            bond_order: BondOrder::Sequential,
         }
     }
 }
@@ -106,6 +128,8 @@ pub struct CrossResult {
     pub tt: TensorTrain,
     /// Unique evaluations of `f`, hold-out points included.
     pub evals: usize,
+    /// Calls of `f` (each a batch the cross waits for: one round trip when `f` is remote).
+    pub calls: usize,
     pub termination: Termination,
     /// Half-sweeps performed.
     pub sweeps: usize,

@@ -24,6 +24,8 @@ pub struct Skeleton {
     pub tt: TensorTrain,
     /// Unique evaluations of `f`, hold-out points included.
     pub evals: usize,
+    /// Calls of `f` (rounds, as [`super::CrossResult::calls`]).
+    pub calls: usize,
     /// Relative RMS error on the hold-out points (`None` when `holdout == 0`).
     pub holdout_error: Option<f64>,
 }
@@ -46,6 +48,7 @@ where
         return Ok(Skeleton {
             tt: r.tt,
             evals: r.evals,
+            calls: r.calls,
             holdout_error: r.holdout_error,
         });
     }
@@ -57,6 +60,7 @@ where
     Ok(Skeleton {
         tt,
         evals: cache.evals(),
+        calls: cache.calls(),
         holdout_error,
     })
 }

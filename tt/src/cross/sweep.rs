@@ -3,9 +3,10 @@
 
 use super::cache::Cache;
 use super::lu::solve_right;
-use super::pivots::{update_bond, BondParams, Pivots};
+use super::pivots::Pivots;
+use super::rook::{update_bonds, BondParams};
 use super::search;
-use super::{CrossOptions, CrossResult, Termination};
+use super::{BondOrder, CrossOptions, CrossResult, Termination};
 use crate::error::{Result, TtError};
 use crate::rng::Rng;
 use crate::tensor_train::{Core, TensorTrain};
@@ -42,8 +43,7 @@ where
     let mut climbed: Vec<Vec<u32>> = Vec::new();
     let termination = 'outer: loop {
         let forward = sweeps % 2 == 0;
-        for step in 0..bonds {
-            let b = if forward { step } else { bonds - 1 - step };
+        for group in bond_groups(bonds, forward, opts.bond_order) {
             if cache.evals() >= opts.max_evals {
                 break 'outer Termination::MaxEvals;
             }
@@ -53,16 +53,22 @@ where
                 max_rank: opts.max_rank,
                 rook_passes: opts.rook_passes,
             };
-            let u = update_bond(&mut piv, &mut cache, b, forward, &prm, &mut rng)?;
-            bond_err[b] = u.error;
-            capped[b] = u.capped;
+            let us = update_bonds(&mut piv, &mut cache, &group, forward, &prm, &mut rng)?;
+            for (&b, u) in group.iter().zip(us) {
+                bond_err[b] = u.error;
+                capped[b] = u.capped;
+            }
         }
         sweeps += 1;
         if cache.max_abs() == 0.0 {
             return Err(TtError::ZeroFunction);
         }
         let pe = pivot_error(&bond_err, cache.max_abs());
+        let c0 = cache.calls();
         let tt = build_tt(&piv, &mut cache)?;
+        if std::env::var_os("TT_ROUNDS").is_some() {
+            eprintln!("ROUNDS build {}", cache.calls() - c0);
+        }
         let he = holdout_error(&tt, &hidx, &hval, cache.max_abs())?;
         let ranks = piv.ranks();
         // Stopping rule. The pivot error only sees the blocks the rook search looked at and
@@ -170,6 +176,7 @@ where
     Ok(CrossResult {
         tt,
         evals: cache.evals(),
+        calls: cache.calls(),
         termination,
         sweeps,
         pivot_error: pivot_error(&bond_err, cache.max_abs()),
@@ -178,6 +185,27 @@ where
         search_error,
         search_evals,
     })
+}
+
+/// The bonds of one half-sweep, in groups updated together: one bond each in sweep order
+/// (`Sequential`), or the even bonds then the odd ones (`EvenOdd`; odd first on backward
+/// half-sweeps, each group in the sweep's direction).
+fn bond_groups(bonds: usize, forward: bool, order: BondOrder) -> Vec<Vec<usize>> {
+    match order {
+        BondOrder::Sequential if forward => (0..bonds).map(|b| vec![b]).collect(),
+        BondOrder::Sequential => (0..bonds).rev().map(|b| vec![b]).collect(),
+        BondOrder::EvenOdd => {
+            let even: Vec<usize> = (0..bonds).step_by(2).collect();
+            let odd: Vec<usize> = (1..bonds).step_by(2).collect();
+            let mut groups = vec![even, odd];
+            if !forward {
+                groups.reverse();
+                groups.iter_mut().for_each(|g| g.reverse());
+            }
+            groups.retain(|g| !g.is_empty());
+            groups
+        }
+    }
 }
 
 fn pivot_error(bond_err: &[f64], max_abs: f64) -> f64 {
@@ -259,6 +287,7 @@ where
     Ok(CrossResult {
         tt,
         evals: cache.evals(),
+        calls: cache.calls(),
         termination: Termination::Converged,
         sweeps: 0,
         pivot_error: 0.0,

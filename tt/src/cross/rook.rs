@@ -1,0 +1,326 @@
+//! The rook search that updates the pivots of a bond, one bond at a time or several at once.
+//!
+//! The 2-site update of bond `b` looks for good pivots in the matrix
+//! `Pi_b = f((I_b x n_b) , (n_{b+1} x J_{b+1}))` without forming it: rook search
+//! alternates between evaluating whole columns of a few rows and whole rows of a few
+//! columns, each time re-running a truncated full-pivoting LU ([`super::lu::rrlu`]).
+//!
+//! A search is a state machine ([`BondSearch`]): it asks for one block per pass and
+//! digests it. That lets [`update_bonds`] run the searches of bonds that share no pivot
+//! set (no two adjacent) in lockstep, with one call of `f` per pass for all of them: a
+//! remote `f` then pays one round trip per pass instead of one per pass and bond.
+
+use super::cache::{Cache, KeyMap, Keys};
+use super::lu::rrlu;
+use super::pivots::Pivots;
+use crate::error::Result;
+use crate::rng::Rng;
+
+/// What one bond update found.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct BondUpdate {
+    /// Largest residual left on the last searched block (absolute).
+    pub error: f64,
+    /// The rank was cut by `max_rank` while the residual was above the tolerance.
+    pub capped: bool,
+}
+
+/// Candidate multi-index halves (prefixes or suffixes) of one side of `Pi_b`.
+struct Side {
+    width: usize,
+    idx: Vec<u32>,
+    keys: Vec<u128>,
+    pos: KeyMap<usize>,
+}
+
+impl Side {
+    fn new(width: usize) -> Self {
+        Side {
+            width,
+            idx: Vec::new(),
+            keys: Vec::new(),
+            pos: KeyMap::default(),
+        }
+    }
+    fn len(&self) -> usize {
+        self.keys.len()
+    }
+    fn get(&self, p: usize) -> &[u32] {
+        &self.idx[p * self.width..(p + 1) * self.width]
+    }
+    /// Adds a candidate unless present; returns its position.
+    fn push(&mut self, key: u128, idx: impl IntoIterator<Item = u32>) -> usize {
+        let n = self.keys.len();
+        let p = *self.pos.entry(key).or_insert(n);
+        if p == n {
+            self.keys.push(key);
+            self.idx.extend(idx);
+        }
+        p
+    }
+}
+
+/// Rook-search tuning and truncation for one bond.
+pub(crate) struct BondParams {
+    pub abstol: f64,
+    pub max_rank: usize,
+    pub rook_passes: usize,
+}
+
+/// The rook search of one bond: candidates `I_b x n_b` plus the current `I_{b+1}` (pivot
+/// history: non-strict nesting) and `n_{b+1} x J_{b+1}` plus the current `J_b`. Each pass
+/// evaluates either all rows of the current pivot columns or all columns of the current
+/// pivot rows, O(n r^2) entries, then re-pivots by rrLU; `max(1, r/4)` random extra
+/// columns (forward sweeps) or rows (backward) are added first, and again whenever the
+/// block did not reveal a rank below the cap. O(passes n r^3) arithmetic.
+///
+/// It reads the pivot sets of bonds `b - 1`, `b` and `b + 1` and writes only bond `b`'s
+/// ([`BondSearch::finish`]), so searches of non-adjacent bonds are independent.
+pub(crate) struct BondSearch {
+    b: usize,
+    forward: bool,
+    rows: Side,
+    cols: Side,
+    /// Current pivot rows and columns (positions in `rows` / `cols`).
+    i0: Vec<usize>,
+    j0: Vec<usize>,
+    /// The pivots before the pass in flight.
+    prev_i: Vec<usize>,
+    prev_j: Vec<usize>,
+    /// The block of the pass in flight: its rows and columns.
+    rs: Vec<usize>,
+    cs: Vec<usize>,
+    cap: usize,
+    pass: usize,
+    last: BondUpdate,
+}
+
+impl BondSearch {
+    /// The search of bond `b` from the current pivots. O((n r)(b + d)) to list candidates.
+    pub fn new(piv: &Pivots, keys: &Keys, b: usize, forward: bool, max_rank: usize) -> Self {
+        let d = piv.dim();
+        let (nb, nb1) = (piv.sizes[b], piv.sizes[b + 1]);
+        let mut rows = Side::new(b + 1);
+        for a in 0..piv.left_count(b) {
+            let pre = piv.left(b, a);
+            let base = keys.key(0, pre);
+            for i in 0..nb {
+                let k = base.wrapping_add(keys.single(b, i));
+                rows.push(k, pre.iter().copied().chain([i as u32]));
+            }
+        }
+        let mut cols = Side::new(d - 1 - b);
+        for i in 0..nb1 {
+            let ki = keys.single(b + 1, i);
+            for j in 0..piv.right_count(b + 1) {
+                let suf = piv.right(b + 1, j);
+                let k = ki.wrapping_add(keys.key(b + 2, suf));
+                cols.push(k, [i as u32].into_iter().chain(suf.iter().copied()));
+            }
+        }
+        let r_old = piv.rows[b].len() / (b + 1);
+        let mut i0: Vec<usize> = Vec::with_capacity(r_old);
+        let mut j0: Vec<usize> = Vec::with_capacity(r_old);
+        for p in 0..r_old {
+            let pre = &piv.rows[b][p * (b + 1)..(p + 1) * (b + 1)];
+            i0.push(rows.push(keys.key(0, pre), pre.iter().copied()));
+            let suf = &piv.cols[b][p * (d - 1 - b)..(p + 1) * (d - 1 - b)];
+            j0.push(cols.push(keys.key(b + 1, suf), suf.iter().copied()));
+        }
+        dedup(&mut i0);
+        dedup(&mut j0);
+        let cap = max_rank.min(rows.len()).min(cols.len()).max(1);
+        BondSearch {
+            b,
+            forward,
+            rows,
+            cols,
+            i0,
+            j0,
+            prev_i: Vec::new(),
+            prev_j: Vec::new(),
+            rs: Vec::new(),
+            cs: Vec::new(),
+            cap,
+            pass: 0,
+            last: BondUpdate {
+                error: f64::INFINITY,
+                capped: false,
+            },
+        }
+    }
+
+    /// Starts the next pass: adds the random extras to the side held fixed and appends the
+    /// keys of the pass's block (column-major, `rs x cs`) to `keys`. O(n r^2).
+    pub fn request(&mut self, keys: &mut Vec<u128>, rng: &mut Rng) {
+        // Each pass searches one side in full and holds the other at the current pivots
+        // plus max(1, r/4) random extras, so its residual is a real error estimate and the
+        // rank can grow by up to r/4 per pass (TT-NOTES: r/4 extras beat r by 2.7x).
+        let search_rows = self.pass.is_multiple_of(2) == self.forward;
+        self.prev_i.clone_from(&self.i0);
+        self.prev_j.clone_from(&self.j0);
+        let (fixed, total) = if search_rows {
+            (&mut self.j0, self.cols.len())
+        } else {
+            (&mut self.i0, self.rows.len())
+        };
+        let extra = (fixed.len() / 4).max(1).min(total - fixed.len());
+        add_random(fixed, extra, total, rng);
+        self.rs.clear();
+        self.cs.clear();
+        if search_rows {
+            self.rs.extend(0..self.rows.len());
+            self.cs.extend_from_slice(&self.j0);
+        } else {
+            self.rs.extend_from_slice(&self.i0);
+            self.cs.extend(0..self.cols.len());
+        }
+        for &c in &self.cs {
+            let kc = self.cols.keys[c];
+            keys.extend(self.rs.iter().map(|&r| self.rows.keys[r].wrapping_add(kc)));
+        }
+    }
+
+    /// Entries in the block of the pass in flight.
+    pub fn block_len(&self) -> usize {
+        self.rs.len() * self.cs.len()
+    }
+
+    /// Writes the multi-index of entry `e` of the block in flight into `buf`. O(d).
+    #[inline]
+    pub fn write_index(&self, e: usize, buf: &mut [u32]) {
+        let m = self.rs.len();
+        let rw = self.rows.width;
+        buf[..rw].copy_from_slice(self.rows.get(self.rs[e % m]));
+        buf[rw..].copy_from_slice(self.cols.get(self.cs[e / m]));
+    }
+
+    /// Re-pivots on the fetched block (overwritten by the LU) and says whether the search
+    /// is done. O(n r^3).
+    pub fn absorb(&mut self, block: &mut [f64], prm: &BondParams) -> bool {
+        let (m, n) = (self.rs.len(), self.cs.len());
+        let lu = rrlu(block, m, n, prm.abstol, self.cap);
+        let low_rank = lu.rows.len() < m.min(n) && !lu.capped;
+        let ni: Vec<usize> = lu.rows.iter().map(|&p| self.rs[p]).collect();
+        let nj: Vec<usize> = lu.cols.iter().map(|&p| self.cs[p]).collect();
+        self.last = BondUpdate {
+            error: lu.error,
+            capped: lu.capped,
+        };
+        let same = same_set(&ni, &self.prev_i) && same_set(&nj, &self.prev_j);
+        (self.i0, self.j0) = (ni, nj);
+        self.pass += 1;
+        // Stop when a pass confirms the pivots (no extra chosen, nothing swapped), or after
+        // the requested passes once the rank is revealed (stopped by the tolerance or the
+        // cap); a still-growing rank earns more passes, within a safety bound.
+        let revealed = low_rank || self.i0.len() >= self.cap;
+        // Ending on an odd count leaves the block the TT form needs for this site in the
+        // cache: all rows of the pivot columns (forward), all columns of the pivot rows
+        // (backward).
+        let ends_well = self.pass % 2 == 1;
+        (same && revealed)
+            || (self.pass >= prm.rook_passes && revealed && ends_well)
+            || self.pass >= 8 * prm.rook_passes
+    }
+
+    /// Writes the found pivots into bond `b`'s sets.
+    pub fn finish(self, piv: &mut Pivots) -> BondUpdate {
+        let b = self.b;
+        piv.rows[b] = self
+            .i0
+            .iter()
+            .flat_map(|&p| self.rows.get(p).iter().copied())
+            .collect();
+        piv.cols[b] = self
+            .j0
+            .iter()
+            .flat_map(|&p| self.cols.get(p).iter().copied())
+            .collect();
+        self.last
+    }
+}
+
+/// Updates the pivots of the bonds `group` (in this order; no two adjacent) by their rook
+/// searches in lockstep: each pass, the blocks of every search still running go to `f` in
+/// one cache fetch. Random extras are drawn search by search in `group` order, so the
+/// result depends on the group and its order only. A group of one bond is the classic
+/// sequential update. Returns one [`BondUpdate`] per bond of `group`.
+pub(crate) fn update_bonds<F>(
+    piv: &mut Pivots,
+    cache: &mut Cache<F>,
+    group: &[usize],
+    forward: bool,
+    prm: &BondParams,
+    rng: &mut Rng,
+) -> Result<Vec<BondUpdate>>
+where
+    F: FnMut(&[u32], &mut [f64]) -> Result<()>,
+{
+    debug_assert!(group.windows(2).all(|w| w[0].abs_diff(w[1]) >= 2));
+    let mut searches: Vec<BondSearch> = group
+        .iter()
+        .map(|&b| BondSearch::new(piv, &cache.keys, b, forward, prm.max_rank))
+        .collect();
+    let mut active: Vec<usize> = (0..searches.len()).collect();
+    let (mut keys, mut block, mut ends) = (Vec::new(), Vec::new(), Vec::new());
+    while !active.is_empty() {
+        keys.clear();
+        ends.clear();
+        for &a in &active {
+            searches[a].request(&mut keys, rng);
+            ends.push(keys.len());
+        }
+        block.resize(keys.len(), 0.0);
+        {
+            let (searches, active, ends) = (&searches, &active, &ends);
+            cache.fetch(
+                &keys,
+                |e, buf| {
+                    // Only fresh entries come here; a binary search per entry is cheap.
+                    let t = ends.partition_point(|&end| end <= e);
+                    let start = if t == 0 { 0 } else { ends[t - 1] };
+                    searches[active[t]].write_index(e - start, buf);
+                },
+                &mut block,
+            )?;
+        }
+        let mut start = 0;
+        let mut running = Vec::with_capacity(active.len());
+        for (t, &a) in active.iter().enumerate() {
+            debug_assert_eq!(ends[t] - start, searches[a].block_len());
+            if !searches[a].absorb(&mut block[start..ends[t]], prm) {
+                running.push(a);
+            }
+            start = ends[t];
+        }
+        active = running;
+    }
+    Ok(searches.into_iter().map(|s| s.finish(piv)).collect())
+}
+
+fn dedup(v: &mut Vec<usize>) {
+    let mut seen = std::collections::HashSet::new();
+    v.retain(|x| seen.insert(*x));
+}
+
+fn same_set(a: &[usize], b: &[usize]) -> bool {
+    let (mut a, mut b) = (a.to_vec(), b.to_vec());
+    a.sort_unstable();
+    b.sort_unstable();
+    a == b
+}
+
+/// Appends `extra` distinct random positions of `0..total` not already in `set`.
+fn add_random(set: &mut Vec<usize>, extra: usize, total: usize, rng: &mut Rng) {
+    let mut taken = vec![false; total];
+    set.iter().for_each(|&p| taken[p] = true);
+    let mut added = 0;
+    while added < extra {
+        let p = rng.below(total);
+        if !taken[p] {
+            taken[p] = true;
+            set.push(p);
+            added += 1;
+        }
+    }
+}
