@@ -64,11 +64,7 @@ where
             return Err(TtError::ZeroFunction);
         }
         let pe = pivot_error(&bond_err, cache.max_abs());
-        let c0 = cache.calls();
         let tt = build_tt(&piv, &mut cache)?;
-        if std::env::var_os("TT_ROUNDS").is_some() {
-            eprintln!("ROUNDS build {}", cache.calls() - c0);
-        }
         let he = holdout_error(&tt, &hidx, &hval, cache.max_abs())?;
         let ranks = piv.ranks();
         // Stopping rule. The pivot error only sees the blocks the rook search looked at and
