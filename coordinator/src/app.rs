@@ -547,11 +547,13 @@ fn inspect(path: &Path) -> Result<(), String> {
     let history = report.as_ref().map_or(&f.state.history, |r| &r.iterations);
     for r in history {
         println!(
-            "  iter {:>3} residual {:.3e} V evals {:>8} A evals {:>8} policy {:>7} time V {:.2}s A {:.2}s pi {:.2}s",
+            "  iter {:>3} residual {:.3e} V evals {:>8} A evals {:>8} calls {:>4}+{:<4} policy {:>7} time V {:.2}s A {:.2}s pi {:.2}s",
             r.iteration,
             r.residual,
             r.value_evals,
             r.advantage_evals,
+            r.value_calls,
+            r.advantage_calls,
             r.policy_queries,
             r.seconds_value,
             r.seconds_advantage,

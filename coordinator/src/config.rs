@@ -96,10 +96,12 @@ pub struct TtpiConfig {
     #[serde(default)]
     pub lookahead_table: usize,
     /// The order of a cross's bond updates ([`tt::cross::BondOrder`]): "sequential" (one
-    /// bond after the other) or "even-odd" (the even bonds together, then the odd ones:
-    /// one call of the evaluator per rook pass for a whole group, so a cluster waits for
-    /// far fewer round trips). Crosses run on the coordinator, so in process and on workers
-    /// alike the same order gives the same policy.
+    /// bond after the other) or "even-odd" (experimental: in a cross's first sweep the
+    /// even bonds together, then the odd ones, one call of the evaluator per rook pass for
+    /// a whole group, so a cluster waits for fewer round trips; hard-move(8) 2,987 ->
+    /// 1,524 rounds, but pushing trains to 77.6 % instead of 100 %). Crosses run on the
+    /// coordinator, so in process and on workers alike the same order gives the same
+    /// policy.
     #[serde(default = "sequential")]
     pub bond_order: String,
 }
@@ -238,7 +240,7 @@ pub const CONFIG_KEYS: &[(&str, &str)] = &[
     ),
     (
         "bond_order",
-        "cross bond updates: sequential, or even-odd (groups share each call: fewer cluster round trips)",
+        "cross bond updates: sequential, or even-odd (experimental: fewer cluster round trips, worse on hard crosses)",
     ),
 ];
 

@@ -255,6 +255,7 @@ impl<'a> StochasticTrainer<'a> {
             sweeps = res.sweeps, holdout = ?res.holdout_error, "noisy advantage cross"
         );
         rec.advantage_evals += res.evals;
+        rec.advantage_calls += res.calls;
         rec.seconds_dynamics += dynamics;
         let probs: Vec<&[f64]> = self.probs.iter().map(Vec::as_slice).collect();
         // The contraction never raises a rank, so A needs no rounding (the deterministic
@@ -329,6 +330,7 @@ impl<'a> StochasticTrainer<'a> {
                 sweeps = res.sweeps, holdout = ?res.holdout_error, "stochastic value cross"
             );
             rec.value_evals += res.evals;
+            rec.value_calls += res.calls;
             pivots = Some(res.pivots);
             value = rounded_value(self.cfg, &res.tt, &self.state_grids, self.interp)?;
         }

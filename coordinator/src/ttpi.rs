@@ -33,6 +33,13 @@ pub struct IterationRecord {
     pub residual: f64,
     pub value_evals: usize,
     pub advantage_evals: usize,
+    /// Calls of the evaluator by the value crosses and skeleton updates (each a round
+    /// trip on a cluster; the policy queries they trigger are extra rounds there).
+    #[serde(default)]
+    pub value_calls: usize,
+    /// Calls of the evaluator by the advantage cross.
+    #[serde(default)]
+    pub advantage_calls: usize,
     pub policy_queries: usize,
     /// Backups done as skeleton updates (on fixed pivots) that passed their check.
     #[serde(default)]
@@ -294,6 +301,7 @@ impl<'a> Trainer<'a> {
             sweeps = res.sweeps, holdout = ?res.holdout_error, "advantage cross"
         );
         rec.advantage_evals += res.evals;
+        rec.advantage_calls += res.calls;
         rec.advantage_ranks = res.tt.ranks();
         rec.seconds_advantage += t0.elapsed().as_secs_f64();
         rec.seconds_dynamics += dynamics;
@@ -363,6 +371,7 @@ impl<'a> Trainer<'a> {
                 sweeps = res.sweeps, holdout = ?res.holdout_error, "value cross"
             );
             rec.value_evals += res.evals;
+            rec.value_calls += res.calls;
             value = rounded_value(self.cfg, &res.tt, &self.state_grids, self.interp)?;
             // Skeleton updates: more backups on this cross's pivots, no search, while a
             // fixed hold-out sample confirms them. They ask for the same grid states every
@@ -395,6 +404,7 @@ impl<'a> Trainer<'a> {
                     }
                 };
                 rec.value_evals += skel.evals;
+                rec.value_calls += skel.calls;
                 let err = skel.holdout_error.unwrap_or(f64::NAN);
                 tracing::debug!(
                     update = j + 1,

@@ -461,15 +461,18 @@ fn hard_move_sets(extra: &[&'static str]) -> Vec<&'static str> {
 #[test]
 fn every_training_mode_trains_on_workers() {
     // The recipes of cart-pole and pivoting (10-step held model, max backup over an
-    // action table) and stochastic hard-move (actuator failures), on small grids: the
-    // policy of 2 workers is the in-process one, and the workers ran the mode's kernel.
+    // action table), stochastic hard-move (actuator failures) and the even-odd bond order,
+    // on small grids: the policy of 2 workers is the in-process one, and the workers ran
+    // the mode's kernel.
     let stochastic = hard_move_sets(&[
         "actuators=3",
         "fail_prob=0.2",
         "stochastic=true",
         "max_iterations=2",
     ]);
-    let cases: [(&str, &[&str], &str); 3] = [
+    // The even-odd bond order (fewer, larger requests) on workers, as in process.
+    let even_odd = hard_move_sets(&["actuators=3", "bond_order=even-odd"]);
+    let cases: [(&str, &[&str], &str); 4] = [
         (
             "pivoting",
             &["state_nodes=10", "action_nodes=5", "value_updates=3"],
@@ -481,9 +484,10 @@ fn every_training_mode_trains_on_workers() {
             "BackupMax",
         ),
         ("hard-move", &stochastic, "AdvantageNoisy"),
+        ("hard-move", &even_odd, "Advantage"),
     ];
-    for (system, sets, kernel) in cases {
-        let d = dir(&format!("mode-{system}"));
+    for (c, (system, sets, kernel)) in cases.into_iter().enumerate() {
+        let d = dir(&format!("mode-{c}-{system}"));
         let local = d.join("local.json");
         ok(finish(
             train_system(system, sets, &local, &[]),

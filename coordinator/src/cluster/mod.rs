@@ -38,8 +38,9 @@ pub struct ClusterArgs {
     /// 0: evaluate in process while no worker is alive.
     #[arg(long, default_value_t = 0)]
     pub min_workers: usize,
-    /// Points per batch sent to a worker, at most (smaller requests are split in at
-    /// least two batches per worker, of 64 points or more).
+    /// Points per batch sent to a worker (smaller requests are split in at least two
+    /// batches per worker, of 64 points or more; a request larger than this times every
+    /// worker's slots goes out in one batch per slot, of up to 65,536 points).
     #[arg(long, default_value_t = 4096)]
     pub batch_size: usize,
     /// Batches in flight per worker at most.

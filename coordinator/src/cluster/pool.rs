@@ -33,14 +33,20 @@ use zenoh::Wait;
 /// `batch_size` option may be smaller).
 pub const MIN_SPLIT: usize = 64;
 
+/// Largest batch a request is split into when it has more points than `batch_size` times
+/// the slots of all alive workers (so that it goes out in one wave). 65,536 points of 22
+/// f64 coordinates are 11.5 MB, within proto's 64 MB payload limit.
+pub const MAX_BATCH: usize = 65_536;
+
 /// Failed attempts after which a batch is evaluated in process instead.
 pub const MAX_ATTEMPTS: u32 = 5;
 
 /// How the pool schedules and waits.
 #[derive(Clone, Debug)]
 pub struct PoolOptions {
-    /// Points per batch at most (a request smaller than `2 * workers * batch_size` is
-    /// split into at least two batches per alive worker, of at least [`MIN_SPLIT`]).
+    /// Points per batch (a request smaller than `2 * workers * batch_size` is split into
+    /// at least two batches per alive worker, of at least [`MIN_SPLIT`]; one larger than
+    /// `batch_size` times all slots into one batch per slot, of at most [`MAX_BATCH`]).
     pub batch_size: usize,
     /// Batches in flight per worker at most.
     pub max_in_flight: usize,
@@ -66,7 +72,7 @@ impl Default for PoolOptions {
 pub(super) struct WorkerState {
     pub(super) key: String,
     pub(super) in_flight: usize,
-    slots: usize,
+    pub(super) slots: usize,
     /// Jobs and models the worker acknowledged.
     jobs: HashSet<Digest>,
     models: HashSet<Digest>,

@@ -1,7 +1,8 @@
 //! [`Pool::run`]: one request's batches over the pool's workers.
 //!
 //! The request is split into batches ([`MIN_SPLIT`] points at least, two per alive
-//! worker at least); each goes to the least loaded worker with a free slot, after the
+//! worker at least; one per slot of all alive workers, up to [`MAX_BATCH`] points, when
+//! it is too large to go out at once otherwise); each goes to the least loaded worker with a free slot, after the
 //! worker is given what it lacks of the job and the model ([`Pool::start_put`]: in
 //! flight like a batch, so a worker that does not answer holds up nobody else). A batch whose attempt
 //! fails (timeout, error reply, liveliness loss, bad reply) goes back to the queue, to
@@ -32,7 +33,7 @@ use zenoh::Wait;
 
 use super::counters::{add_both, Counters};
 use super::pool::{
-    BatchSource, Event, JobWire, ModelWire, Outcome, Part, Pool, Slot, MAX_ATTEMPTS, MIN_SPLIT,
+    BatchSource, Event, JobWire, ModelWire, Outcome, Part, Pool, Slot, MAX_ATTEMPTS, MAX_BATCH, MIN_SPLIT,
 };
 
 /// A batch is hedged once in flight this many times the request's median batch time.
@@ -81,14 +82,11 @@ impl Pool {
         counters: &Counters,
     ) -> Result<(), String> {
         let total = src.points();
-        // Small requests are split further, so that every worker gets a share: at least
-        // two batches per alive worker, down to MIN_SPLIT points.
-        let alive = self.workers.lock().expect("pool lock").len().max(1);
-        let bs = self
-            .opts
-            .batch_size
-            .min(total.div_ceil(2 * alive).max(MIN_SPLIT))
-            .max(1);
+        let (alive, slots) = {
+            let w = self.workers.lock().expect("pool lock");
+            (w.len(), w.values().map(|s| s.slots).sum::<usize>())
+        };
+        let bs = batch_len(total, alive, slots, self.opts.batch_size);
         let mut queue: Vec<Part> = (0..total.div_ceil(bs))
             .rev()
             .map(|k| Part {
@@ -489,7 +487,43 @@ impl Pool {
     }
 }
 
+/// Points per batch of a request of `total` points over `alive` workers with `slots`
+/// batch slots in all. Small requests are split further, so that every worker gets a
+/// share: at least two batches per alive worker, down to [`MIN_SPLIT`] points. Large ones
+/// go out in one wave: batches beyond the free slots wait for one, a round trip per wave,
+/// so a batch grows past `batch_size` to one per slot, up to [`MAX_BATCH`].
+pub(super) fn batch_len(total: usize, alive: usize, slots: usize, batch_size: usize) -> usize {
+    // No slot known (no worker yet): no wave to fill.
+    let wave = if slots == 0 {
+        0
+    } else {
+        total.div_ceil(slots).min(MAX_BATCH)
+    };
+    batch_size
+        .min(total.div_ceil(2 * alive.max(1)).max(MIN_SPLIT))
+        .max(wave)
+        .max(1)
+}
+
 /// True when an attempt of the batch starting at `start` is in flight.
 fn running(flying: &HashMap<u64, Flight>, start: usize) -> bool {
     flying.values().any(|f| f.part.start == start)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn batches_split_small_requests_and_fill_the_slots_with_large_ones() {
+        // 2 workers, 4 slots each, 4096-point batches.
+        let len = |total| batch_len(total, 2, 8, 4096);
+        assert_eq!(len(10), 64, "at least MIN_SPLIT points");
+        assert_eq!(len(1000), 250, "two batches per worker");
+        assert_eq!(len(8 * 4096), 4096, "fits the slots: the option's size");
+        // 100,000 points: 25 batches of 4096 would take 4 waves; 8 of 12,500 take one.
+        assert_eq!(len(100_000), 12_500);
+        assert_eq!(len(10_000_000), MAX_BATCH);
+        assert_eq!(batch_len(100, 0, 0, 4096), 64, "no worker known yet");
+    }
 }

@@ -81,11 +81,15 @@ pub enum BondOrder {
     /// neighbour's new pivots. `(d - 1) x passes` calls of `f` per half-sweep.
     #[default]
     Sequential,
-    /// All even bonds together, then all odd ones (odd first on backward half-sweeps): the
-    /// rook passes of one group share each call of `f`, about `2 x passes` calls per
-    /// half-sweep whatever `d`. For a remote `f`, where every call is a round trip. A new
-    /// pivot then travels two bonds per half-sweep instead of all of them, so a cross from
-    /// a cold start may need more half-sweeps.
+    /// In the first sweep (forward and back) all even bonds together, then all odd ones
+    /// (odd first backward): the rook passes of one group share each call of `f`, about
+    /// `2 x passes` calls per half-sweep whatever `d`, for a remote `f` where every call
+    /// is a round trip. Later half-sweeps are sequential. Why only the first sweep: with
+    /// every half-sweep even-odd, a new pivot travels two bonds per half-sweep instead of
+    /// all of them, ranks zig-zag between even and odd bonds, and hard crosses needed far
+    /// more evaluations (TTPI hard-move(12): 99 %, mu 0.654); a warm-started cross that
+    /// converges in its first sweep keeps all the savings. Experimental: TTPI's pushing
+    /// still trains to 77.6 % (100 % sequential).
     EvenOdd,
 }
 

@@ -43,7 +43,15 @@ where
     let mut climbed: Vec<Vec<u32>> = Vec::new();
     let termination = 'outer: loop {
         let forward = sweeps % 2 == 0;
-        for group in bond_groups(bonds, forward, opts.bond_order) {
+        // Even-odd only for the first sweep (forward and back): a warm-started cross that
+        // converges there saves its rounds, and one that needs more sweeps gets the
+        // sequential order's propagation (with every sweep even-odd, TTPI trained
+        // hard-move(12) to 99 % and mu 0.654; this way to 100 % and mu 0.943).
+        let order = match opts.bond_order {
+            BondOrder::EvenOdd if sweeps >= EVEN_ODD_HALF_SWEEPS => BondOrder::Sequential,
+            o => o,
+        };
+        for group in bond_groups(bonds, forward, order) {
             if cache.evals() >= opts.max_evals {
                 break 'outer Termination::MaxEvals;
             }
@@ -182,6 +190,9 @@ where
         search_evals,
     })
 }
+
+/// Half-sweeps of a cross done in the even-odd order when it is asked for.
+const EVEN_ODD_HALF_SWEEPS: usize = 2;
 
 /// The bonds of one half-sweep, in groups updated together: one bond each in sweep order
 /// (`Sequential`), or the even bonds then the odd ones (`EvenOdd`; odd first on backward
