@@ -19,6 +19,7 @@
 //! an earlier process are deleted at start. Without root (or without `ip`), each test
 //! prints why it skips and passes.
 
+mod common;
 #[path = "../examples/delay_relay.rs"]
 mod relay;
 
@@ -237,17 +238,9 @@ fn train_args(out: &Path) -> Vec<String> {
     a
 }
 
-fn finish(mut child: Child, timeout: Duration) -> Output {
-    let t0 = Instant::now();
-    while child.try_wait().unwrap().is_none() {
-        if t0.elapsed() > timeout {
-            let _ = child.kill();
-            let o = child.wait_with_output().unwrap();
-            panic!("timed out; stderr: {}", String::from_utf8_lossy(&o.stderr));
-        }
-        std::thread::sleep(Duration::from_millis(20));
-    }
-    let o = child.wait_with_output().unwrap();
+/// [`common::finish`], and the process must have succeeded.
+fn finish(child: Child, timeout: Duration) -> Output {
+    let o = common::finish(child, timeout);
     assert!(
         o.status.success(),
         "ttpi failed: {}",

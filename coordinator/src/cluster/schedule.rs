@@ -2,8 +2,8 @@
 //!
 //! The request is split into batches ([`MIN_SPLIT`] points at least, two per alive
 //! worker at least; one per slot of all alive workers, up to [`MAX_BATCH`] points, when
-//! it is too large to go out at once otherwise); each goes to the least loaded worker with a free slot, after the
-//! worker is given what it lacks of the job and the model ([`Pool::start_put`]: in
+//! it is too large to go out at once otherwise); each goes to the least loaded worker
+//! with a free slot, after the worker is given what it lacks of the job and the model ([`Pool::start_put`]: in
 //! flight like a batch, so a worker that does not answer holds up nobody else). A batch whose attempt
 //! fails (timeout, error reply, liveliness loss, bad reply) goes back to the queue, to
 //! another worker than the one it failed on while another is alive, and after
