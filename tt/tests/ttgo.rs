@@ -389,3 +389,49 @@ fn pivot_points_are_the_pivots_prefix_then_suffix() {
     p.validate(&sizes).unwrap();
     assert_eq!(p.points(), vec![vec![0usize, 4, 5], vec![3, 1, 2], vec![1, 2, 3]]);
 }
+
+/// A state's policy is the same alone or in any batch, bit for bit (the beams of a batch
+/// run together; ranks large enough for Gram-table sites).
+#[test]
+fn batched_queries_equal_single_queries_bit_for_bit() {
+    let mut rng = Rng::new(21);
+    // Free cores (8, 20, 12), (12, 20, 12), (12, 2, 6), (6, 20, 1): the second is scored
+    // by its Gram table.
+    let sizes = [9, 7, 20, 20, 2, 20];
+    let tt = random_tt(&sizes, &[4, 8, 12, 12, 6], &mut rng);
+    let grids: Vec<Grid> = sizes
+        .iter()
+        .enumerate()
+        .map(|(k, &n)| {
+            if n == 2 {
+                Grid::discrete(vec![0.0, 1.0]).unwrap()
+            } else {
+                Grid::uniform(-1.0, 1.0 + k as f64, n).unwrap()
+            }
+        })
+        .collect();
+    let f = TtFunction::with_interp(tt, grids, Interp::Cubic).unwrap();
+    let n = 37;
+    let states: Vec<f64> = (0..2 * n)
+        .map(|i| rng.range(-1.0, 1.0 + (i % 2) as f64))
+        .collect();
+    for (beam, refine) in [(1, 0), (4, 0), (10, 3), (30, 1)] {
+        let opts = TtgoOptions {
+            beam,
+            refine_passes: refine,
+            ..Default::default()
+        };
+        let g = Ttgo::new(&f, 2, &opts).unwrap();
+        let (mut idx, mut val) = (vec![0u32; n * 4], vec![0.0; n]);
+        g.argmax_batch(&states, &mut idx, &mut val).unwrap();
+        let mut scratch = Default::default();
+        for p in 0..n {
+            let mut one = [0u32; 4];
+            let v = g
+                .argmax_with(&states[2 * p..2 * p + 2], &mut scratch, &mut one)
+                .unwrap();
+            assert_eq!(one, idx[4 * p..4 * p + 4], "beam {beam} state {p}");
+            assert_eq!(v.to_bits(), val[p].to_bits(), "beam {beam} state {p}");
+        }
+    }
+}

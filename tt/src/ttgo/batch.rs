@@ -7,8 +7,11 @@
 //! vector conditions `S` exactly as it would `T`; the cores after `m` are right-orthogonal,
 //! so the beam over them ranks by sums of squares of completions. Because `S > 0`, the
 //! largest `|S|` is the largest `S`, hence the largest `T` for that state.
+//!
+//! [`Ttgo::argmax_batch`] runs the beams of [`BATCH_ROWS`]`/ K` states together (see
+//! [`super::beam`]); a state's result is the same as alone ([`Ttgo::argmax_with`]).
 
-use super::beam::Beam;
+use super::beam::{gram_tables, Beam, BeamOutcome, Gram};
 use super::refine::Refine;
 use super::{extremes, shift_below, TtgoOptions, VarKind};
 use crate::algebra::add_scalar;
@@ -27,7 +30,14 @@ pub struct Ttgo {
     n_prefix: usize,
     kinds: Vec<VarKind>,
     opts: TtgoOptions,
+    /// Gram tables of the free cores where they pay ([`gram_tables`]).
+    grams: Vec<Option<Gram>>,
 }
+
+/// Beam rows per batch of states (`states = max(1, BATCH_ROWS / K)`): enough that each
+/// core is read once for many rows, few enough that a site's product stays near the
+/// cache.
+pub const BATCH_ROWS: usize = 64;
 
 /// Per-thread buffers for [`Ttgo`] queries; after the first query nothing is allocated.
 #[derive(Clone, Debug, Default)]
@@ -37,6 +47,7 @@ pub struct TtgoScratch {
     beam: Beam,
     refine: Refine,
     idx: Vec<usize>,
+    outs: Vec<BeamOutcome>,
 }
 
 impl Ttgo {
@@ -56,6 +67,7 @@ impl Ttgo {
         let shift = shift_below(&ext, opts.shift_margin);
         let mut s = add_scalar(&f.tt, -shift);
         right_orthogonalize(&mut s);
+        let grams = gram_tables(&s.cores()[n_prefix..]);
         let shifted = TtFunction::new(s, f.grids.clone(), f.interp.clone())?;
         Ok(Ttgo {
             shifted,
@@ -63,6 +75,7 @@ impl Ttgo {
             n_prefix,
             kinds,
             opts: opts.clone(),
+            grams,
         })
     }
 
@@ -116,47 +129,75 @@ impl Ttgo {
         scratch: &mut TtgoScratch,
         out_idx: &mut [u32],
     ) -> Result<f64> {
+        let mut value = [0.0];
+        self.argmax_rows_with(row, 1, scratch, out_idx, &mut value)?;
+        Ok(value[0])
+    }
+
+    /// Best completions from `nb` row vectors (`nb x r_m`, row-major) of `shifted()`, all
+    /// beams run together: indices row-major in `out_idx` (`d - m` each), values of `T`
+    /// in `out_val`. Each state's result is the one [`Self::argmax_row_with`] gives it.
+    pub fn argmax_rows_with(
+        &self,
+        rows: &[f64],
+        nb: usize,
+        scratch: &mut TtgoScratch,
+        out_idx: &mut [u32],
+        out_val: &mut [f64],
+    ) -> Result<()> {
         let m = self.n_prefix;
         let cores = &self.shifted.tt.cores()[m..];
+        let (r, f) = (cores[0].r0, cores.len());
         ensure_shape!(
-            row.len() == cores[0].r0,
-            "row vector of length {}, expected {}",
-            row.len(),
-            cores[0].r0
+            rows.len() == nb * r && out_val.len() == nb,
+            "{} row values and {} value slots for {nb} rows of length {r}",
+            rows.len(),
+            out_val.len()
         );
         ensure_shape!(
-            out_idx.len() == cores.len(),
-            "{} index slots for {} free variables",
-            out_idx.len(),
-            cores.len()
+            out_idx.len() == nb * f,
+            "{} index slots for {nb} states of {f} free variables",
+            out_idx.len()
         );
         let idx = &mut scratch.idx;
-        idx.resize(cores.len(), 0);
-        let out = scratch.beam.run(
+        idx.resize(nb * f, 0);
+        scratch.beam.run(
             cores,
+            &self.grams,
             &self.kinds[m..],
-            row,
+            rows,
+            nb,
             self.opts.beam,
             self.opts.peak_eps,
             idx,
             None,
+            &mut scratch.outs,
         );
-        let mut value = out.best;
-        if self.opts.refine_passes > 0 {
-            let first = Some(scratch.beam.first_product());
-            value = scratch
-                .refine
-                .maximize(cores, row, idx, self.opts.refine_passes, first);
+        for p in 0..nb {
+            let idx = &mut idx[p * f..(p + 1) * f];
+            let mut value = scratch.outs[p].best;
+            if self.opts.refine_passes > 0 {
+                let first = Some(scratch.beam.first_product(p));
+                value = scratch.refine.maximize(
+                    cores,
+                    &rows[p * r..(p + 1) * r],
+                    idx,
+                    self.opts.refine_passes,
+                    first,
+                );
+            }
+            for (o, &i) in out_idx[p * f..(p + 1) * f].iter_mut().zip(idx.iter()) {
+                *o = i as u32;
+            }
+            out_val[p] = value + self.shift;
         }
-        for (o, &i) in out_idx.iter_mut().zip(idx.iter()) {
-            *o = i as u32;
-        }
-        Ok(value + self.shift)
+        Ok(())
     }
 
     /// Best completions of `out_val.len()` states stored row-major in `states` (`m`
     /// values each): indices row-major in `out_idx` (`d - m` each), values of `T` in
-    /// `out_val`. One scratch per call, nothing allocated per state.
+    /// `out_val`. The beams of `max(1, BATCH_ROWS / K)` states run together; one scratch
+    /// per call, nothing allocated per state.
     pub fn argmax_batch(&self, states: &[f64], out_idx: &mut [u32], out_val: &mut [f64]) -> Result<()> {
         let (m, f) = (self.n_prefix, self.n_free());
         let n = out_val.len();
@@ -166,13 +207,28 @@ impl Ttgo {
             states.len(),
             out_idx.len()
         );
+        let r = self.shifted.tt.cores()[m].r0;
+        let per = (BATCH_ROWS / self.opts.beam.max(1)).max(1);
         let mut scratch = TtgoScratch::default();
-        for (p, v) in out_val.iter_mut().enumerate() {
-            *v = self.argmax_with(
-                &states[p * m..(p + 1) * m],
+        let mut rows = Vec::with_capacity(per * r);
+        let mut start = 0;
+        while start < n {
+            let nb = per.min(n - start);
+            rows.clear();
+            for p in start..start + nb {
+                let row = self
+                    .shifted
+                    .prefix_into(&states[p * m..(p + 1) * m], &mut scratch.eval);
+                rows.extend_from_slice(row);
+            }
+            self.argmax_rows_with(
+                &rows,
+                nb,
                 &mut scratch,
-                &mut out_idx[p * f..(p + 1) * f],
+                &mut out_idx[start * f..(start + nb) * f],
+                &mut out_val[start..start + nb],
             )?;
+            start += nb;
         }
         Ok(())
     }

@@ -1,28 +1,113 @@
 //! The deterministic beam of TTGO (paper Algorithm 4, one sweep) over a right-orthogonal
-//! run of cores.
+//! run of cores, for a batch of starting row vectors at once.
 //!
 //! With cores `k+1..d` right-orthogonal, the squared norm of a partial contraction
 //! `phi = v0 G_m[i_m] ... G_k[i_k]` equals the sum of squares of the tensor over every
 //! completion of the prefix, so ranking prefixes by `|phi|^2` keeps the heavy ones. The
 //! last site has right rank 1: its candidates are exact (signed) tensor values, so every
 //! candidate of the final beam is scored exactly instead of by norm.
+//!
+//! The beams of a batch of states advance site by site together: the beam rows of every
+//! state form one matrix, so each core is read once per batch instead of once per state
+//! (a core of rank 40 with 100 nodes is 1.3 MB: per state, the policy query was bound by
+//! reading the cores). The products use [`super::kernel::gemm`], whose rounding does not
+//! depend on the batch, so each state's result is the same alone or in any batch.
+//!
+//! Two ways to score the children at a site:
+//! - direct: `prod = Phi G` (`rows x (n r1)`), `score[b, i] = sum_j prod[b, i + n j]^2`:
+//!   `rows n r0 r1` multiply-adds; the kept children's rows are columns of `prod`;
+//! - Gram ([`Gram`]): `|phi G_i|^2 = phi M_i phi^T` with `M_i = G_i G_i^T`, a product of
+//!   the rows' `vech(phi^T phi)` with a table of the `vech(M_i)`: `rows n r0 (r0 + 1) / 2`,
+//!   about half when `r1 ~ r0`; the kept children's rows are then computed one by one
+//!   (`r0 r1` each). [`gram_tables`] picks it where it is cheaper.
 
-use faer::linalg::matmul::matmul;
-use faer::{Accum, MatMut, MatRef, Par};
-
+use super::kernel::{gemm, row_times_matrix};
 use super::VarKind;
 use crate::tensor_train::Core;
 
-/// Buffers of one beam search, reused across calls so that repeated searches (one per
-/// state in the batched policy) allocate nothing once they have grown.
+/// `vech(M_i)` for every node of a core: `w[q + kdim i]` with `q` running over the pairs
+/// `k <= l` of the left rank (`k` outer), off-diagonal entries doubled, so that
+/// `sum_q z_q w_q = phi M_i phi^T` for `z_q = phi_k phi_l`.
+#[derive(Clone, Debug)]
+pub(crate) struct Gram {
+    kdim: usize,
+    w: Vec<f64>,
+    /// The core as `n` row-major `r0 x r1` slices (`t[r0 r1 i + r1 k + j]`), for the kept
+    /// children's rows.
+    t: Vec<f64>,
+}
+
+impl Gram {
+    /// The table of core `c`. O(n r0^2 r1 / 2).
+    fn of(c: &Core) -> Gram {
+        let (r0, n, r1) = (c.r0, c.n, c.r1);
+        let kdim = r0 * (r0 + 1) / 2;
+        let mut w = vec![0.0; kdim * n];
+        let mut m = vec![0.0; r0 * r0];
+        for i in 0..n {
+            m.fill(0.0);
+            for j in 0..r1 {
+                let col = &c.data[r0 * (i + n * j)..r0 * (i + n * j) + r0];
+                for k in 0..r0 {
+                    let x = col[k];
+                    for l in k..r0 {
+                        m[k * r0 + l] += x * col[l];
+                    }
+                }
+            }
+            let mut q = kdim * i;
+            for k in 0..r0 {
+                w[q] = m[k * r0 + k];
+                q += 1;
+                for l in k + 1..r0 {
+                    w[q] = 2.0 * m[k * r0 + l];
+                    q += 1;
+                }
+            }
+        }
+        let mut t = vec![0.0; r0 * n * r1];
+        for i in 0..n {
+            for k in 0..r0 {
+                for j in 0..r1 {
+                    t[r0 * r1 * i + r1 * k + j] = c.at(k, i, j);
+                }
+            }
+        }
+        Gram { kdim, w, t }
+    }
+}
+
+/// Per site, the Gram table where scoring by it costs less than the direct product
+/// (never at the first site, whose product the refinement reuses, nor the last, whose
+/// values are exact). O(sum n r0^2 r1) for the tables built.
+pub(crate) fn gram_tables(cores: &[Core]) -> Vec<Option<Gram>> {
+    let len = cores.len();
+    cores
+        .iter()
+        .enumerate()
+        .map(|(s, c)| {
+            let (r0, n, r1) = (c.r0, c.n, c.r1);
+            let kdim = r0 * (r0 + 1) / 2;
+            // The kept rows cost about r0 r1 each.
+            let gram = kdim * (n + 1) + r0 * r1;
+            (s > 0 && s + 1 < len && 10 * gram < 9 * r0 * n * r1).then(|| Gram::of(c))
+        })
+        .collect()
+}
+
+/// Buffers of the batched beam, reused across calls so that repeated searches allocate
+/// nothing once they have grown.
 #[derive(Clone, Debug, Default)]
 pub(crate) struct Beam {
-    /// Beam row vectors as a `ks x r` column-major matrix (one row per beam item).
+    /// Beam rows of the whole batch, `lda x r` column-major (state `p`'s item `b` is row
+    /// `p ks + b`; rows padded with zeros to a multiple of 4).
     phi: Vec<f64>,
     next_phi: Vec<f64>,
-    /// `ks x (n r1)` product of the beam with the right unfolding of the current core.
+    /// The product of `phi` (or of `z`) with the current core (or Gram table).
     prod: Vec<f64>,
-    /// Squared norms of every child, `ks x n` column-major.
+    /// `vech(phi^T phi)` of every row (`lda x kdim`), for Gram sites.
+    z: Vec<f64>,
+    /// One state's squared norms of every child, `ks x n` column-major.
     score: Vec<f64>,
     /// Peak-weighted scores, same layout.
     weight: Vec<f64>,
@@ -30,12 +115,17 @@ pub(crate) struct Beam {
     parent_max: Vec<f64>,
     /// (weighted score, child id `b + ks * i`) of the candidates.
     cand: Vec<(f64, u32)>,
-    /// Per site and beam slot: the parent slot and the chosen index (backtracking).
+    /// Per state, site and beam slot: the parent slot and the chosen index.
     parent: Vec<u32>,
     choice: Vec<u32>,
-    /// `v0 G_1` of the last run (`n_1 x r_1`, column-major: `[i + n_1 b]`), kept for the
-    /// refinement's first site, whose left vector is always `v0`.
+    /// One row of `phi` and a kept child's row (Gram sites).
+    row: Vec<f64>,
+    child: Vec<f64>,
+    /// Per state `p`, `v0_p G_1` of the last run (`n_1 x r_1` at `p n_1 r_1`,
+    /// column-major: `[i + n_1 b]`), kept for the refinement's first site.
     first: Vec<f64>,
+    /// Per state, the final (best, worst) child.
+    ends: Vec<(usize, usize)>,
 }
 
 /// Best and worst exact values among the final candidates of one search.
@@ -45,150 +135,244 @@ pub(crate) struct BeamOutcome {
     pub worst: f64,
 }
 
+fn grow(v: &mut Vec<f64>, n: usize) {
+    if v.len() < n {
+        v.resize(n, 0.0);
+    }
+}
+
 impl Beam {
-    /// Runs the beam over `cores` (the first may have any left rank `r0 = v0.len()`; its
-    /// successors must be right-orthogonal; the last has `r1 = 1`) starting from the row
-    /// vector `v0`. Writes the best (largest signed value) completion to `best` and, when
-    /// given, the worst to `worst` (both of length `cores.len()`).
+    /// Runs the beam over `cores` (the first may have any left rank `r0`; its successors
+    /// must be right-orthogonal; the last has `r1 = 1`) for `nb` states at once, from the
+    /// row vectors `v0` (`nb x r0`, row-major). `grams` is empty or [`gram_tables`] of
+    /// `cores`. Writes each state's best (largest signed value) completion to `best`
+    /// (`nb x cores.len()`, row-major) and, when given, the worst to `worst`; pushes one
+    /// outcome per state to `outs` (cleared first).
     ///
-    /// At every site but the last, `K_s = min(beam, candidates)` children survive, ranked
-    /// by `q * |phi|^2` where `q = eps` for a child that is not a local peak of its
-    /// parent's scores along a continuous variable (paper Algorithm 4, line 8) and 1
-    /// otherwise. Cost O(K sum_k n_k r_{k-1} r_k) flops plus O(K n_k) for the selection.
+    /// At every site but the last, `K_s = min(beam, candidates)` children survive per
+    /// state, ranked by `q * |phi|^2` where `q = eps` for a child that is not a local peak
+    /// of its parent's scores along a continuous variable (paper Algorithm 4, line 8) and
+    /// 1 otherwise. Cost per state O(K sum_k n_k r_{k-1} r_k) multiply-adds (about half
+    /// at Gram sites) plus O(K n_k) for the selection.
     #[allow(clippy::too_many_arguments)]
     pub fn run(
         &mut self,
         cores: &[Core],
+        grams: &[Option<Gram>],
         kinds: &[VarKind],
         v0: &[f64],
+        nb: usize,
         beam: usize,
         eps: f64,
         best: &mut [usize],
-        worst: Option<&mut [usize]>,
-    ) -> BeamOutcome {
+        mut worst: Option<&mut [usize]>,
+        outs: &mut Vec<BeamOutcome>,
+    ) {
         let len = cores.len();
         let beam = beam.max(1);
-        let grow = |v: &mut Vec<f64>, n: usize| {
-            if v.len() < n {
-                v.resize(n, 0.0);
-            }
-        };
-        if self.parent.len() < len * beam {
-            self.parent.resize(len * beam, 0);
-            self.choice.resize(len * beam, 0);
-        }
         let r0 = cores[0].r0;
-        grow(&mut self.phi, r0);
-        self.phi[..r0].copy_from_slice(&v0[..r0]);
+        let need = nb * len * beam;
+        if self.parent.len() < need {
+            self.parent.resize(need, 0);
+            self.choice.resize(need, 0);
+        }
         let mut ks = 1usize;
-        let mut out = BeamOutcome {
-            best: f64::NEG_INFINITY,
-            worst: f64::INFINITY,
-        };
-        let (mut best_child, mut worst_child) = (0usize, 0usize);
+        let mut lda = nb.next_multiple_of(4);
+        self.phi.clear();
+        self.phi.resize(lda * r0, 0.0);
+        for p in 0..nb {
+            for k in 0..r0 {
+                self.phi[p + lda * k] = v0[p * r0 + k];
+            }
+        }
+        outs.clear();
+        self.ends.clear();
+        self.first.clear();
         for (s, c) in cores.iter().enumerate() {
             let (r0, n, r1) = (c.r0, c.n, c.r1);
-            grow(&mut self.prod, ks * n * r1);
-            {
-                let lhs = MatRef::from_column_major_slice(&self.phi[..ks * r0], ks, r0);
-                let rhs = MatRef::from_column_major_slice(&c.data, r0, n * r1);
-                let dst = MatMut::from_column_major_slice_mut(&mut self.prod[..ks * n * r1], ks, n * r1);
-                matmul(dst, Accum::Replace, lhs, rhs, 1.0, Par::Seq);
-            }
-            if s == 0 {
-                self.first.clear();
-                self.first.extend_from_slice(&self.prod[..n * r1]);
-            }
             if s + 1 == len {
-                // Exact values: prod[b + ks * i] (r1 = 1). Ties keep the first child.
-                for (child, &v) in self.prod[..ks * n].iter().enumerate() {
-                    if v > out.best {
-                        out.best = v;
-                        best_child = child;
+                // Exact values: prod[row + lda i] (r1 = 1). Ties keep the first child.
+                grow(&mut self.prod, lda * n);
+                gemm(&self.phi, lda, r0, &c.data, 0, r0, n, &mut self.prod, lda);
+                if s == 0 {
+                    for p in 0..nb {
+                        self.first.extend((0..n).map(|i| self.prod[p + lda * i]));
                     }
-                    if v < out.worst {
-                        out.worst = v;
-                        worst_child = child;
+                }
+                for p in 0..nb {
+                    let mut o = BeamOutcome {
+                        best: f64::NEG_INFINITY,
+                        worst: f64::INFINITY,
+                    };
+                    let (mut bc, mut wc) = (0, 0);
+                    for i in 0..n {
+                        for b in 0..ks {
+                            let v = self.prod[p * ks + b + lda * i];
+                            let child = b + ks * i;
+                            if v > o.best {
+                                (o.best, bc) = (v, child);
+                            }
+                            if v < o.worst {
+                                (o.worst, wc) = (v, child);
+                            }
+                        }
                     }
+                    outs.push(o);
+                    self.ends.push((bc, wc));
                 }
                 break;
             }
-            // Squared norms of the children.
-            grow(&mut self.score, ks * n);
-            let score = &mut self.score[..ks * n];
-            score.fill(0.0);
-            for col in 0..r1 {
-                let block = &self.prod[ks * n * col..ks * n * (col + 1)];
-                for (sc, &p) in score.iter_mut().zip(block) {
-                    *sc += p * p;
+            let gram = grams.get(s).and_then(|g| g.as_ref());
+            match gram {
+                Some(g) => {
+                    grow(&mut self.z, lda * g.kdim);
+                    let mut q = 0;
+                    for k in 0..r0 {
+                        let xk = &self.phi[lda * k..lda * (k + 1)];
+                        for l in k..r0 {
+                            let xl = &self.phi[lda * l..lda * (l + 1)];
+                            for ((z, &a), &b) in self.z[lda * q..lda * (q + 1)].iter_mut().zip(xk).zip(xl) {
+                                *z = a * b;
+                            }
+                            q += 1;
+                        }
+                    }
+                    grow(&mut self.prod, lda * n);
+                    gemm(&self.z, lda, g.kdim, &g.w, 0, g.kdim, n, &mut self.prod, lda);
                 }
-            }
-            grow(&mut self.weight, ks * n);
-            peak_weights(score, ks, n, kinds[s], eps, &mut self.weight[..ks * n]);
-            let keep = beam.min(ks * n);
-            // When the beam is full (keep == ks), each of the ks parents has a child at
-            // least as heavy as t = min over parents of its heaviest child, so the kept set
-            // lies in {w >= t}: filtering first shrinks the selection without changing it.
-            let weight = &self.weight[..ks * n];
-            let t = if keep == ks {
-                let pm = &mut self.parent_max;
-                pm.clear();
-                pm.extend_from_slice(&weight[..ks]);
-                for col in weight.chunks_exact(ks).skip(1) {
-                    for (m, &w) in pm.iter_mut().zip(col) {
-                        *m = m.max(w);
+                None => {
+                    grow(&mut self.prod, lda * n * r1);
+                    gemm(&self.phi, lda, r0, &c.data, 0, r0, n * r1, &mut self.prod, lda);
+                    if s == 0 {
+                        for p in 0..nb {
+                            self.first.extend((0..n * r1).map(|col| self.prod[p + lda * col]));
+                        }
                     }
                 }
-                pm.iter().copied().fold(f64::INFINITY, f64::min)
-            } else {
-                f64::NEG_INFINITY
-            };
-            self.cand.clear();
-            self.cand.extend(
-                weight
-                    .iter()
-                    .enumerate()
-                    .filter(|(_, &w)| w >= t)
-                    .map(|(child, &w)| (w, child as u32)),
-            );
-            // Descending weight, ties by child id: a total order, so the kept set is
-            // deterministic.
-            let order = |x: &(f64, u32), y: &(f64, u32)| y.0.total_cmp(&x.0).then(x.1.cmp(&y.1));
-            if keep < self.cand.len() {
-                self.cand.select_nth_unstable_by(keep - 1, order);
             }
-            grow(&mut self.next_phi, keep * r1);
-            for (j, &(_, child)) in self.cand[..keep].iter().enumerate() {
-                let child = child as usize;
-                let (b, i) = (child % ks, child / ks);
-                self.parent[s * beam + j] = b as u32;
-                self.choice[s * beam + j] = i as u32;
-                for col in 0..r1 {
-                    self.next_phi[j + keep * col] = self.prod[child + ks * n * col];
+            let keep = beam.min(ks * n);
+            let lda_next = (nb * keep).next_multiple_of(4);
+            self.next_phi.clear();
+            self.next_phi.resize(lda_next * r1, 0.0);
+            grow(&mut self.score, ks * n);
+            grow(&mut self.weight, ks * n);
+            grow(&mut self.row, r0);
+            grow(&mut self.child, r1);
+            for p in 0..nb {
+                let score = &mut self.score[..ks * n];
+                let rows = p * ks..(p + 1) * ks;
+                match gram {
+                    Some(_) => {
+                        for i in 0..n {
+                            let col = lda * i;
+                            score[ks * i..ks * (i + 1)]
+                                .copy_from_slice(&self.prod[col + rows.start..col + rows.end]);
+                        }
+                    }
+                    None => {
+                        score.fill(0.0);
+                        for j in 0..r1 {
+                            for i in 0..n {
+                                let col = lda * (i + n * j);
+                                let x = &self.prod[col + rows.start..col + rows.end];
+                                for (sc, &x) in score[ks * i..ks * (i + 1)].iter_mut().zip(x) {
+                                    *sc += x * x;
+                                }
+                            }
+                        }
+                    }
+                }
+                peak_weights(score, ks, n, kinds[s], eps, &mut self.weight[..ks * n]);
+                self.select(ks, n, keep);
+                let slots = (p * len + s) * beam;
+                for j in 0..keep {
+                    let child = self.cand[j].1 as usize;
+                    let (b, i) = (child % ks, child / ks);
+                    self.parent[slots + j] = b as u32;
+                    self.choice[slots + j] = i as u32;
+                    let (from, to) = (p * ks + b, p * keep + j);
+                    match gram {
+                        Some(g) => {
+                            for k in 0..r0 {
+                                self.row[k] = self.phi[from + lda * k];
+                            }
+                            let slice = &g.t[r0 * r1 * i..r0 * r1 * (i + 1)];
+                            row_times_matrix(&self.row[..r0], slice, r1, &mut self.child[..r1]);
+                            for col in 0..r1 {
+                                self.next_phi[to + lda_next * col] = self.child[col];
+                            }
+                        }
+                        None => {
+                            for col in 0..r1 {
+                                self.next_phi[to + lda_next * col] = self.prod[from + lda * (i + n * col)];
+                            }
+                        }
+                    }
                 }
             }
             std::mem::swap(&mut self.phi, &mut self.next_phi);
             ks = keep;
+            lda = lda_next;
         }
-        self.backtrack(len, ks, beam, best_child, best);
-        if let Some(w) = worst {
-            self.backtrack(len, ks, beam, worst_child, w);
+        for p in 0..nb {
+            let (bc, wc) = self.ends[p];
+            self.backtrack(p, len, ks, beam, bc, &mut best[p * len..(p + 1) * len]);
+            if let Some(w) = worst.as_deref_mut() {
+                self.backtrack(p, len, ks, beam, wc, &mut w[p * len..(p + 1) * len]);
+            }
         }
-        out
     }
 
-    /// `v0 G_1` of the last [`Self::run`] (`n_1 x r_1`, `[i + n_1 b]`). O(1).
-    pub fn first_product(&self) -> &[f64] {
-        &self.first
+    /// Leaves the `keep` heaviest children of `weight[..ks n]` in `cand[..keep]`.
+    fn select(&mut self, ks: usize, n: usize, keep: usize) {
+        // When the beam is full (keep == ks), each of the ks parents has a child at
+        // least as heavy as t = min over parents of its heaviest child, so the kept set
+        // lies in {w >= t}: filtering first shrinks the selection without changing it.
+        let weight = &self.weight[..ks * n];
+        let t = if keep == ks {
+            let pm = &mut self.parent_max;
+            pm.clear();
+            pm.extend_from_slice(&weight[..ks]);
+            for col in weight.chunks_exact(ks).skip(1) {
+                for (m, &w) in pm.iter_mut().zip(col) {
+                    *m = m.max(w);
+                }
+            }
+            pm.iter().copied().fold(f64::INFINITY, f64::min)
+        } else {
+            f64::NEG_INFINITY
+        };
+        self.cand.clear();
+        self.cand.extend(
+            weight
+                .iter()
+                .enumerate()
+                .filter(|(_, &w)| w >= t)
+                .map(|(child, &w)| (w, child as u32)),
+        );
+        // Descending weight, ties by child id: a total order, so the kept set is
+        // deterministic.
+        let order = |x: &(f64, u32), y: &(f64, u32)| y.0.total_cmp(&x.0).then(x.1.cmp(&y.1));
+        if keep < self.cand.len() {
+            self.cand.select_nth_unstable_by(keep - 1, order);
+        }
     }
 
-    /// Writes the indices of final child `child` (of a beam of `ks` items) into `idx`.
-    fn backtrack(&self, len: usize, ks: usize, beam: usize, child: usize, idx: &mut [usize]) {
+    /// State `p`'s `v0 G_1` of the last [`Self::run`] (`n_1 x r_1`, `[i + n_1 b]`). O(1).
+    pub fn first_product(&self, p: usize) -> &[f64] {
+        let w = self.first.len() / self.ends.len().max(1);
+        &self.first[p * w..(p + 1) * w]
+    }
+
+    /// Writes the indices of state `p`'s final child `child` (of a beam of `ks` items)
+    /// into `idx`.
+    fn backtrack(&self, p: usize, len: usize, ks: usize, beam: usize, child: usize, idx: &mut [usize]) {
         idx[len - 1] = child / ks;
         let mut slot = child % ks;
         for s in (0..len - 1).rev() {
-            idx[s] = self.choice[s * beam + slot] as usize;
-            slot = self.parent[s * beam + slot] as usize;
+            let at = (p * len + s) * beam + slot;
+            idx[s] = self.choice[at] as usize;
+            slot = self.parent[at] as usize;
         }
     }
 }
@@ -222,6 +406,68 @@ fn peak_weights(score: &[f64], ks: usize, n: usize, kind: VarKind, eps: f64, out
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::rng::Rng;
+
+    /// Scoring by Gram tables keeps the children the direct product keeps (random cores,
+    /// where near-ties are rare), and a batch gives each state its result alone.
+    #[test]
+    fn gram_scores_select_as_the_direct_product_and_batches_change_nothing() {
+        let mut rng = Rng::new(9);
+        for case in 0..10 {
+            let sizes = [10, 12, 3, 11, 7];
+            let ranks = [6, 8, 9, 8, 7, 1];
+            let cores: Vec<Core> = (0..5)
+                .map(|s| Core::from_fn(ranks[s], sizes[s], ranks[s + 1], |_, _, _| rng.normal()))
+                .collect();
+            let grams = gram_tables(&cores);
+            assert!(
+                grams[1].is_some() && grams[3].is_some(),
+                "case {case}: no Gram site"
+            );
+            let kinds = [
+                VarKind::Continuous,
+                VarKind::Periodic,
+                VarKind::Discrete,
+                VarKind::Continuous,
+                VarKind::Continuous,
+            ];
+            let nb = 7;
+            let v0: Vec<f64> = (0..nb * 6).map(|_| rng.normal()).collect();
+            let (mut fast, mut direct) = (vec![0; nb * 5], vec![0; nb * 5]);
+            let (mut of, mut od) = (Vec::new(), Vec::new());
+            let mut beam = Beam::default();
+            beam.run(&cores, &grams, &kinds, &v0, nb, 4, 1e-3, &mut fast, None, &mut of);
+            beam.run(&cores, &[], &kinds, &v0, nb, 4, 1e-3, &mut direct, None, &mut od);
+            assert_eq!(fast, direct, "case {case}");
+            for (a, b) in of.iter().zip(&od) {
+                assert!(
+                    (a.best - b.best).abs() <= 1e-9 * (1.0 + b.best.abs()),
+                    "case {case}"
+                );
+            }
+            for p in 0..nb {
+                let (mut one, mut o1) = (vec![0; 5], Vec::new());
+                beam.run(
+                    &cores,
+                    &grams,
+                    &kinds,
+                    &v0[6 * p..6 * (p + 1)],
+                    1,
+                    4,
+                    1e-3,
+                    &mut one,
+                    None,
+                    &mut o1,
+                );
+                assert_eq!(one, fast[5 * p..5 * (p + 1)], "case {case} state {p}");
+                assert_eq!(
+                    o1[0].best.to_bits(),
+                    of[p].best.to_bits(),
+                    "case {case} state {p}"
+                );
+            }
+        }
+    }
 
     #[test]
     fn peak_weights_penalise_non_peaks_only_along_continuous_variables() {

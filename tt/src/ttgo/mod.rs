@@ -29,6 +29,7 @@
 
 mod batch;
 mod beam;
+mod kernel;
 mod refine;
 
 pub use batch::{Ttgo, TtgoScratch};
@@ -156,15 +157,20 @@ fn probe(
     right_orthogonalize(&mut s);
     let d = tt.dim();
     let (mut hi, mut lo) = (vec![0; d], vec![0; d]);
-    let out = beam.run(
+    let mut outs = Vec::with_capacity(1);
+    beam.run(
         s.cores(),
+        &[],
         kinds,
         &[1.0],
+        1,
         opts.beam,
         opts.peak_eps,
         &mut hi,
         Some(&mut lo),
+        &mut outs,
     );
+    let out = outs[0];
     // Exact values on the original TT: the shift cancels up to rounding.
     let (vh, vl) = (
         tt.eval(&hi).unwrap_or(out.best + shift),
