@@ -25,6 +25,20 @@ pub struct EvalScratch {
     w: Vec<f64>,
 }
 
+/// The partial row vectors of the last point a [`TtFunction::prefix_cached`] evaluated,
+/// so that a point whose first values equal (bit for bit) the last one's starts from the
+/// row after them. Batches of grid points mostly differ in one variable (a cross's
+/// fibers, the states of one fiber's policy queries), so most of the contraction is
+/// shared. Use one cache per function: it does not know which function filled it.
+#[derive(Clone, Debug, Default)]
+pub struct PrefixCache {
+    /// The values of the last point.
+    x: Vec<f64>,
+    /// Row after `k` variables at `k * stride` (row 0 is `[1]`).
+    rows: Vec<f64>,
+    stride: usize,
+}
+
 impl TtFunction {
     /// Pairs a TT with one grid and one interpolation per variable; errors unless the
     /// counts agree and each grid has as many nodes as its core.
@@ -138,6 +152,49 @@ impl TtFunction {
         &s.v[..len]
     }
 
+    /// [`Self::prefix_into`] through `cache`: only the variables from the first one where
+    /// `x` differs from the cache's last point on are contracted. The same arithmetic in
+    /// the same order, so the same bits. Cost O(sum over the changed variables of
+    /// `s r^2`).
+    pub fn prefix_cached<'c>(&self, x: &[f64], cache: &'c mut PrefixCache) -> &'c [f64] {
+        let r = self.tt.max_rank();
+        let m = x.len();
+        if cache.stride != r || cache.rows.len() < (m + 1) * r {
+            cache.stride = r;
+            cache.rows.clear();
+            cache.rows.resize((m + 1) * r, 0.0);
+            cache.x.clear();
+        }
+        cache.rows[0] = 1.0;
+        let same = x
+            .iter()
+            .zip(&cache.x)
+            .take_while(|(a, b)| a.to_bits() == b.to_bits())
+            .count();
+        cache.x.truncate(same);
+        for (k, &xk) in x.iter().enumerate().skip(same) {
+            let c = &self.tt.cores()[k];
+            let st = self.grids[k].stencil(xk, self.interp[k]);
+            let (done, next) = cache.rows.split_at_mut((k + 1) * r);
+            let v = &done[k * r..k * r + c.r0];
+            let w = &mut next[..c.r1];
+            w.fill(0.0);
+            for (i, wt) in st.pairs() {
+                if wt != 0.0 {
+                    c.row_times_slice_acc(v, i, wt, w);
+                }
+            }
+            cache.x.push(xk);
+        }
+        let len = if m == 0 { 1 } else { self.tt.cores()[m - 1].r1 };
+        &cache.rows[m * r..m * r + len]
+    }
+
+    /// [`Self::eval_with`] through a [`PrefixCache`] (`x.len()` must equal `d`).
+    pub fn eval_cached(&self, x: &[f64], cache: &mut PrefixCache) -> f64 {
+        self.prefix_cached(x, cache)[0]
+    }
+
     /// Grid node values of a multi-index.
     pub fn point_of(&self, idx: &[usize]) -> Vec<f64> {
         idx.iter().zip(&self.grids).map(|(&i, g)| g.node(i)).collect()
@@ -242,6 +299,34 @@ mod tests {
             // Outside the box: clamped to the box.
             assert!((f.eval(&[3.0, -1.0, 2.0]).unwrap() - truth(&[1.0, 0.0, 2.0])).abs() < 1e-12);
             f.interp[0] = Interp::Linear;
+        }
+    }
+
+    #[test]
+    fn prefix_cache_gives_the_uncached_bits_for_any_sequence_of_points() {
+        let tt = random_tt(&[6, 5, 7, 4], &[3, 4, 2], 12);
+        let grids = vec![
+            Grid::uniform(0.0, 1.0, 6).unwrap(),
+            Grid::periodic(0.0, 1.0, 5).unwrap(),
+            Grid::uniform(-1.0, 1.0, 7).unwrap(),
+            Grid::discrete(vec![0.0, 1.0, 2.0, 3.0]).unwrap(),
+        ];
+        let f = TtFunction::with_interp(tt, grids, Interp::Cubic).unwrap();
+        let mut rng = crate::rng::Rng::new(3);
+        let (mut cache, mut scratch) = (PrefixCache::default(), EvalScratch::default());
+        let mut x = [0.5, 0.5, 0.0, 1.0];
+        for step in 0..300 {
+            // Change the values from a random variable on (most steps share a prefix);
+            // sometimes ask for a shorter prefix.
+            let from = rng.below(4);
+            for v in &mut x[from..] {
+                *v = rng.range(-0.2, 1.2);
+            }
+            let m = if step % 7 == 0 { rng.below(4) } else { 4 };
+            let want = f.prefix_into(&x[..m], &mut scratch).to_vec();
+            let got = f.prefix_cached(&x[..m], &mut cache);
+            let bits = |v: &[f64]| v.iter().map(|a| a.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(got), bits(&want), "step {step}");
         }
     }
 

@@ -176,7 +176,14 @@ impl Grid {
             Grid::Uniform { lo, hi, .. } => x.clamp(*lo, *hi),
             Grid::Periodic { lo, hi, .. } => {
                 let p = hi - lo;
-                let y = lo + (x - lo).rem_euclid(p);
+                let off = x - lo;
+                // Inside one period rem_euclid is the identity: skip its libm fmod.
+                let y = lo
+                    + if (0.0..p).contains(&off) {
+                        off
+                    } else {
+                        off.rem_euclid(p)
+                    };
                 if y >= *hi {
                     *lo
                 } else {
@@ -212,13 +219,17 @@ impl Grid {
     }
 
     /// Interpolation weights at `x`. Discrete grids give the nearest value's index.
+    #[inline]
     pub fn stencil(&self, x: f64, interp: Interp) -> Stencil {
         match self {
             Grid::Discrete { .. } => Stencil::single(self.nearest(x)),
             Grid::Uniform { lo, hi, n } => {
                 let n = *n;
                 let t = (x.clamp(*lo, *hi) - lo) / (hi - lo) * (n - 1) as f64;
-                let i = (t.floor() as usize).min(n - 2);
+                // t >= 0 (or NaN, which both give 0), so truncation is the floor; `floor`
+                // is a libm call on the baseline x86-64 target, and this is the hot loop
+                // of every V evaluation.
+                let i = (t as usize).min(n - 2);
                 if interp == Interp::Cubic && n >= 4 {
                     let b = i.saturating_sub(1).min(n - 4);
                     cubic_stencil(t - b as f64, |s| b + s)
@@ -229,7 +240,7 @@ impl Grid {
             Grid::Periodic { lo, hi, n } => {
                 let n = *n;
                 let t = (self.fold(x) - lo) / (hi - lo) * n as f64;
-                let i = (t.floor() as usize).min(n - 1);
+                let i = (t as usize).min(n - 1);
                 let f = t - i as f64;
                 if interp == Interp::Cubic && n >= 4 {
                     // Nodes i-1, i, i+1, i+2 (mod n); the local coordinate of x is 1 + f.

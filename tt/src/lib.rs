@@ -45,6 +45,6 @@ pub mod tensor_train;
 pub mod ttgo;
 
 pub use error::{Result, TtError};
-pub use function::{SavedTt, TtFunction};
+pub use function::{PrefixCache, SavedTt, TtFunction};
 pub use grid::{Grid, Interp};
 pub use tensor_train::{Core, TensorTrain};

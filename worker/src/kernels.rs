@@ -11,6 +11,7 @@ use std::time::Instant;
 
 use rayon::prelude::*;
 use tt::function::EvalScratch;
+use tt::PrefixCache;
 use tt::TtFunction;
 
 use crate::system::System;
@@ -92,13 +93,15 @@ fn q_value(
     );
     let gamma = sys.gamma();
     let v_next_and_here = |s: &[f64], next: &[f64], reward: &[f64], o: &mut [f64]| {
-        let mut scratch = EvalScratch::default();
+        // One prefix cache each: the points of a chunk mostly share their state (a
+        // fiber along an action variable), rarely their next state.
+        let (mut next_cache, mut here_cache) = (PrefixCache::default(), PrefixCache::default());
         for p in 0..o.len() {
-            let v_next = value.eval_with(&next[p * ds..(p + 1) * ds], &mut scratch);
+            let v_next = value.eval_cached(&next[p * ds..(p + 1) * ds], &mut next_cache);
             let v_here = if kind == Kind::Backup {
                 0.0
             } else {
-                value.eval_with(&s[p * ds..(p + 1) * ds], &mut scratch)
+                value.eval_cached(&s[p * ds..(p + 1) * ds], &mut here_cache)
             };
             o[p] = reward[p] + gamma * (v_next - v_here);
         }

@@ -16,7 +16,7 @@ use super::refine::Refine;
 use super::{extremes, shift_below, TtgoOptions, VarKind};
 use crate::algebra::add_scalar;
 use crate::error::{ensure_arg, ensure_shape, Result};
-use crate::function::{EvalScratch, TtFunction};
+use crate::function::{EvalScratch, PrefixCache, TtFunction};
 use crate::ortho::right_orthogonalize;
 
 /// A TT prepared for repeated conditioned optimisation over its last `d - m` variables.
@@ -43,6 +43,7 @@ pub const BATCH_ROWS: usize = 64;
 #[derive(Clone, Debug, Default)]
 pub struct TtgoScratch {
     eval: EvalScratch,
+    prefix: PrefixCache,
     row: Vec<f64>,
     beam: Beam,
     refine: Refine,
@@ -218,7 +219,7 @@ impl Ttgo {
             for p in start..start + nb {
                 let row = self
                     .shifted
-                    .prefix_into(&states[p * m..(p + 1) * m], &mut scratch.eval);
+                    .prefix_cached(&states[p * m..(p + 1) * m], &mut scratch.prefix);
                 rows.extend_from_slice(row);
             }
             self.argmax_rows_with(

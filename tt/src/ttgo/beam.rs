@@ -22,6 +22,7 @@
 //!   (`r0 r1` each). [`gram_tables`] picks it where it is cheaper.
 
 use super::kernel::{gemm, row_times_matrix};
+use super::refine::FirstProduct;
 use super::VarKind;
 use crate::tensor_train::Core;
 
@@ -107,6 +108,8 @@ pub(crate) struct Beam {
     prod: Vec<f64>,
     /// `vech(phi^T phi)` of every row (`lda x kdim`), for Gram sites.
     z: Vec<f64>,
+    /// Squared norms of every row's children (`lda x n`), at direct sites.
+    sq: Vec<f64>,
     /// One state's squared norms of every child, `ks x n` column-major.
     score: Vec<f64>,
     /// Peak-weighted scores, same layout.
@@ -121,9 +124,10 @@ pub(crate) struct Beam {
     /// One row of `phi` and a kept child's row (Gram sites).
     row: Vec<f64>,
     child: Vec<f64>,
-    /// Per state `p`, `v0_p G_1` of the last run (`n_1 x r_1` at `p n_1 r_1`,
-    /// column-major: `[i + n_1 b]`), kept for the refinement's first site.
+    /// The first site's product of the last run (`first_lda x (n_1 r_1)` column-major:
+    /// state `p`'s `v0_p G_1` is row `p`), kept for the refinement's first site.
     first: Vec<f64>,
+    first_lda: usize,
     /// Per state, the final (best, worst) child.
     ends: Vec<(usize, usize)>,
 }
@@ -187,38 +191,30 @@ impl Beam {
         }
         outs.clear();
         self.ends.clear();
-        self.first.clear();
+        self.first_lda = 0;
         for (s, c) in cores.iter().enumerate() {
             let (r0, n, r1) = (c.r0, c.n, c.r1);
             if s + 1 == len {
                 // Exact values: prod[row + lda i] (r1 = 1). Ties keep the first child.
                 grow(&mut self.prod, lda * n);
                 gemm(&self.phi, lda, r0, &c.data, 0, r0, n, &mut self.prod, lda);
-                if s == 0 {
-                    for p in 0..nb {
-                        self.first.extend((0..n).map(|i| self.prod[p + lda * i]));
-                    }
-                }
+                let want_worst = worst.is_some();
                 for p in 0..nb {
-                    let mut o = BeamOutcome {
-                        best: f64::NEG_INFINITY,
-                        worst: f64::INFINITY,
+                    let vals = |i: usize| &self.prod[p * ks + lda * i..p * ks + lda * i + ks];
+                    // The largest value, then its first child in child order (b + ks i):
+                    // two branch-free passes instead of one with a compare-and-move chain.
+                    let (best, bc) = first_extreme(n, vals, f64::NEG_INFINITY, larger);
+                    let (worst, wc) = if want_worst {
+                        first_extreme(n, vals, f64::INFINITY, smaller)
+                    } else {
+                        (f64::INFINITY, 0)
                     };
-                    let (mut bc, mut wc) = (0, 0);
-                    for i in 0..n {
-                        for b in 0..ks {
-                            let v = self.prod[p * ks + b + lda * i];
-                            let child = b + ks * i;
-                            if v > o.best {
-                                (o.best, bc) = (v, child);
-                            }
-                            if v < o.worst {
-                                (o.worst, wc) = (v, child);
-                            }
-                        }
-                    }
-                    outs.push(o);
+                    outs.push(BeamOutcome { best, worst });
                     self.ends.push((bc, wc));
+                }
+                if s == 0 {
+                    std::mem::swap(&mut self.prod, &mut self.first);
+                    self.first_lda = lda;
                 }
                 break;
             }
@@ -243,11 +239,6 @@ impl Beam {
                 None => {
                     grow(&mut self.prod, lda * n * r1);
                     gemm(&self.phi, lda, r0, &c.data, 0, r0, n * r1, &mut self.prod, lda);
-                    if s == 0 {
-                        for p in 0..nb {
-                            self.first.extend((0..n * r1).map(|col| self.prod[p + lda * col]));
-                        }
-                    }
                 }
             }
             let keep = beam.min(ks * n);
@@ -258,29 +249,26 @@ impl Beam {
             grow(&mut self.weight, ks * n);
             grow(&mut self.row, r0);
             grow(&mut self.child, r1);
+            // Squared norms of every row's children, `lda x n` column-major: the Gram
+            // product itself, or sums of squares over the right index (all rows at once,
+            // so that the inner loop runs along a column).
+            if gram.is_none() {
+                grow(&mut self.sq, lda * n);
+                let sq = &mut self.sq[..lda * n];
+                sq.fill(0.0);
+                for j in 0..r1 {
+                    let block = &self.prod[lda * n * j..lda * n * (j + 1)];
+                    for (q, &x) in sq.iter_mut().zip(block) {
+                        *q += x * x;
+                    }
+                }
+            }
             for p in 0..nb {
                 let score = &mut self.score[..ks * n];
-                let rows = p * ks..(p + 1) * ks;
-                match gram {
-                    Some(_) => {
-                        for i in 0..n {
-                            let col = lda * i;
-                            score[ks * i..ks * (i + 1)]
-                                .copy_from_slice(&self.prod[col + rows.start..col + rows.end]);
-                        }
-                    }
-                    None => {
-                        score.fill(0.0);
-                        for j in 0..r1 {
-                            for i in 0..n {
-                                let col = lda * (i + n * j);
-                                let x = &self.prod[col + rows.start..col + rows.end];
-                                for (sc, &x) in score[ks * i..ks * (i + 1)].iter_mut().zip(x) {
-                                    *sc += x * x;
-                                }
-                            }
-                        }
-                    }
+                let sq = if gram.is_some() { &self.prod } else { &self.sq };
+                for i in 0..n {
+                    let col = lda * i + p * ks;
+                    score[ks * i..ks * (i + 1)].copy_from_slice(&sq[col..col + ks]);
                 }
                 peak_weights(score, ks, n, kinds[s], eps, &mut self.weight[..ks * n]);
                 self.select(ks, n, keep);
@@ -311,6 +299,11 @@ impl Beam {
                 }
             }
             std::mem::swap(&mut self.phi, &mut self.next_phi);
+            if s == 0 {
+                // Keep the first product for the refinement (no copy).
+                std::mem::swap(&mut self.prod, &mut self.first);
+                self.first_lda = lda;
+            }
             ks = keep;
             lda = lda_next;
         }
@@ -358,10 +351,13 @@ impl Beam {
         }
     }
 
-    /// State `p`'s `v0 G_1` of the last [`Self::run`] (`n_1 x r_1`, `[i + n_1 b]`). O(1).
-    pub fn first_product(&self, p: usize) -> &[f64] {
-        let w = self.first.len() / self.ends.len().max(1);
-        &self.first[p * w..(p + 1) * w]
+    /// State `p`'s `v0 G_1` of the last [`Self::run`]. O(1).
+    pub fn first_product(&self, p: usize) -> FirstProduct<'_> {
+        FirstProduct {
+            data: &self.first,
+            offset: p,
+            stride: self.first_lda,
+        }
     }
 
     /// Writes the indices of state `p`'s final child `child` (of a beam of `ks` items)
@@ -374,6 +370,65 @@ impl Beam {
             idx[s] = self.choice[at] as usize;
             slot = self.parent[at] as usize;
         }
+    }
+}
+
+/// The extreme (by `pick`: [`larger`] or [`smaller`], which skip NaN) of the values
+/// `vals(i)[b]` over `i < n`, and the first child `b + ks i` holding it (0 if none does:
+/// all NaN), as a scan with `v > best` (or `<`) from `init` would find.
+fn first_extreme<'a>(
+    n: usize,
+    vals: impl Fn(usize) -> &'a [f64],
+    init: f64,
+    pick: fn(f64, f64) -> f64,
+) -> (f64, usize) {
+    // Per column (node i) its extreme, four lanes at a time; the first column whose
+    // extreme beats all before it holds the first child with the overall extreme.
+    let (mut e, mut at) = (init, None);
+    for i in 0..n {
+        let col = vals(i);
+        let mut acc = [init; 4];
+        let mut quads = col.chunks_exact(4);
+        for q in &mut quads {
+            for (a, &v) in acc.iter_mut().zip(q) {
+                *a = pick(*a, v);
+            }
+        }
+        for (a, &v) in acc.iter_mut().zip(quads.remainder()) {
+            *a = pick(*a, v);
+        }
+        let m = pick(pick(acc[0], acc[1]), pick(acc[2], acc[3]));
+        if pick(e, m) != e {
+            (e, at) = (m, Some(i));
+        }
+    }
+    match at {
+        Some(i) => {
+            let col = vals(i);
+            let b = col.iter().position(|&v| v == e).unwrap_or(0);
+            (e, b + col.len() * i)
+        }
+        None => (e, 0),
+    }
+}
+
+/// `v` if it is larger than `m`, else `m` (NaN never wins): one `maxpd`.
+#[inline]
+fn larger(m: f64, v: f64) -> f64 {
+    if v > m {
+        v
+    } else {
+        m
+    }
+}
+
+/// `v` if it is smaller than `m`, else `m`.
+#[inline]
+fn smaller(m: f64, v: f64) -> f64 {
+    if v < m {
+        v
+    } else {
+        m
     }
 }
 

@@ -7,6 +7,22 @@
 
 use crate::tensor_train::{dot, Core};
 
+/// `v0 G_1` of one start, strided: element `(i, b)` (node `i`, right index `b`) at
+/// `data[offset + stride (i + n_1 b)]` (the beam keeps a batch's products column-major).
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct FirstProduct<'a> {
+    pub data: &'a [f64],
+    pub offset: usize,
+    pub stride: usize,
+}
+
+impl FirstProduct<'_> {
+    /// Whether it holds `len = n_1 r_1` elements.
+    fn holds(&self, len: usize) -> bool {
+        len > 0 && self.stride > 0 && self.data.len() > self.offset + self.stride * (len - 1)
+    }
+}
+
 /// Reusable buffers of the refinement.
 #[derive(Clone, Debug, Default)]
 pub(crate) struct Refine {
@@ -22,7 +38,7 @@ impl Refine {
     /// whose value `v0 G_1[i_1] ... G_L[i_L]` no single coordinate change increases, for at
     /// most `passes` sweeps. Returns the final value. O(passes sum_k n_k r_{k-1} r_k).
     ///
-    /// `first`, when given, is `v0 G_1` (`n_1 x r_1`, `[i + n_1 b]`, e.g. the beam's
+    /// `first`, when given, is `v0 G_1` (`n_1 x r_1`, e.g. the beam's
     /// [`super::beam::Beam::first_product`]): the first site's left vector is always `v0`,
     /// so its candidates cost O(n_1 r_1) instead of O(n_1 r_0 r_1), the largest term when
     /// the first free core carries the state's full rank (policy queries).
@@ -32,7 +48,7 @@ impl Refine {
         v0: &[f64],
         idx: &mut [usize],
         passes: usize,
-        first: Option<&[f64]>,
+        first: Option<FirstProduct>,
     ) -> f64 {
         let len = cores.len();
         let rmax = cores.iter().map(|c| c.r0.max(c.r1)).max().unwrap_or(1);
@@ -67,10 +83,11 @@ impl Refine {
                 let vals = &mut self.tmp[..c.n];
                 vals.fill(0.0);
                 match first {
-                    Some(p) if k == 0 && p.len() == c.n * c.r1 => {
+                    Some(p) if k == 0 && p.holds(c.n * c.r1) => {
                         for (b, &w) in rc.iter().enumerate() {
-                            for (v, &x) in vals.iter_mut().zip(&p[c.n * b..c.n * (b + 1)]) {
-                                *v += w * x;
+                            let at = p.offset + p.stride * c.n * b;
+                            for (i, v) in vals.iter_mut().enumerate() {
+                                *v += w * p.data[at + p.stride * i];
                             }
                         }
                     }
@@ -145,7 +162,12 @@ mod tests {
             let (mut a, mut b) = (start.clone(), start.clone());
             let mut r = Refine::default();
             let va = r.maximize(&cores, &v0, &mut a, 5, None);
-            let vb = r.maximize(&cores, &v0, &mut b, 5, Some(&first));
+            let first = FirstProduct {
+                data: &first,
+                offset: 0,
+                stride: 1,
+            };
+            let vb = r.maximize(&cores, &v0, &mut b, 5, Some(first));
             assert_eq!(a, b, "case {case}");
             assert!(
                 (va - vb).abs() <= 1e-12 * va.abs().max(1.0),
