@@ -104,6 +104,17 @@ pub struct TtpiConfig {
     /// policy.
     #[serde(default = "sequential")]
     pub bond_order: String,
+    /// Maximum TT rank of the value crosses and of V's rounding; 0 = `max_rank`. A cap
+    /// for systems whose V is smooth but whose policy, early on, is not: hard-move(24)'s
+    /// value cross under the iteration-6 policy ran to rank 40 (970,699 evaluations, each
+    /// a new policy query) where V had rank 9 one update before. Not written when 0, so
+    /// files of runs without it are unchanged.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub value_max_rank: usize,
+}
+
+fn is_zero(x: &usize) -> bool {
+    *x == 0
 }
 
 /// At most this many actions are tried per state by the max backup (the workers' bound).
@@ -159,6 +170,7 @@ impl Default for TtpiConfig {
             backup_actions: 0,
             lookahead_table: 0,
             bond_order: sequential(),
+            value_max_rank: 0,
         }
     }
 }
@@ -168,6 +180,10 @@ pub const CONFIG_KEYS: &[(&str, &str)] = &[
     ("value_tol", "relative accuracy of each value cross"),
     ("advantage_tol", "relative accuracy of each advantage cross"),
     ("max_rank", "maximum TT rank of any cross"),
+    (
+        "value_max_rank",
+        "maximum TT rank of the value crosses and V's rounding (0 = max_rank)",
+    ),
     (
         "value_updates",
         "value updates (Bellman crosses) per policy iteration",
@@ -250,6 +266,10 @@ impl TtpiConfig {
     pub fn apply(&mut self, pairs: &BTreeMap<String, String>) -> Result<BTreeMap<String, String>, String> {
         let mut rest = BTreeMap::new();
         let mut table = toml::Table::try_from(&*self).map_err(|e| e.to_string())?;
+        // Keys left out of the serialised form at their default.
+        table
+            .entry("value_max_rank")
+            .or_insert(toml::Value::Integer(self.value_max_rank as i64));
         for (k, v) in pairs {
             let Some(old) = table.get(k) else {
                 rest.insert(k.clone(), v.clone());
@@ -283,6 +303,15 @@ impl TtpiConfig {
         c.validate()?;
         *self = c;
         Ok(rest)
+    }
+
+    /// The rank cap of the value crosses and of V's rounding.
+    pub fn value_rank_cap(&self) -> usize {
+        if self.value_max_rank == 0 {
+            self.max_rank
+        } else {
+            self.value_max_rank
+        }
     }
 
     /// True when `key` names a hyperparameter (as opposed to a system parameter).
@@ -441,6 +470,25 @@ fn parse_interp(key: &str, v: &str) -> Result<Interp, String> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// value_max_rank caps the value crosses only when set, and is left out of the
+    /// serialised config at 0 (so policy files of runs without it do not change).
+    #[test]
+    fn value_max_rank_is_a_key_and_absent_from_files_at_zero() {
+        let mut c = TtpiConfig::default();
+        assert_eq!(c.value_rank_cap(), c.max_rank);
+        assert!(!serde_json::to_string(&c).unwrap().contains("value_max_rank"));
+        let mut p = BTreeMap::new();
+        p.insert("value_max_rank".to_string(), "10".to_string());
+        assert!(c.apply(&p).unwrap().is_empty());
+        assert_eq!((c.value_rank_cap(), c.max_rank), (10, 100));
+        let text = serde_json::to_string(&c).unwrap();
+        assert!(text.contains("\"value_max_rank\":10"));
+        let back: TtpiConfig = serde_json::from_str(&text).unwrap();
+        assert_eq!(back, c);
+        p.insert("value_max_rank".to_string(), "x".to_string());
+        assert!(c.apply(&p).unwrap_err().contains("value_max_rank"));
+    }
 
     #[test]
     fn apply_overrides_and_reports_errors() {

@@ -86,7 +86,14 @@ impl<'e> PolicyCache<'e> {
             }
             self.actions.extend_from_slice(&a);
             self.queries += todo.len();
-            self.seconds += t0.elapsed().as_secs_f64();
+            let secs = t0.elapsed().as_secs_f64();
+            self.seconds += secs;
+            tracing::trace!(
+                new = todo.len(),
+                cached = self.slots.len(),
+                seconds = secs,
+                "policy queries"
+            );
         }
         out.clear();
         for slot in slots {

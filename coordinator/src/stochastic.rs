@@ -45,7 +45,7 @@ use std::time::Instant;
 
 use rayon::prelude::*;
 use tt::contract::sum_over_weighted;
-use tt::cross::{cross, Pivots};
+use tt::cross::{cross, CrossOptions, Pivots};
 use tt::function::EvalScratch;
 use tt::{Grid, TtFunction};
 use worker::kernels;
@@ -322,7 +322,10 @@ impl<'a> StochasticTrainer<'a> {
             let res = cross(
                 &sizes,
                 f,
-                &cross_opts(self.cfg, self.cfg.value_tol, pivots.as_ref(), seed),
+                &CrossOptions {
+                    max_rank: self.cfg.value_rank_cap(),
+                    ..cross_opts(self.cfg, self.cfg.value_tol, pivots.as_ref(), seed)
+                },
             )
             .map_err(|e| format!("value cross (iteration {k}, update {}): {e}", j + 1))?;
             tracing::debug!(

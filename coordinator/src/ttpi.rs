@@ -112,7 +112,7 @@ pub(crate) fn tt_function(
     TtFunction::with_interp(tt, grids.to_vec(), interp).map_err(|e| e.to_string())
 }
 
-/// `tt` rounded to `round_tol` and `max_rank`, as V on `grids` (both trainers). Rounding
+/// `tt` rounded to `round_tol` and the value rank cap, as V on `grids` (both trainers). Rounding
 /// after every update, not only after the last: each cross fits its input to `value_tol`,
 /// and the residual noise, fed back through the next backup, would otherwise be fitted
 /// too and inflate the ranks update by update. O(d n r^3).
@@ -122,7 +122,7 @@ pub(crate) fn rounded_value(
     grids: &[Grid],
     interp: tt::Interp,
 ) -> Result<TtFunction, TrainError> {
-    let r = tt::round::round(tt, cfg.round_tol, cfg.max_rank).map_err(|e| e.to_string())?;
+    let r = tt::round::round(tt, cfg.round_tol, cfg.value_rank_cap()).map_err(|e| e.to_string())?;
     tt_function(r, grids, interp)
 }
 
@@ -359,7 +359,10 @@ impl<'a> Trainer<'a> {
             let res: CrossResult = {
                 let v_prev = Model::new(value.clone());
                 let seed = value_seed(self.cfg, k, j);
-                let opts = cross_opts(self.cfg, self.cfg.value_tol, pivots.as_ref(), seed);
+                let opts = CrossOptions {
+                    max_rank: self.cfg.value_rank_cap(),
+                    ..cross_opts(self.cfg, self.cfg.value_tol, pivots.as_ref(), seed)
+                };
                 let mut dynamics = 0.0;
                 let res = cross(&sizes, self.backup_fn(&mut cache, &v_prev, &mut dynamics), &opts)
                     .map_err(|e| format!("value cross (iteration {k}, update {}): {e}", j + 1))?;

@@ -68,9 +68,16 @@ impl Core {
     #[inline]
     pub fn row_times_slice(&self, v: &[f64], i: usize, out: &mut [f64]) {
         let (r0, n) = (self.r0, self.n);
-        for (b, o) in out.iter_mut().enumerate().take(self.r1) {
-            let col = &self.data[r0 * (i + n * b)..r0 * (i + n * b) + r0];
-            *o = dot(v, col);
+        let col = |b: usize| &self.data[r0 * (i + n * b)..r0 * (i + n * b) + r0];
+        let r1 = self.r1.min(out.len());
+        let mut b = 0;
+        while b + 4 <= r1 {
+            let d = dot4(v, [col(b), col(b + 1), col(b + 2), col(b + 3)]);
+            out[b..b + 4].copy_from_slice(&d);
+            b += 4;
+        }
+        for (b, o) in out.iter_mut().enumerate().take(r1).skip(b) {
+            *o = dot(v, col(b));
         }
     }
 
@@ -78,9 +85,18 @@ impl Core {
     #[inline]
     pub fn row_times_slice_acc(&self, v: &[f64], i: usize, w: f64, out: &mut [f64]) {
         let (r0, n) = (self.r0, self.n);
-        for (b, o) in out.iter_mut().enumerate().take(self.r1) {
-            let col = &self.data[r0 * (i + n * b)..r0 * (i + n * b) + r0];
-            *o += w * dot(v, col);
+        let col = |b: usize| &self.data[r0 * (i + n * b)..r0 * (i + n * b) + r0];
+        let r1 = self.r1.min(out.len());
+        let mut b = 0;
+        while b + 4 <= r1 {
+            let d = dot4(v, [col(b), col(b + 1), col(b + 2), col(b + 3)]);
+            for (o, x) in out[b..b + 4].iter_mut().zip(d) {
+                *o += w * x;
+            }
+            b += 4;
+        }
+        for (b, o) in out.iter_mut().enumerate().take(r1).skip(b) {
+            *o += w * dot(v, col(b));
         }
     }
 
@@ -96,6 +112,34 @@ impl Core {
             }
         }
     }
+}
+
+/// Four [`dot`]s of `a` with four equal-length slices at once, each with `dot`'s own
+/// order of operations (so the same bits): one dot's additions form a chain of
+/// dependent steps, and four independent chains keep the adder busy. The hot loop of V
+/// evaluations and of TTGO's refinement.
+#[inline]
+pub(crate) fn dot4(a: &[f64], b: [&[f64]; 4]) -> [f64; 4] {
+    let len = a.len();
+    let b = b.map(|x| &x[..len]);
+    let mut s = [[0.0f64; 4]; 4];
+    let chunks = len / 4;
+    for c in 0..chunks {
+        let x = &a[4 * c..4 * c + 4];
+        for (sd, bd) in s.iter_mut().zip(&b) {
+            let y = &bd[4 * c..4 * c + 4];
+            for l in 0..4 {
+                sd[l] += x[l] * y[l];
+            }
+        }
+    }
+    let mut t = s.map(|sd| (sd[0] + sd[1]) + (sd[2] + sd[3]));
+    for j in 4 * chunks..len {
+        for (td, bd) in t.iter_mut().zip(&b) {
+            *td += a[j] * bd[j];
+        }
+    }
+    t
 }
 
 /// Dot product of two equal-length slices.
@@ -342,6 +386,31 @@ pub fn unravel(mut lin: usize, sizes: &[usize], out: &mut [usize]) {
 pub(crate) mod tests {
     use super::*;
     use crate::rng::Rng;
+
+    /// Four dots at once give `dot`'s bits, for every length (chunks and tails), and the
+    /// slice products built on them match the single-dot loop.
+    #[test]
+    fn dot4_is_four_dots_bit_for_bit() {
+        let mut rng = Rng::new(8);
+        for len in 0..40 {
+            let a: Vec<f64> = (0..len).map(|_| rng.normal()).collect();
+            let b: Vec<Vec<f64>> = (0..4)
+                .map(|_| (0..len + 3).map(|_| rng.normal()).collect())
+                .collect();
+            let d = dot4(&a, [&b[0], &b[1], &b[2], &b[3]]);
+            for k in 0..4 {
+                assert_eq!(d[k].to_bits(), dot(&a, &b[k][..len]).to_bits(), "len {len}");
+            }
+        }
+        let c = Core::from_fn(7, 3, 11, |_, _, _| rng.normal());
+        let v: Vec<f64> = (0..7).map(|_| rng.normal()).collect();
+        let mut out = vec![0.5; 11];
+        c.row_times_slice_acc(&v, 2, 0.25, &mut out);
+        for (b, o) in out.iter().enumerate() {
+            let col: Vec<f64> = (0..7).map(|a| c.at(a, 2, b)).collect();
+            assert_eq!(o.to_bits(), (0.5 + 0.25 * dot(&v, &col)).to_bits());
+        }
+    }
 
     /// A random TT with the given sizes and inner ranks (standard normal entries).
     pub fn random_tt(sizes: &[usize], ranks: &[usize], seed: u64) -> TensorTrain {

@@ -120,6 +120,11 @@ pub fn build(p: &Params) -> Result<Box<dyn System>, SystemError> {
 /// Accelerations `(x_acc, theta_acc)` of the frictionless cart-pole. O(1).
 pub fn accelerations(theta: f64, theta_dot: f64, force: f64) -> (f64, f64) {
     let (s, c) = theta.sin_cos();
+    accelerations_sc(s, c, theta_dot, force)
+}
+
+/// [`accelerations`] from `sin theta` and `cos theta`.
+fn accelerations_sc(s: f64, c: f64, theta_dot: f64, force: f64) -> (f64, f64) {
     let mt = M_CART + M_POLE;
     let temp = (force + M_POLE * HALF_LEN * theta_dot * theta_dot * s) / mt;
     let theta_acc = (G * s - c * temp) / (HALF_LEN * (4.0 / 3.0 - M_POLE * c * c / mt));
@@ -142,17 +147,16 @@ impl Dynamics for CartPole {
             let s = &states[4 * i..4 * i + 4];
             let (x, x_dot, th, th_dot) = (s[0], s[1], s[2], s[3]);
             let f = actions[i];
-            let (x_acc, th_acc) = accelerations(th, th_dot, f);
+            // One sin_cos for the dynamics and the reward's cos (the same bits as cos).
+            let (sin, cos) = th.sin_cos();
+            let (x_acc, th_acc) = accelerations_sc(sin, cos, th_dot, f);
             let o = &mut next[4 * i..4 * i + 4];
             o[1] = x_dot + DT * x_acc;
             o[0] = x + DT * o[1];
             o[3] = th_dot + DT * th_acc;
             o[2] = wrap_pi(th + DT * o[3]);
-            let cost = 10.0 * (1.0 - th.cos())
-                + x * x
-                + 0.1 * th_dot * th_dot
-                + 0.01 * x_dot * x_dot
-                + 0.001 * f * f;
+            let cost =
+                10.0 * (1.0 - cos) + x * x + 0.1 * th_dot * th_dot + 0.01 * x_dot * x_dot + 0.001 * f * f;
             *r = -cost * DT;
         }
     }

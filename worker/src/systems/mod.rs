@@ -179,7 +179,14 @@ pub(crate) fn positive_param(p: &Params, key: &str, hi: f64) -> Result<f64, Syst
 /// Wraps an angle into [-pi, pi) (periodic state variables). O(1).
 pub(crate) fn wrap_pi(theta: f64) -> f64 {
     use std::f64::consts::PI;
-    let y = (theta + PI).rem_euclid(2.0 * PI) - PI;
+    let t = theta + PI;
+    // Inside one period rem_euclid is the identity (its libm fmod is the dearest part of
+    // a cart-pole or pendulum step).
+    let y = if (0.0..2.0 * PI).contains(&t) {
+        t
+    } else {
+        t.rem_euclid(2.0 * PI)
+    } - PI;
     // rem_euclid can round up to exactly 2 pi for tiny negative inputs.
     if y >= PI {
         -PI
