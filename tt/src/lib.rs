@@ -21,6 +21,7 @@
 //! - [`cross`]: rank-adaptive 2-site cross interpolation (TCI) of a black box.
 //! - [`ttgo`]: deterministic beam-search optimisation (TTGO), batched and conditioned.
 //! - [`sample`]: exact sampling from a TT distribution.
+//! - [`split_eval`]: evaluation through the node tables of the two halves of one split.
 //! - [`rng`]: a small reproducible PRNG.
 //!
 //! Conventions: cores are `(r_{k-1}, n_k, r_k)` column-major; batches of multi-indices are
@@ -40,6 +41,7 @@ pub mod refine;
 pub mod rng;
 pub mod round;
 pub mod sample;
+pub mod split_eval;
 pub mod svd;
 pub mod tensor_train;
 pub mod ttgo;

@@ -10,11 +10,10 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::Instant;
 
 use rayon::prelude::*;
-use tt::function::EvalScratch;
-use tt::PrefixCache;
 use tt::TtFunction;
 
 use crate::system::System;
+use crate::value_eval::{ValueEval, ValueScratch};
 
 /// Points per parallel chunk. Large enough to amortise scheduling, small enough to keep
 /// both cores busy on the smallest cross blocks.
@@ -92,16 +91,22 @@ fn q_value(
         "actions buffer does not match the output length"
     );
     let gamma = sys.gamma();
+    // The row-vector contraction here, not the max backup's tables: a fiber's points
+    // share most of it (prefix cache), and the trainings that call these kernels spend
+    // their time in policy queries, not in V. Measured: with the tables here too (values
+    // equal to rounding only), hard-move(16)'s training took another path, a value cross
+    // at iteration 9 ran to rank 40, and the run took over 12 minutes instead of 32 s.
+    let value = ValueEval::with_tables(value, None);
     let v_next_and_here = |s: &[f64], next: &[f64], reward: &[f64], o: &mut [f64]| {
-        // One prefix cache each: the points of a chunk mostly share their state (a
-        // fiber along an action variable), rarely their next state.
-        let (mut next_cache, mut here_cache) = (PrefixCache::default(), PrefixCache::default());
+        // One scratch each: the points of a chunk mostly share their state (a fiber
+        // along an action variable), rarely their next state.
+        let (mut next_cache, mut here_cache) = (ValueScratch::default(), ValueScratch::default());
         for p in 0..o.len() {
-            let v_next = value.eval_cached(&next[p * ds..(p + 1) * ds], &mut next_cache);
+            let v_next = value.eval_repeated(&next[p * ds..(p + 1) * ds], &mut next_cache);
             let v_here = if kind == Kind::Backup {
                 0.0
             } else {
-                value.eval_cached(&s[p * ds..(p + 1) * ds], &mut here_cache)
+                value.eval_repeated(&s[p * ds..(p + 1) * ds], &mut here_cache)
             };
             o[p] = reward[p] + gamma * (v_next - v_here);
         }
@@ -198,7 +203,7 @@ pub struct QBuffers {
     states: Vec<f64>,
     next: Vec<f64>,
     reward: Vec<f64>,
-    scratch: EvalScratch,
+    scratch: ValueScratch,
     /// Nanoseconds spent in the system's `step`, summed over calls.
     pub step_nanos: u64,
 }
@@ -209,7 +214,7 @@ pub struct QBuffers {
 /// the buffers grow.
 pub fn q_at_state<'b>(
     sys: &dyn System,
-    value: &TtFunction,
+    value: &ValueEval,
     s: &[f64],
     actions: &[f64],
     b: &'b mut QBuffers,
@@ -227,7 +232,7 @@ pub fn q_at_state<'b>(
     b.step_nanos += t0.elapsed().as_nanos() as u64;
     let gamma = sys.gamma();
     for (r, nx) in b.reward.iter_mut().zip(b.next.chunks_exact(ds)) {
-        *r += gamma * value.eval_with(nx, &mut b.scratch);
+        *r += gamma * value.eval(nx, &mut b.scratch);
     }
     &b.reward
 }
@@ -255,13 +260,14 @@ pub fn backup_max(
     );
     let na = table.len() / da;
     let step_nanos = AtomicU64::new(0);
+    let value = ValueEval::new(value);
     // Fewer states per chunk: each one costs n_a steps.
     let chunk = (CHUNK / na.max(1)).max(1);
     out.par_chunks_mut(chunk).enumerate().for_each(|(c, o)| {
         let mut b = QBuffers::default();
         for (q, op) in o.iter_mut().enumerate() {
             let p = c * chunk + q;
-            let qs = q_at_state(sys, value, &states[p * ds..(p + 1) * ds], table, &mut b);
+            let qs = q_at_state(sys, &value, &states[p * ds..(p + 1) * ds], table, &mut b);
             // NaN never wins; an all-NaN row gives NaN, which the cross reports.
             let best = qs
                 .iter()

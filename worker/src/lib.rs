@@ -11,6 +11,7 @@
 //!   answers over zenoh (any language; `python/` has the numpy client).
 //! - [`systems`]: the benchmark systems of SYSTEMS.md and the registry by name.
 //! - [`kernels`]: the batched Bellman backup and advantage evaluated by cross.
+//! - [`value_eval`]: V as the kernels evaluate it (node tables where they are small).
 //! - [`guard`]: keeps a policy's next state in the box where V is known.
 //! - [`policy`]: the greedy policy, by batched TTGO on the advantage TT.
 //! - [`rollout`]: running a policy through a system's evaluation protocol.
@@ -34,5 +35,6 @@ pub mod service;
 pub mod spec;
 pub mod system;
 pub mod systems;
+pub mod value_eval;
 
 pub use system::{EpisodeMonitor, EpisodeOutcome, ParamSpec, ParamValue, Params, System, SystemError};

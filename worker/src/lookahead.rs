@@ -15,16 +15,22 @@
 //! Cost per state and pass: sum(n_i) system steps and V evaluations, O(sum(n_i) (step +
 //! d r^2)); buffers are allocated once per batch.
 
+use std::sync::Arc;
+
+use tt::split_eval::SplitEval;
 use tt::{Grid, TtFunction};
 
 use crate::held::Held;
 use crate::kernels::{q_at_state, QBuffers};
 use crate::system::System;
+use crate::value_eval::ValueEval;
 
 /// The polish: the value function and the action grids.
 #[derive(Clone, Debug)]
 pub struct Lookahead {
     value: TtFunction,
+    /// V's tables where the kernels use them ([`crate::value_eval`]): the same values.
+    tables: Option<Arc<SplitEval>>,
     nodes: Vec<Vec<f64>>,
     passes: usize,
     /// Steps each trial action is held for ([`crate::held::Held`]): the model V was
@@ -47,6 +53,7 @@ impl Lookahead {
     /// variables) and the action grids `action_grids`. O(sum n_i).
     pub fn new(value: TtFunction, action_grids: &[Grid], passes: usize) -> Self {
         Lookahead {
+            tables: ValueEval::new(&value).tables(),
             value,
             nodes: action_grids.iter().map(Grid::nodes).collect(),
             passes,
@@ -101,7 +108,7 @@ impl Lookahead {
         let mut best = self.q_values(sys, s, a, &[a[0]], 0, b)[0];
         if !self.starts.is_empty() {
             let held = Held::new(sys, self.hold);
-            let q = q_at_state(&held, &self.value, s, &self.starts, &mut b.q);
+            let q = q_at_state(&held, &self.v(), s, &self.starts, &mut b.q);
             if let Some((i, top)) = strictly_better(q, best) {
                 a.copy_from_slice(&self.starts[i * da..(i + 1) * da]);
                 best = top;
@@ -140,7 +147,11 @@ impl Lookahead {
             b.actions[row + k] = x;
         }
         let held = Held::new(sys, self.hold);
-        q_at_state(&held, &self.value, s, &b.actions, &mut b.q)
+        q_at_state(&held, &self.v(), s, &b.actions, &mut b.q)
+    }
+
+    fn v(&self) -> ValueEval<'_> {
+        ValueEval::with_tables(&self.value, self.tables.clone())
     }
 }
 

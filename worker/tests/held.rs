@@ -128,7 +128,13 @@ fn max_backup_is_the_best_single_action_backup() {
             backup(&held, &v, st, &[f], &mut out);
             top = top.max(out[0]);
         }
-        assert_eq!(best[p], top, "state {p}");
+        // The max backup reads V through its node tables (worker::value_eval), the
+        // policy backup through the row-vector contraction: equal to rounding.
+        assert!(
+            (best[p] - top).abs() <= 1e-12 * (1.0 + top.abs()),
+            "state {p}: {} vs {top}",
+            best[p]
+        );
     }
 }
 
@@ -150,9 +156,12 @@ fn held_lookahead_maximises_the_held_q() {
     for p in 0..3 {
         let mut got = vec![0.0];
         backup(&held, &v, &s[4 * p..4 * p + 4], &a[p..p + 1], &mut got);
-        assert_eq!(
-            got[0], q[p],
-            "state {p}: the polished action is not the held argmax"
+        // Equal to rounding: see max_backup_is_the_best_single_action_backup.
+        assert!(
+            (got[0] - q[p]).abs() <= 1e-12 * (1.0 + q[p].abs()),
+            "state {p}: the polished action is not the held argmax ({} vs {})",
+            got[0],
+            q[p]
         );
     }
 }

@@ -20,6 +20,7 @@ use std::f64::consts::PI;
 
 use tt::rng::Rng;
 
+use super::trig::{sin_cos, sin_cos_slice};
 use super::{nodes_param, wrap_pi, HoldMonitor};
 use crate::spec::{training, Dynamics, ProtocolSpec, SpecSystem, SuccessRule, SystemSpec, VariableSpec};
 use crate::system::{EpisodeMonitor, ParamSpec, Params, System, SystemError};
@@ -95,7 +96,8 @@ pub fn build(p: &Params) -> Result<Box<dyn System>, SystemError> {
         //   the cap every time (0 % in all earlier settings). The optimal V is smooth: the
         //   dense 40^4 V has TT ranks 3/5/18 at 3e-2.
         // - One iteration of 60 updates (release, 2 cores): 100 % in 220 s; 40 gave 81 %,
-        //   80 gave 100 % in 388 s.
+        //   80 gave 100 % in 388 s (times before session 12's V tables and polynomial
+        //   sin/cos: 60 updates now take 137 s).
         // - `lookahead = 1`: TTGO on A alone reached 1 % with the same V; one pass of the
         //   polish on the held model is exact over the 101 forces.
         // - `round_tol` 3e-2 above `value_tol` 1e-2: with both at 1e-2 the ranks climbed
@@ -119,16 +121,20 @@ pub fn build(p: &Params) -> Result<Box<dyn System>, SystemError> {
 
 /// Accelerations `(x_acc, theta_acc)` of the frictionless cart-pole. O(1).
 pub fn accelerations(theta: f64, theta_dot: f64, force: f64) -> (f64, f64) {
-    let (s, c) = theta.sin_cos();
+    let (s, c) = sin_cos(theta);
     accelerations_sc(s, c, theta_dot, force)
 }
 
-/// [`accelerations`] from `sin theta` and `cos theta`.
+/// [`accelerations`] from `sin theta` and `cos theta`, with one division: the module
+/// doc's `theta_acc` with numerator and denominator times `m_c + m_p` (three dependent
+/// divisions were most of a step's latency).
 fn accelerations_sc(s: f64, c: f64, theta_dot: f64, force: f64) -> (f64, f64) {
-    let mt = M_CART + M_POLE;
-    let temp = (force + M_POLE * HALF_LEN * theta_dot * theta_dot * s) / mt;
-    let theta_acc = (G * s - c * temp) / (HALF_LEN * (4.0 / 3.0 - M_POLE * c * c / mt));
-    let x_acc = (force + M_POLE * HALF_LEN * (theta_dot * theta_dot * s - theta_acc * c)) / mt;
+    const MT: f64 = M_CART + M_POLE;
+    const INV_MT: f64 = 1.0 / MT;
+    let w2s = theta_dot * theta_dot * s;
+    let push = force + M_POLE * HALF_LEN * w2s;
+    let theta_acc = (G * MT * s - c * push) / (HALF_LEN * (4.0 / 3.0 * MT - M_POLE * c * c));
+    let x_acc = (force + M_POLE * HALF_LEN * (w2s - theta_acc * c)) * INV_MT;
     (x_acc, theta_acc)
 }
 
@@ -143,21 +149,36 @@ impl Dynamics for CartPole {
         debug_assert_eq!(states.len(), reward.len() * 4);
         debug_assert_eq!(actions.len(), reward.len());
         debug_assert_eq!(next.len(), states.len());
-        for (i, r) in reward.iter_mut().enumerate() {
-            let s = &states[4 * i..4 * i + 4];
-            let (x, x_dot, th, th_dot) = (s[0], s[1], s[2], s[3]);
-            let f = actions[i];
-            // One sin_cos for the dynamics and the reward's cos (the same bits as cos).
-            let (sin, cos) = th.sin_cos();
-            let (x_acc, th_acc) = accelerations_sc(sin, cos, th_dot, f);
-            let o = &mut next[4 * i..4 * i + 4];
-            o[1] = x_dot + DT * x_acc;
-            o[0] = x + DT * o[1];
-            o[3] = th_dot + DT * th_acc;
-            o[2] = wrap_pi(th + DT * o[3]);
-            let cost =
-                10.0 * (1.0 - cos) + x * x + 0.1 * th_dot * th_dot + 0.01 * x_dot * x_dot + 0.001 * f * f;
-            *r = -cost * DT;
+        // In blocks: the sines and cosines of a block first (a vectorised loop), then the
+        // rest, so that independent elements overlap instead of one long chain of
+        // polynomial, division and update per element.
+        const BLOCK: usize = 64;
+        let (mut th, mut sin, mut cos) = ([0.0; BLOCK], [0.0; BLOCK], [0.0; BLOCK]);
+        for (b, rb) in reward.chunks_mut(BLOCK).enumerate() {
+            let i0 = b * BLOCK;
+            let m = rb.len();
+            for (j, t) in th[..m].iter_mut().enumerate() {
+                *t = states[4 * (i0 + j) + 2];
+            }
+            sin_cos_slice(&th[..m], &mut sin, &mut cos);
+            for (j, r) in rb.iter_mut().enumerate() {
+                let i = i0 + j;
+                let s = &states[4 * i..4 * i + 4];
+                let (x, x_dot, th, th_dot) = (s[0], s[1], s[2], s[3]);
+                let f = actions[i];
+                let (x_acc, th_acc) = accelerations_sc(sin[j], cos[j], th_dot, f);
+                let o = &mut next[4 * i..4 * i + 4];
+                o[1] = x_dot + DT * x_acc;
+                o[0] = x + DT * o[1];
+                o[3] = th_dot + DT * th_acc;
+                o[2] = wrap_pi(th + DT * o[3]);
+                let cost = 10.0 * (1.0 - cos[j])
+                    + x * x
+                    + 0.1 * th_dot * th_dot
+                    + 0.01 * x_dot * x_dot
+                    + 0.001 * f * f;
+                *r = -cost * DT;
+            }
         }
     }
     fn initial_state(&self, rng: &mut Rng) -> Option<Vec<f64>> {

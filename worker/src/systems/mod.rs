@@ -17,6 +17,7 @@ pub mod pendulum;
 pub mod pivoting;
 pub mod point_mass;
 pub mod pushing;
+pub mod trig;
 
 /// One registered system: its name, a one-line summary, its parameters and its builder.
 #[derive(Clone, Copy)]
@@ -180,12 +181,18 @@ pub(crate) fn positive_param(p: &Params, key: &str, hi: f64) -> Result<f64, Syst
 pub(crate) fn wrap_pi(theta: f64) -> f64 {
     use std::f64::consts::PI;
     let t = theta + PI;
-    // Inside one period rem_euclid is the identity (its libm fmod is the dearest part of
-    // a cart-pole or pendulum step).
-    let y = if (0.0..2.0 * PI).contains(&t) {
+    // Within one period either side, rem_euclid is exactly a shift by one period (fmod is
+    // exact, and so is t -/+ 2 pi there: Sterbenz), so the same bits without its libm
+    // fmod, the dearest part of a cart-pole or pendulum step.
+    const P: f64 = 2.0 * PI;
+    let y = if (0.0..P).contains(&t) {
         t
+    } else if (-P..0.0).contains(&t) {
+        t + P
+    } else if (P..2.0 * P).contains(&t) {
+        t - P
     } else {
-        t.rem_euclid(2.0 * PI)
+        t.rem_euclid(P)
     } - PI;
     // rem_euclid can round up to exactly 2 pi for tiny negative inputs.
     if y >= PI {
@@ -258,6 +265,41 @@ mod tests {
         }
         assert!((wrap_pi(PI + 0.1) - (-PI + 0.1)).abs() < 1e-12);
         assert_eq!(wrap_pi(PI), -PI);
+    }
+
+    /// The shortcuts within one period either side give rem_euclid's bits.
+    #[test]
+    fn wrap_gives_rem_euclids_bits() {
+        use std::f64::consts::PI;
+        let reference = |theta: f64| {
+            let y = (theta + PI).rem_euclid(2.0 * PI) - PI;
+            if y >= PI {
+                -PI
+            } else {
+                y
+            }
+        };
+        let mut x = 0x9e37_79b9_7f4a_7c15u64;
+        let edges = [
+            -3.0 * PI,
+            -PI,
+            -PI - 1e-16,
+            PI,
+            PI + 1e-16,
+            3.0 * PI,
+            -1e-300,
+            0.0,
+            -0.0,
+        ];
+        let draws = (0..200_000).map(|_| {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            (x >> 11) as f64 / (1u64 << 53) as f64 * 30.0 - 15.0
+        });
+        for t in edges.into_iter().chain(draws) {
+            assert_eq!(wrap_pi(t).to_bits(), reference(t).to_bits(), "{t}");
+        }
     }
 
     #[test]
