@@ -69,16 +69,7 @@ impl Core {
     pub fn row_times_slice(&self, v: &[f64], i: usize, out: &mut [f64]) {
         let (r0, n) = (self.r0, self.n);
         let col = |b: usize| &self.data[r0 * (i + n * b)..r0 * (i + n * b) + r0];
-        let r1 = self.r1.min(out.len());
-        let mut b = 0;
-        while b + 4 <= r1 {
-            let d = dot4(v, [col(b), col(b + 1), col(b + 2), col(b + 3)]);
-            out[b..b + 4].copy_from_slice(&d);
-            b += 4;
-        }
-        for (b, o) in out.iter_mut().enumerate().take(r1).skip(b) {
-            *o = dot(v, col(b));
-        }
+        for_each_dot(v, self.r1.min(out.len()), col, |b, d| out[b] = d);
     }
 
     /// `out[b] += w * sum_a v[a] * G[a, i, b]`.
@@ -86,18 +77,7 @@ impl Core {
     pub fn row_times_slice_acc(&self, v: &[f64], i: usize, w: f64, out: &mut [f64]) {
         let (r0, n) = (self.r0, self.n);
         let col = |b: usize| &self.data[r0 * (i + n * b)..r0 * (i + n * b) + r0];
-        let r1 = self.r1.min(out.len());
-        let mut b = 0;
-        while b + 4 <= r1 {
-            let d = dot4(v, [col(b), col(b + 1), col(b + 2), col(b + 3)]);
-            for (o, x) in out[b..b + 4].iter_mut().zip(d) {
-                *o += w * x;
-            }
-            b += 4;
-        }
-        for (b, o) in out.iter_mut().enumerate().take(r1).skip(b) {
-            *o += w * dot(v, col(b));
-        }
+        for_each_dot(v, self.r1.min(out.len()), col, |b, d| out[b] += w * d);
     }
 
     /// `out[a] = sum_b G[a, i, b] * v[b]`: slice `i` times a column vector. O(r0 r1).
@@ -140,6 +120,28 @@ pub(crate) fn dot4(a: &[f64], b: [&[f64]; 4]) -> [f64; 4] {
         }
     }
     t
+}
+
+/// `f(j, dot(a, col(j)))` for `j` in `0..n`, four dots at a time through [`dot4`] (so
+/// the same bits as one [`dot`] each). O(n |a|).
+#[inline]
+pub(crate) fn for_each_dot<'c>(
+    a: &[f64],
+    n: usize,
+    col: impl Fn(usize) -> &'c [f64],
+    mut f: impl FnMut(usize, f64),
+) {
+    let mut j = 0;
+    while j + 4 <= n {
+        let d = dot4(a, [col(j), col(j + 1), col(j + 2), col(j + 3)]);
+        for (k, x) in d.into_iter().enumerate() {
+            f(j + k, x);
+        }
+        j += 4;
+    }
+    for j in j..n {
+        f(j, dot(a, col(j)));
+    }
 }
 
 /// Dot product of two equal-length slices.

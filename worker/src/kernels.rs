@@ -10,7 +10,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::Instant;
 
 use rayon::prelude::*;
-use tt::TtFunction;
+use tt::{PrefixCache, TtFunction};
 
 use crate::system::System;
 use crate::value_eval::{ValueEval, ValueScratch};
@@ -96,17 +96,16 @@ fn q_value(
     // their time in policy queries, not in V. Measured: with the tables here too (values
     // equal to rounding only), hard-move(16)'s training took another path, a value cross
     // at iteration 9 ran to rank 40, and the run took over 12 minutes instead of 32 s.
-    let value = ValueEval::with_tables(value, None);
     let v_next_and_here = |s: &[f64], next: &[f64], reward: &[f64], o: &mut [f64]| {
-        // One scratch each: the points of a chunk mostly share their state (a fiber
-        // along an action variable), rarely their next state.
-        let (mut next_cache, mut here_cache) = (ValueScratch::default(), ValueScratch::default());
+        // One prefix cache each: the points of a chunk mostly share their state (a
+        // fiber along an action variable), rarely their next state.
+        let (mut next_cache, mut here_cache) = (PrefixCache::default(), PrefixCache::default());
         for p in 0..o.len() {
-            let v_next = value.eval_repeated(&next[p * ds..(p + 1) * ds], &mut next_cache);
+            let v_next = value.eval_cached(&next[p * ds..(p + 1) * ds], &mut next_cache);
             let v_here = if kind == Kind::Backup {
                 0.0
             } else {
-                value.eval_repeated(&s[p * ds..(p + 1) * ds], &mut here_cache)
+                value.eval_cached(&s[p * ds..(p + 1) * ds], &mut here_cache)
             };
             o[p] = reward[p] + gamma * (v_next - v_here);
         }

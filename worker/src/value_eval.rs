@@ -17,7 +17,7 @@ use std::sync::{Arc, Mutex};
 
 use tt::function::EvalScratch;
 use tt::split_eval::{SplitEval, SplitScratch};
-use tt::{PrefixCache, TtFunction};
+use tt::TtFunction;
 
 /// At most this many numbers in either table of a split (8 MiB each).
 pub const MAX_TABLE_ENTRIES: usize = 1 << 20;
@@ -39,9 +39,6 @@ pub struct ValueEval<'f> {
 pub struct ValueScratch {
     split: SplitScratch,
     rows: EvalScratch,
-    prefix: PrefixCache,
-    /// The last point of [`ValueEval::eval_repeated`] and its value.
-    last: Option<(Vec<f64>, f64)>,
 }
 
 impl<'f> ValueEval<'f> {
@@ -65,40 +62,12 @@ impl<'f> ValueEval<'f> {
         self.tables.clone()
     }
 
-    /// The function.
-    pub fn function(&self) -> &'f TtFunction {
-        self.function
-    }
-
     /// `V(x)`, `x.len() == d`. Nothing allocated once the scratch has grown.
     #[inline]
     pub fn eval(&self, x: &[f64], s: &mut ValueScratch) -> f64 {
         match &self.tables {
             Some(t) => t.eval_with(x, &mut s.split),
             None => self.function.eval_with(x, &mut s.rows),
-        }
-    }
-
-    /// [`ValueEval::eval`] for a sequence of points that often repeat or share their first
-    /// values (a cross fiber's states): the contraction through a [`PrefixCache`], or with
-    /// tables the last point's value again when `x` equals it bit for bit. Same values
-    /// as `eval`.
-    pub fn eval_repeated(&self, x: &[f64], s: &mut ValueScratch) -> f64 {
-        match &self.tables {
-            None => self.function.eval_cached(x, &mut s.prefix),
-            Some(t) => {
-                if let Some((p, v)) = &s.last {
-                    if p.len() == x.len() && p.iter().zip(x).all(|(a, b)| a.to_bits() == b.to_bits()) {
-                        return *v;
-                    }
-                }
-                let v = t.eval_with(x, &mut s.split);
-                let mut p = s.last.take().map(|(p, _)| p).unwrap_or_default();
-                p.clear();
-                p.extend_from_slice(x);
-                s.last = Some((p, v));
-                v
-            }
         }
     }
 }
@@ -139,8 +108,7 @@ mod tests {
     }
 
     /// Small functions get tables, found again in the cache for an equal function and not
-    /// for another; values agree with the contraction, and repeated points give the
-    /// same value as fresh ones.
+    /// for another; values agree with the contraction, which `with_tables(f, None)` is.
     #[test]
     fn tables_are_cached_by_content_and_agree_with_the_contraction() {
         let (f, g) = (function(9, 0.1), function(9, 0.2));
@@ -150,15 +118,13 @@ mod tests {
         assert!(Arc::ptr_eq(&t, &ValueEval::new(&f2).tables().unwrap()));
         assert!(!Arc::ptr_eq(&t, &ValueEval::new(&g).tables().unwrap()));
         let rows = ValueEval::with_tables(&f, None);
-        let (mut s, mut s2) = (ValueScratch::default(), ValueScratch::default());
+        let mut s = ValueScratch::default();
         for k in 0..50 {
             let x = [(k as f64 * 0.37).sin(), (k / 3) as f64 * 0.1 - 1.1, 0.3];
             let want = f.eval(&x).unwrap();
             let v = a.eval(&x, &mut s);
             assert!((v - want).abs() < 1e-12, "{v} vs {want}");
-            assert_eq!(a.eval_repeated(&x, &mut s2).to_bits(), v.to_bits());
-            assert_eq!(a.eval_repeated(&x, &mut s2).to_bits(), v.to_bits());
-            assert_eq!(rows.eval_repeated(&x, &mut s2).to_bits(), want.to_bits());
+            assert_eq!(rows.eval(&x, &mut s).to_bits(), want.to_bits());
         }
     }
 }

@@ -5,7 +5,7 @@
 //! with the others held fixed, using left and right partial contractions so that one
 //! variable costs O(n_k r^2) instead of a full evaluation per candidate value.
 
-use crate::tensor_train::{dot, dot4, Core};
+use crate::tensor_train::{for_each_dot, Core};
 
 /// `v0 G_1` of one start, strided: element `(i, b)` (node `i`, right index `b`) at
 /// `data[offset + stride (i + n_1 b)]` (the beam keeps a batch's products column-major).
@@ -96,17 +96,7 @@ impl Refine {
                         for (b, &w) in rc.iter().enumerate() {
                             let block = &c.data[c.r0 * c.n * b..c.r0 * c.n * (b + 1)];
                             let col = |i: usize| &block[c.r0 * i..c.r0 * (i + 1)];
-                            let mut i = 0;
-                            while i + 4 <= c.n {
-                                let d = dot4(left, [col(i), col(i + 1), col(i + 2), col(i + 3)]);
-                                for (v, x) in vals[i..i + 4].iter_mut().zip(d) {
-                                    *v += w * x;
-                                }
-                                i += 4;
-                            }
-                            for (i, v) in vals.iter_mut().enumerate().skip(i) {
-                                *v += w * dot(left, col(i));
-                            }
+                            for_each_dot(left, c.n, col, |i, d| vals[i] += w * d);
                         }
                     }
                 }

@@ -279,7 +279,7 @@ mod tests {
                 y
             }
         };
-        let mut x = 0x9e37_79b9_7f4a_7c15u64;
+        let mut rng = tt::rng::Rng::new(0x9e37_79b9);
         let edges = [
             -3.0 * PI,
             -PI,
@@ -291,12 +291,7 @@ mod tests {
             0.0,
             -0.0,
         ];
-        let draws = (0..200_000).map(|_| {
-            x ^= x << 13;
-            x ^= x >> 7;
-            x ^= x << 17;
-            (x >> 11) as f64 / (1u64 << 53) as f64 * 30.0 - 15.0
-        });
+        let draws = (0..200_000).map(|_| rng.range(-15.0, 15.0));
         for t in edges.into_iter().chain(draws) {
             assert_eq!(wrap_pi(t).to_bits(), reference(t).to_bits(), "{t}");
         }

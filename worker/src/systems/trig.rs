@@ -104,13 +104,8 @@ mod tests {
     #[test]
     fn sin_cos_is_within_two_ulp_of_libm() {
         use std::f64::consts::PI;
-        let mut x = 0x2545_f491_4f6c_dd1du64;
-        let draws = (0..1_000_000).map(|_| {
-            x ^= x << 13;
-            x ^= x >> 7;
-            x ^= x << 17;
-            ((x >> 11) as f64 / (1u64 << 53) as f64 - 0.5) * 8.0 * PI
-        });
+        let mut rng = tt::rng::Rng::new(0x2545_f491);
+        let draws = (0..1_000_000).map(|_| rng.range(-4.0 * PI, 4.0 * PI));
         let edges = (-16..=16).flat_map(|j| {
             let e = j as f64 * PI / 4.0;
             [e, e.next_up(), e.next_down()]
