@@ -9,7 +9,7 @@
 use std::collections::HashMap;
 use std::hash::{BuildHasherDefault, Hasher};
 
-use super::slots::SlotTable;
+use super::slots::{prefetch, SlotTable};
 use crate::error::{Result, TtError};
 use crate::rng::Rng;
 
@@ -204,8 +204,13 @@ where
             }
             self.values[first..].copy_from_slice(&self.out);
         }
-        for (o, &s) in dst.iter_mut().zip(&self.slots) {
-            *o = self.values[s as usize];
+        // The slots of cached entries are scattered over a values array far larger than
+        // the CPU caches: their loads are started ahead, as the buckets' were.
+        for (e, o) in dst.iter_mut().enumerate() {
+            if let Some(&ahead) = self.slots.get(e + PREFETCH_AHEAD) {
+                prefetch(&self.values[ahead as usize]);
+            }
+            *o = self.values[self.slots[e] as usize];
         }
         Ok(())
     }

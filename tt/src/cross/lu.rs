@@ -37,18 +37,22 @@ pub(crate) fn rrlu(a: &mut [f64], m: usize, n: usize, abstol: f64, max_rank: usi
     let kmax = m.min(n);
     let mut k = 0;
     let mut lcol = vec![0.0; m];
+    // The pivot search of step k scans the Schur complement the update of step k - 1 just
+    // wrote, so each column is scanned right after its update, while it is in L1 (one pass
+    // over the block per step instead of two). Ties go to the first entry in column-major
+    // order, as a plain scan would.
+    // Only the winning column is scanned for the position.
+    let (mut bj, mut best) = (0, -1.0f64);
+    for j in 0..n {
+        let v = abs_max(&a[j * m..(j + 1) * m]);
+        if v > best {
+            (bj, best) = (j, v);
+        }
+    }
+    let mut bi = abs_position(&a[bj * m..(bj + 1) * m], best);
     let (error, capped) = loop {
         if k == kmax {
             break (0.0, false);
-        }
-        let (mut bi, mut bj, mut best) = (k, k, -1.0f64);
-        for j in k..n {
-            let col = &a[j * m..(j + 1) * m];
-            for (i, &v) in col.iter().enumerate().skip(k) {
-                if v.abs() > best {
-                    (bi, bj, best) = (i, j, v.abs());
-                }
-            }
         }
         if k >= max_rank.max(1) {
             break (best, best > abstol);
@@ -78,14 +82,22 @@ pub(crate) fn rrlu(a: &mut [f64], m: usize, n: usize, abstol: f64, max_rank: usi
             a[i + (k - 1) * m] /= p;
             lcol[i] = a[i + (k - 1) * m];
         }
+        (bj, best) = (k, -1.0);
         for j in k..n {
             let ukj = a[(k - 1) + j * m];
+            let col = &mut a[j * m..(j + 1) * m];
             if ukj != 0.0 {
-                let col = &mut a[j * m..(j + 1) * m];
                 for i in k..m {
                     col[i] -= lcol[i] * ukj;
                 }
             }
+            let v = abs_max(&col[k..]);
+            if v > best {
+                (bj, best) = (j, v);
+            }
+        }
+        if k < kmax {
+            bi = k + abs_position(&a[bj * m + k..(bj + 1) * m], best);
         }
     };
     RrLu {
@@ -94,6 +106,32 @@ pub(crate) fn rrlu(a: &mut [f64], m: usize, n: usize, abstol: f64, max_rank: usi
         error,
         capped,
     }
+}
+
+/// The largest `|v|` of a slice (-1 when it is empty or all NaN, which a `>` scan skips
+/// too). Four independent maxima, so that it vectorises (`x > a ? x : a` is `maxpd`).
+#[inline]
+fn abs_max(v: &[f64]) -> f64 {
+    let mut acc = [-1.0f64; 4];
+    let mut chunks = v.chunks_exact(4);
+    for c in &mut chunks {
+        for l in 0..4 {
+            let x = c[l].abs();
+            acc[l] = if x > acc[l] { x } else { acc[l] };
+        }
+    }
+    for &x in chunks.remainder() {
+        let x = x.abs();
+        acc[0] = if x > acc[0] { x } else { acc[0] };
+    }
+    let (a, b) = (acc[0].max(acc[1]), acc[2].max(acc[3]));
+    a.max(b)
+}
+
+/// The first position of `best` (a value [`abs_max`] returned) in `|v|`.
+#[inline]
+fn abs_position(v: &[f64], best: f64) -> usize {
+    v.iter().position(|x| x.abs() == best).unwrap_or(0)
 }
 
 /// `t <- t * p^{-1}` for a column-major `m x r` matrix `t` and a square `r x r` block `p`,
@@ -204,6 +242,92 @@ mod tests {
         let mut z = vec![0.0; 12];
         let f = rrlu(&mut z, 3, 4, 0.0, 3);
         assert_eq!((f.rows.len(), f.error), (1, 0.0));
+    }
+
+    /// The textbook elimination: a full scan for each pivot, then the update.
+    fn rrlu_plain(a: &mut [f64], m: usize, n: usize, abstol: f64, max_rank: usize) -> RrLu {
+        let (mut rp, mut cp): (Vec<usize>, Vec<usize>) = ((0..m).collect(), (0..n).collect());
+        let (kmax, mut k) = (m.min(n), 0);
+        let (error, capped) = loop {
+            if k == kmax {
+                break (0.0, false);
+            }
+            let (mut bi, mut bj, mut best) = (k, k, -1.0f64);
+            for j in k..n {
+                for i in k..m {
+                    if a[i + j * m].abs() > best {
+                        (bi, bj, best) = (i, j, a[i + j * m].abs());
+                    }
+                }
+            }
+            if k >= max_rank.max(1) {
+                break (best, best > abstol);
+            }
+            if k > 0 && best <= abstol {
+                break (best, false);
+            }
+            for j in 0..n {
+                a.swap(bi + j * m, k + j * m);
+            }
+            rp.swap(bi, k);
+            for i in 0..m {
+                a.swap(i + bj * m, i + k * m);
+            }
+            cp.swap(bj, k);
+            k += 1;
+            let p = a[(k - 1) + (k - 1) * m];
+            if p == 0.0 {
+                break (0.0, false);
+            }
+            for i in k..m {
+                a[i + (k - 1) * m] /= p;
+            }
+            for j in k..n {
+                let ukj = a[(k - 1) + j * m];
+                if ukj != 0.0 {
+                    for i in k..m {
+                        a[i + j * m] -= a[i + (k - 1) * m] * ukj;
+                    }
+                }
+            }
+        };
+        RrLu {
+            rows: rp[..k].to_vec(),
+            cols: cp[..k].to_vec(),
+            error,
+            capped,
+        }
+    }
+
+    #[test]
+    fn fused_search_gives_the_plain_elimination_bit_for_bit() {
+        // Random blocks, low-rank ones, and small integers (many ties and exact zeros in
+        // the Schur complement), truncated by the tolerance and by the rank.
+        let mut rng = Rng::new(11);
+        for case in 0..300 {
+            let (m, n) = (1 + rng.below(12), 1 + rng.below(12));
+            let a: Vec<f64> = match case % 3 {
+                0 => random(m, n, &mut rng),
+                1 => {
+                    let r = 1 + rng.below(4);
+                    matmul(&random(m, r, &mut rng), &random(r, n, &mut rng), m, r, n)
+                }
+                _ => (0..m * n).map(|_| rng.below(3) as f64 - 1.0).collect(),
+            };
+            let (tol, cap) = ([0.0, 1e-8, 0.5][case % 3], 1 + rng.below(12));
+            let (mut x, mut y) = (a.clone(), a.clone());
+            let (f, g) = (rrlu(&mut x, m, n, tol, cap), rrlu_plain(&mut y, m, n, tol, cap));
+            assert_eq!(
+                (&f.rows, &f.cols, f.capped),
+                (&g.rows, &g.cols, g.capped),
+                "case {case}"
+            );
+            assert_eq!(f.error.to_bits(), g.error.to_bits(), "case {case}");
+            assert!(
+                x.iter().zip(&y).all(|(p, q)| p.to_bits() == q.to_bits()),
+                "case {case}"
+            );
+        }
     }
 
     #[test]

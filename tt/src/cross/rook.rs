@@ -93,6 +93,57 @@ pub(crate) struct BondSearch {
     cap: usize,
     pass: usize,
     last: BondUpdate,
+    /// Whole lines of `Pi_b` fetched by earlier passes (see [`LineMemo`]): columns over
+    /// every row, rows over every column.
+    col_memo: LineMemo,
+    row_memo: LineMemo,
+    /// The pass in flight searches rows (all rows of the columns `cs`), else columns.
+    searching_rows: bool,
+    /// Positions in `cs` (searching rows) or `rs` (searching columns) of the lines the
+    /// pass fetches; the others come from the memo.
+    need: Vec<usize>,
+    /// The assembled block of the pass (column-major `rs x cs`), overwritten by the LU.
+    block: Vec<f64>,
+}
+
+/// Lines (whole columns or whole rows of one bond's `Pi_b`) that a rook search fetched:
+/// successive passes on the same side share most of their lines (the pivots move little),
+/// and copying a line is far cheaper than looking each of its entries up in the cache,
+/// whose table is too large for the processor's caches (hard-move(8) did 4.1 lookups per
+/// evaluation before). Memory: at most the entries this search fetched.
+struct LineMemo {
+    /// Per line position: its offset in `store` divided by `len`, or `NONE`.
+    at: Vec<u32>,
+    store: Vec<f64>,
+    /// Entries per line.
+    len: usize,
+}
+
+impl LineMemo {
+    const NONE: u32 = u32::MAX;
+
+    fn new(lines: usize, len: usize) -> Self {
+        LineMemo {
+            at: vec![Self::NONE; lines],
+            store: Vec::new(),
+            len,
+        }
+    }
+    fn get(&self, line: usize) -> Option<&[f64]> {
+        let a = self.at[line];
+        (a != Self::NONE).then(|| &self.store[a as usize * self.len..(a as usize + 1) * self.len])
+    }
+    fn has(&self, line: usize) -> bool {
+        self.at[line] != Self::NONE
+    }
+    /// Starts storing `line` (absent) and returns its entries to fill.
+    fn insert(&mut self, line: usize) -> &mut [f64] {
+        let a = self.store.len() / self.len.max(1);
+        self.at[line] = a as u32;
+        self.store.resize(self.store.len() + self.len, 0.0);
+        let len = self.len;
+        &mut self.store[a * len..(a + 1) * len]
+    }
 }
 
 impl BondSearch {
@@ -130,6 +181,10 @@ impl BondSearch {
         dedup(&mut i0);
         dedup(&mut j0);
         let cap = max_rank.min(rows.len()).min(cols.len()).max(1);
+        let (col_memo, row_memo) = (
+            LineMemo::new(cols.len(), rows.len()),
+            LineMemo::new(rows.len(), cols.len()),
+        );
         BondSearch {
             b,
             forward,
@@ -147,11 +202,18 @@ impl BondSearch {
                 error: f64::INFINITY,
                 capped: false,
             },
+            col_memo,
+            row_memo,
+            searching_rows: false,
+            need: Vec::new(),
+            block: Vec::new(),
         }
     }
 
-    /// Starts the next pass: adds the random extras to the side held fixed and appends the
-    /// keys of the pass's block (column-major, `rs x cs`) to `keys`. O(n r^2).
+    /// Starts the next pass: adds the random extras to the side held fixed and appends to
+    /// `keys` the keys of the block's lines the memo lacks, column-major over the needed
+    /// rows or columns (so the fresh entries reach `f` in the order of the whole block).
+    /// O(n r^2).
     pub fn request(&mut self, keys: &mut Vec<u128>, rng: &mut Rng) {
         // Each pass searches one side in full and holds the other at the current pivots
         // plus max(1, r/4) random extras, so its residual is a real error estimate and the
@@ -175,31 +237,109 @@ impl BondSearch {
             self.rs.extend_from_slice(&self.i0);
             self.cs.extend(0..self.cols.len());
         }
-        for &c in &self.cs {
-            let kc = self.cols.keys[c];
-            keys.extend(self.rs.iter().map(|&r| self.rows.keys[r].wrapping_add(kc)));
+        self.searching_rows = search_rows;
+        self.need.clear();
+        if search_rows {
+            let memo = &self.col_memo;
+            self.need
+                .extend((0..self.cs.len()).filter(|&t| !memo.has(self.cs[t])));
+            for &t in &self.need {
+                let kc = self.cols.keys[self.cs[t]];
+                keys.extend(self.rs.iter().map(|&r| self.rows.keys[r].wrapping_add(kc)));
+            }
+        } else {
+            let memo = &self.row_memo;
+            self.need
+                .extend((0..self.rs.len()).filter(|&t| !memo.has(self.rs[t])));
+            for &c in &self.cs {
+                let kc = self.cols.keys[c];
+                keys.extend(
+                    self.need
+                        .iter()
+                        .map(|&t| self.rows.keys[self.rs[t]].wrapping_add(kc)),
+                );
+            }
         }
     }
 
-    /// Entries in the block of the pass in flight.
+    /// Entries the pass in flight fetches.
     pub fn block_len(&self) -> usize {
-        self.rs.len() * self.cs.len()
+        if self.searching_rows {
+            self.rs.len() * self.need.len()
+        } else {
+            self.need.len() * self.cs.len()
+        }
     }
 
-    /// Writes the multi-index of entry `e` of the block in flight into `buf`. O(d).
+    /// Writes the multi-index of fetched entry `e` of the pass in flight into `buf`. O(d).
     #[inline]
     pub fn write_index(&self, e: usize, buf: &mut [u32]) {
-        let m = self.rs.len();
+        let (r, c) = if self.searching_rows {
+            let m = self.rs.len();
+            (self.rs[e % m], self.cs[self.need[e / m]])
+        } else {
+            let m = self.need.len();
+            (self.rs[self.need[e % m]], self.cs[e / m])
+        };
         let rw = self.rows.width;
-        buf[..rw].copy_from_slice(self.rows.get(self.rs[e % m]));
-        buf[rw..].copy_from_slice(self.cols.get(self.cs[e / m]));
+        buf[..rw].copy_from_slice(self.rows.get(r));
+        buf[rw..].copy_from_slice(self.cols.get(c));
     }
 
-    /// Re-pivots on the fetched block (overwritten by the LU) and says whether the search
-    /// is done. O(n r^3).
-    pub fn absorb(&mut self, block: &mut [f64], prm: &BondParams) -> bool {
+    /// Assembles the pass's block from the memo and the `fetched` entries (the layout of
+    /// [`Self::request`]) and memoizes the fetched lines. O(m n).
+    fn assemble(&mut self, fetched: &[f64]) {
         let (m, n) = (self.rs.len(), self.cs.len());
-        let lu = rrlu(block, m, n, prm.abstol, self.cap);
+        self.block.clear();
+        self.block.resize(m * n, 0.0);
+        if self.searching_rows {
+            // rs is every row: the lines are whole columns.
+            let mut next = 0;
+            for (t, &c) in self.cs.iter().enumerate() {
+                let dst = &mut self.block[t * m..(t + 1) * m];
+                match self.col_memo.get(c) {
+                    Some(col) => dst.copy_from_slice(col),
+                    None => {
+                        debug_assert_eq!(self.need[next], t);
+                        let src = &fetched[next * m..(next + 1) * m];
+                        dst.copy_from_slice(src);
+                        self.col_memo.insert(c).copy_from_slice(src);
+                        next += 1;
+                    }
+                }
+            }
+        } else {
+            // cs is every column: the lines are whole rows, stored along cs.
+            let k = self.need.len();
+            for (t, &r) in self.rs.iter().enumerate() {
+                if let Some(row) = self.row_memo.get(r) {
+                    for (j, &v) in row.iter().enumerate() {
+                        self.block[t + j * m] = v;
+                    }
+                }
+            }
+            for (q, &t) in self.need.iter().enumerate() {
+                let row = self.row_memo.insert(self.rs[t]);
+                for j in 0..n {
+                    let v = fetched[q + j * k];
+                    row[j] = v;
+                    self.block[t + j * m] = v;
+                }
+            }
+        }
+    }
+
+    /// Re-pivots on the pass's block, assembled from the memo and the `fetched` entries,
+    /// and says whether the search is done. O(n r^3).
+    pub fn absorb(&mut self, fetched: &[f64], prm: &BondParams) -> bool {
+        self.assemble(fetched);
+        self.pivot(prm)
+    }
+
+    /// The rrLU of the assembled block and the stopping rule of [`Self::absorb`].
+    fn pivot(&mut self, prm: &BondParams) -> bool {
+        let (m, n) = (self.rs.len(), self.cs.len());
+        let lu = rrlu(&mut self.block, m, n, prm.abstol, self.cap);
         let low_rank = lu.rows.len() < m.min(n) && !lu.capped;
         let ni: Vec<usize> = lu.rows.iter().map(|&p| self.rs[p]).collect();
         let nj: Vec<usize> = lu.cols.iter().map(|&p| self.cs[p]).collect();
@@ -288,7 +428,7 @@ where
         let mut running = Vec::with_capacity(active.len());
         for (t, &a) in active.iter().enumerate() {
             debug_assert_eq!(ends[t] - start, searches[a].block_len());
-            if !searches[a].absorb(&mut block[start..ends[t]], prm) {
+            if !searches[a].absorb(&block[start..ends[t]], prm) {
                 running.push(a);
             }
             start = ends[t];
@@ -322,5 +462,76 @@ fn add_random(set: &mut Vec<usize>, extra: usize, total: usize, rng: &mut Rng) {
             set.push(p);
             added += 1;
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A rank-3 function of four variables.
+    fn value(x: &[u32]) -> f64 {
+        let v: Vec<f64> = x.iter().map(|&i| i as f64).collect();
+        (0.3 * v[0] + 0.7 * v[1]).sin() * (0.2 * v[2] - v[3]).cos()
+            + 0.1 * v[0] * v[3]
+            + 1.0 / (1.0 + v[1] + v[2])
+    }
+
+    #[test]
+    fn blocks_from_memoized_lines_are_the_function_and_save_lookups() {
+        let sizes = [3usize, 4, 5, 3];
+        let mut cache = Cache::new(&sizes, 0, |idx: &[u32], out: &mut [f64]| {
+            for (o, x) in out.iter_mut().zip(idx.chunks_exact(4)) {
+                *o = value(x);
+            }
+            Ok(())
+        });
+        let mut piv = Pivots::from_point(&sizes, &[1, 2, 3, 1]);
+        let mut rng = Rng::new(3);
+        let prm = BondParams {
+            abstol: 1e-12,
+            max_rank: 4,
+            rook_passes: 3,
+        };
+        let (mut fetched, mut entries) = (0, 0);
+        for (b, forward) in [
+            (0, true),
+            (1, true),
+            (2, true),
+            (2, false),
+            (1, false),
+            (0, false),
+        ] {
+            let mut s = BondSearch::new(&piv, &cache.keys, b, forward, prm.max_rank);
+            loop {
+                let mut keys = Vec::new();
+                s.request(&mut keys, &mut rng);
+                assert_eq!(keys.len(), s.block_len());
+                let mut got = vec![0.0; keys.len()];
+                cache
+                    .fetch(&keys, |e, buf| s.write_index(e, buf), &mut got)
+                    .unwrap();
+                s.assemble(&got);
+                let m = s.rs.len();
+                for (t, &c) in s.cs.iter().enumerate() {
+                    for (u, &r) in s.rs.iter().enumerate() {
+                        let x: Vec<u32> = s.rows.get(r).iter().chain(s.cols.get(c)).copied().collect();
+                        assert_eq!(
+                            s.block[u + t * m].to_bits(),
+                            value(&x).to_bits(),
+                            "bond {b} at {x:?}"
+                        );
+                    }
+                }
+                fetched += keys.len();
+                entries += s.block.len();
+                if s.pivot(&prm) {
+                    break;
+                }
+            }
+            s.finish(&mut piv);
+        }
+        // Lines that a later pass shares were copied, not looked up again.
+        assert!(fetched < entries, "fetched {fetched} of {entries}");
     }
 }

@@ -37,6 +37,19 @@ pub(crate) struct SlotTable {
     len: usize,
 }
 
+/// Starts loading the cache line of `x` (a hint; no effect on results).
+#[inline]
+pub(crate) fn prefetch<T>(x: &T) {
+    #[cfg(target_arch = "x86_64")]
+    // SAFETY: prefetching is a hint on a valid reference; it reads nothing.
+    unsafe {
+        use std::arch::x86_64::{_mm_prefetch, _MM_HINT_T0};
+        _mm_prefetch::<_MM_HINT_T0>((x as *const T).cast());
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = x;
+}
+
 #[inline]
 fn hash(k: u128) -> usize {
     let mut h = KeyHasher::default();
@@ -65,15 +78,7 @@ impl SlotTable {
     /// Starts loading the bucket of `k` into the cache (a hint; no effect on results).
     #[inline]
     pub fn prefetch(&self, k: u128) {
-        let b = &self.buckets[hash(k) & self.mask];
-        #[cfg(target_arch = "x86_64")]
-        // SAFETY: prefetching is a hint on a valid reference; it reads nothing.
-        unsafe {
-            use std::arch::x86_64::{_mm_prefetch, _MM_HINT_T0};
-            _mm_prefetch::<_MM_HINT_T0>((b as *const Bucket).cast());
-        }
-        #[cfg(not(target_arch = "x86_64"))]
-        let _ = b;
+        prefetch(&self.buckets[hash(k) & self.mask]);
     }
 
     /// The slot of `k`, or `Err(bucket)` naming where [`Self::insert_at`] would put it.
