@@ -219,7 +219,9 @@ impl Grid {
     }
 
     /// Interpolation weights at `x`. Discrete grids give the nearest value's index.
-    #[inline]
+    /// Always inlined: it is called once per variable in every V evaluation, and as a
+    /// call it returned its 72-byte result through memory.
+    #[inline(always)]
     pub fn stencil(&self, x: f64, interp: Interp) -> Stencil {
         match self {
             Grid::Discrete { .. } => Stencil::single(self.nearest(x)),
@@ -253,6 +255,7 @@ impl Grid {
     }
 }
 
+#[inline(always)]
 fn linear_stencil(i0: usize, i1: usize, f: f64) -> Stencil {
     Stencil {
         idx: [i0, i1, 0, 0],
@@ -262,6 +265,7 @@ fn linear_stencil(i0: usize, i1: usize, f: f64) -> Stencil {
 }
 
 /// Cubic Lagrange weights for nodes at local coordinates 0, 1, 2, 3 evaluated at `u`.
+#[inline(always)]
 fn cubic_stencil(u: f64, node: impl Fn(usize) -> usize) -> Stencil {
     let (a, b, c, d) = (u, u - 1.0, u - 2.0, u - 3.0);
     Stencil {

@@ -68,16 +68,51 @@ impl Core {
     #[inline]
     pub fn row_times_slice(&self, v: &[f64], i: usize, out: &mut [f64]) {
         let (r0, n) = (self.r0, self.n);
-        let col = |b: usize| &self.data[r0 * (i + n * b)..r0 * (i + n * b) + r0];
-        for_each_dot(v, self.r1.min(out.len()), col, |b, d| out[b] = d);
+        let r1 = self.r1.min(out.len());
+        match r0 {
+            1 => self.short_dots::<1>(v, i, r1, |b, d| out[b] = d),
+            2 => self.short_dots::<2>(v, i, r1, |b, d| out[b] = d),
+            3 => self.short_dots::<3>(v, i, r1, |b, d| out[b] = d),
+            _ => {
+                let col = |b: usize| &self.data[r0 * (i + n * b)..r0 * (i + n * b) + r0];
+                for_each_dot(v, r1, col, |b, d| out[b] = d);
+            }
+        }
     }
 
     /// `out[b] += w * sum_a v[a] * G[a, i, b]`.
     #[inline]
     pub fn row_times_slice_acc(&self, v: &[f64], i: usize, w: f64, out: &mut [f64]) {
         let (r0, n) = (self.r0, self.n);
-        let col = |b: usize| &self.data[r0 * (i + n * b)..r0 * (i + n * b) + r0];
-        for_each_dot(v, self.r1.min(out.len()), col, |b, d| out[b] += w * d);
+        let r1 = self.r1.min(out.len());
+        match r0 {
+            1 => self.short_dots::<1>(v, i, r1, |b, d| out[b] += w * d),
+            2 => self.short_dots::<2>(v, i, r1, |b, d| out[b] += w * d),
+            3 => self.short_dots::<3>(v, i, r1, |b, d| out[b] += w * d),
+            _ => {
+                let col = |b: usize| &self.data[r0 * (i + n * b)..r0 * (i + n * b) + r0];
+                for_each_dot(v, r1, col, |b, d| out[b] += w * d);
+            }
+        }
+    }
+
+    /// `f(b, dot(v, G[:, i, b]))` for `b < r1` when `r0 = R < 4`: [`dot`]'s four
+    /// accumulators then all stay +0.0, so its sum is `0 + v0 g0 + v1 g1 + ...` in that
+    /// order, written out here without its chunk bookkeeping (the same bits; V's ranks
+    /// are 1-3 for most systems, and these calls are the hot loop of its evaluation).
+    #[inline(always)]
+    fn short_dots<const R: usize>(&self, v: &[f64], i: usize, r1: usize, mut f: impl FnMut(usize, f64)) {
+        let v: &[f64; R] = v[..R].try_into().expect("R values");
+        let n = self.n;
+        for b in 0..r1 {
+            let at = R * (i + n * b);
+            let g: &[f64; R] = self.data[at..at + R].try_into().expect("R values");
+            let mut t = 0.0;
+            for j in 0..R {
+                t += v[j] * g[j];
+            }
+            f(b, t);
+        }
     }
 
     /// `out[a] = sum_b G[a, i, b] * v[b]`: slice `i` times a column vector. O(r0 r1).
@@ -404,13 +439,28 @@ pub(crate) mod tests {
                 assert_eq!(d[k].to_bits(), dot(&a, &b[k][..len]).to_bits(), "len {len}");
             }
         }
-        let c = Core::from_fn(7, 3, 11, |_, _, _| rng.normal());
-        let v: Vec<f64> = (0..7).map(|_| rng.normal()).collect();
-        let mut out = vec![0.5; 11];
-        c.row_times_slice_acc(&v, 2, 0.25, &mut out);
-        for (b, o) in out.iter().enumerate() {
-            let col: Vec<f64> = (0..7).map(|a| c.at(a, 2, b)).collect();
-            assert_eq!(o.to_bits(), (0.5 + 0.25 * dot(&v, &col)).to_bits());
+        // r0 = 1..3 take the written-out short dots, r0 >= 4 the four-at-a-time ones; zero
+        // entries check the sign of zero sums too.
+        for r0 in 1..8 {
+            let c = Core::from_fn(
+                r0,
+                3,
+                11,
+                |a, _, b| if (a + b) % 5 == 0 { -0.0 } else { rng.normal() },
+            );
+            let v: Vec<f64> = (0..r0).map(|a| if a == 1 { 0.0 } else { rng.normal() }).collect();
+            let (mut acc, mut set) = (vec![0.5; 11], vec![0.0; 11]);
+            c.row_times_slice_acc(&v, 2, 0.25, &mut acc);
+            c.row_times_slice(&v, 2, &mut set);
+            for b in 0..11 {
+                let col: Vec<f64> = (0..r0).map(|a| c.at(a, 2, b)).collect();
+                assert_eq!(
+                    acc[b].to_bits(),
+                    (0.5 + 0.25 * dot(&v, &col)).to_bits(),
+                    "r0 {r0}"
+                );
+                assert_eq!(set[b].to_bits(), dot(&v, &col).to_bits(), "r0 {r0}");
+            }
         }
     }
 
