@@ -134,20 +134,29 @@ pub(crate) fn packed_len(rows: u64, widths: &[u8]) -> Option<u64> {
 /// first, then zero bytes to a multiple of 8. O(len).
 pub(crate) fn put_packed(out: &mut Vec<u8>, xs: &[u16], widths: &[u8]) {
     let start = out.len();
+    let rows = xs.len() / widths.len().max(1);
+    if let Some(len) = packed_len(rows as u64, widths) {
+        out.reserve(len as usize);
+    }
+    // Whole 32-bit words leave the accumulator at once (it holds < 32 + 16 bits), so the
+    // stream is the same as byte by byte, with a quarter of the appends (the coordinator's
+    // hot loop for every advantage batch).
     let (mut acc, mut bits) = (0u64, 0u32);
     for row in xs.chunks_exact(widths.len()) {
         for (&x, &w) in row.iter().zip(widths) {
             acc |= u64::from(x) << bits;
             bits += u32::from(w);
-            while bits >= 8 {
-                out.push(acc as u8);
-                acc >>= 8;
-                bits -= 8;
+            if bits >= 32 {
+                out.extend_from_slice(&(acc as u32).to_le_bytes());
+                acc >>= 32;
+                bits -= 32;
             }
         }
     }
-    if bits > 0 {
+    while bits > 0 {
         out.push(acc as u8);
+        acc >>= 8;
+        bits = bits.saturating_sub(8);
     }
     let n = out.len() - start;
     out.resize(out.len() + pad_len(n), 0);
