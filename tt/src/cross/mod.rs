@@ -18,6 +18,7 @@
 
 mod cache;
 mod lu;
+mod memo;
 mod pivots;
 mod rook;
 mod search;

@@ -12,6 +12,7 @@
 
 use super::cache::{Cache, KeyMap, Keys};
 use super::lu::rrlu;
+use super::memo::{LineMemo, TBlock};
 use super::pivots::Pivots;
 use crate::error::Result;
 use crate::rng::Rng;
@@ -104,46 +105,6 @@ pub(crate) struct BondSearch {
     need: Vec<usize>,
     /// The assembled block of the pass (column-major `rs x cs`), overwritten by the LU.
     block: Vec<f64>,
-}
-
-/// Lines (whole columns or whole rows of one bond's `Pi_b`) that a rook search fetched:
-/// successive passes on the same side share most of their lines (the pivots move little),
-/// and copying a line is far cheaper than looking each of its entries up in the cache,
-/// whose table is too large for the processor's caches (hard-move(8) did 4.1 lookups per
-/// evaluation before). Memory: at most the entries this search fetched.
-struct LineMemo {
-    /// Per line position: its offset in `store` divided by `len`, or `NONE`.
-    at: Vec<u32>,
-    store: Vec<f64>,
-    /// Entries per line.
-    len: usize,
-}
-
-impl LineMemo {
-    const NONE: u32 = u32::MAX;
-
-    fn new(lines: usize, len: usize) -> Self {
-        LineMemo {
-            at: vec![Self::NONE; lines],
-            store: Vec::new(),
-            len,
-        }
-    }
-    fn get(&self, line: usize) -> Option<&[f64]> {
-        let a = self.at[line];
-        (a != Self::NONE).then(|| &self.store[a as usize * self.len..(a as usize + 1) * self.len])
-    }
-    fn has(&self, line: usize) -> bool {
-        self.at[line] != Self::NONE
-    }
-    /// Starts storing `line` (absent) and returns its entries to fill.
-    fn insert(&mut self, line: usize) -> &mut [f64] {
-        let a = self.store.len() / self.len.max(1);
-        self.at[line] = a as u32;
-        self.store.resize(self.store.len() + self.len, 0.0);
-        let len = self.len;
-        &mut self.store[a * len..(a + 1) * len]
-    }
 }
 
 impl BondSearch {
@@ -363,6 +324,78 @@ impl BondSearch {
             || self.pass >= 8 * prm.rook_passes
     }
 
+    /// The TT assembly's block `T` of the site this search leaves complete in its memo
+    /// ([`TBlock`]): after a forward search that ended on a row pass, site `b`'s
+    /// `f(I_b, n_b, J_b)` (every row of the pivot columns); after a backward one that
+    /// ended on a column pass, site `b + 1`'s (the pivot rows over every column). `None`
+    /// when the last pass searched the other side. Call before [`Self::finish`].
+    /// O(r0 n r1).
+    pub fn t_block(&self, piv: &Pivots) -> Option<TBlock> {
+        let (b, d) = (self.b, piv.dim());
+        if self.forward {
+            let (n, r0, r1) = (piv.sizes[b], piv.left_count(b), self.j0.len());
+            let cols: Vec<&[f64]> = self
+                .j0
+                .iter()
+                .map(|&c| self.col_memo.get(c))
+                .collect::<Option<_>>()?;
+            let mut data = vec![0.0; r0 * n * r1];
+            // Rows a * n + i of the search are prefix a of I_b followed by node i.
+            for (q, col) in cols.iter().enumerate() {
+                for i in 0..n {
+                    for a in 0..r0 {
+                        data[a + r0 * (i + n * q)] = col[a * n + i];
+                    }
+                }
+            }
+            Some(TBlock {
+                site: b,
+                left: if b == 0 {
+                    Vec::new()
+                } else {
+                    piv.rows[b - 1].clone()
+                },
+                right: self
+                    .j0
+                    .iter()
+                    .flat_map(|&p| self.cols.get(p).iter().copied())
+                    .collect(),
+                data,
+            })
+        } else {
+            let s = b + 1;
+            let (n, r0, rc) = (piv.sizes[s], self.i0.len(), piv.right_count(s));
+            let rows: Vec<&[f64]> = self
+                .i0
+                .iter()
+                .map(|&r| self.row_memo.get(r))
+                .collect::<Option<_>>()?;
+            let mut data = vec![0.0; r0 * n * rc];
+            // Columns i * rc + j of the search are node i followed by suffix j of J_{b+1}.
+            for (a, row) in rows.iter().enumerate() {
+                for i in 0..n {
+                    for j in 0..rc {
+                        data[a + r0 * (i + n * j)] = row[i * rc + j];
+                    }
+                }
+            }
+            Some(TBlock {
+                site: s,
+                left: self
+                    .i0
+                    .iter()
+                    .flat_map(|&p| self.rows.get(p).iter().copied())
+                    .collect(),
+                right: if s + 1 < d {
+                    piv.cols[s].clone()
+                } else {
+                    Vec::new()
+                },
+                data,
+            })
+        }
+    }
+
     /// Writes the found pivots into bond `b`'s sets.
     pub fn finish(self, piv: &mut Pivots) -> BondUpdate {
         let b = self.b;
@@ -384,7 +417,8 @@ impl BondSearch {
 /// searches in lockstep: each pass, the blocks of every search still running go to `f` in
 /// one cache fetch. Random extras are drawn search by search in `group` order, so the
 /// result depends on the group and its order only. A group of one bond is the classic
-/// sequential update. Returns one [`BondUpdate`] per bond of `group`.
+/// sequential update. Returns one [`BondUpdate`] per bond of `group`, and puts the `T`
+/// blocks the searches leave complete into `blocks` (indexed by site).
 pub(crate) fn update_bonds<F>(
     piv: &mut Pivots,
     cache: &mut Cache<F>,
@@ -392,6 +426,7 @@ pub(crate) fn update_bonds<F>(
     forward: bool,
     prm: &BondParams,
     rng: &mut Rng,
+    blocks: &mut [Option<TBlock>],
 ) -> Result<Vec<BondUpdate>>
 where
     F: FnMut(&[u32], &mut [f64]) -> Result<()>,
@@ -435,7 +470,15 @@ where
         }
         active = running;
     }
-    Ok(searches.into_iter().map(|s| s.finish(piv)).collect())
+    let mut updates = Vec::with_capacity(searches.len());
+    for s in searches {
+        if let Some(t) = s.t_block(piv) {
+            let site = t.site;
+            blocks[site] = Some(t);
+        }
+        updates.push(s.finish(piv));
+    }
+    Ok(updates)
 }
 
 fn dedup(v: &mut Vec<usize>) {

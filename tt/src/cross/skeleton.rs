@@ -52,7 +52,7 @@ where
             holdout_error: r.holdout_error,
         });
     }
-    let tt = build_tt(pivots, &mut cache)?;
+    let tt = build_tt(pivots, &mut cache, &[])?;
     if cache.max_abs() == 0.0 {
         return Err(TtError::ZeroFunction);
     }

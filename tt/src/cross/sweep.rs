@@ -3,6 +3,7 @@
 
 use super::cache::Cache;
 use super::lu::solve_right;
+use super::memo::TBlock;
 use super::pivots::Pivots;
 use super::rook::{update_bonds, BondParams};
 use super::search;
@@ -41,6 +42,7 @@ where
     let mut missed_before = false;
     let (mut search_error, mut search_evals) = (None, 0usize);
     let mut climbed: Vec<Vec<u32>> = Vec::new();
+    let mut t_blocks: Vec<Option<TBlock>> = vec![None; d];
     let termination = 'outer: loop {
         let forward = sweeps % 2 == 0;
         // Even-odd only for the first sweep (forward and back): a warm-started cross that
@@ -61,7 +63,15 @@ where
                 max_rank: opts.max_rank,
                 rook_passes: opts.rook_passes,
             };
-            let us = update_bonds(&mut piv, &mut cache, &group, forward, &prm, &mut rng)?;
+            let us = update_bonds(
+                &mut piv,
+                &mut cache,
+                &group,
+                forward,
+                &prm,
+                &mut rng,
+                &mut t_blocks,
+            )?;
             for (&b, u) in group.iter().zip(us) {
                 bond_err[b] = u.error;
                 capped[b] = u.capped;
@@ -72,7 +82,7 @@ where
             return Err(TtError::ZeroFunction);
         }
         let pe = pivot_error(&bond_err, cache.max_abs());
-        let tt = build_tt(&piv, &mut cache)?;
+        let tt = build_tt(&piv, &mut cache, &t_blocks)?;
         let he = holdout_error(&tt, &hidx, &hval, cache.max_abs())?;
         let ranks = piv.ranks();
         // Stopping rule. The pivot error only sees the blocks the rook search looked at and
@@ -169,7 +179,7 @@ where
     let (tt, holdout_error) = match built {
         Some(b) => b,
         None => {
-            let tt = build_tt(&piv, &mut cache)?;
+            let tt = build_tt(&piv, &mut cache, &t_blocks)?;
             let he = holdout_error(&tt, &hidx, &hval, cache.max_abs())?;
             (tt, he)
         }
@@ -197,7 +207,7 @@ const EVEN_ODD_HALF_SWEEPS: usize = 2;
 /// The bonds of one half-sweep, in groups updated together: one bond each in sweep order
 /// (`Sequential`), or the even bonds then the odd ones (`EvenOdd`; odd first on backward
 /// half-sweeps, each group in the sweep's direction).
-fn bond_groups(bonds: usize, forward: bool, order: BondOrder) -> Vec<Vec<usize>> {
+pub(crate) fn bond_groups(bonds: usize, forward: bool, order: BondOrder) -> Vec<Vec<usize>> {
     match order {
         BondOrder::Sequential if forward => (0..bonds).map(|b| vec![b]).collect(),
         BondOrder::Sequential => (0..bonds).rev().map(|b| vec![b]).collect(),
@@ -382,7 +392,11 @@ pub(crate) fn holdout_error(
 /// The TCI TT form `G_k = T_k P_k^{-1}` (`G_d = T_d`) with `T_k = f(I_k, n_k, J_k)` and
 /// `P_k = f(I_{k+1}, J_k)`, values through the cache (mostly hits after a sweep). The
 /// product applies `P_k^{-1}` by LU solves. O(d n r^2) evaluations at most, O(d n r^3).
-pub(crate) fn build_tt<F>(piv: &Pivots, cache: &mut Cache<F>) -> Result<TensorTrain>
+pub(crate) fn build_tt<F>(
+    piv: &Pivots,
+    cache: &mut Cache<F>,
+    blocks: &[Option<TBlock>],
+) -> Result<TensorTrain>
 where
     F: FnMut(&[u32], &mut [f64]) -> Result<()>,
 {
@@ -391,26 +405,39 @@ where
     let mut keys = Vec::new();
     for k in 0..d {
         let (r0, n, r1) = (piv.left_count(k), piv.sizes[k], piv.right_count(k));
-        let lk: Vec<u128> = (0..r0).map(|a| cache.keys.key(0, piv.left(k, a))).collect();
         let rk: Vec<u128> = (0..r1).map(|b| cache.keys.key(k + 1, piv.right(k, b))).collect();
-        keys.clear();
-        for &kb in &rk {
-            for i in 0..n {
-                let ki = cache.keys.single(k, i).wrapping_add(kb);
-                keys.extend(lk.iter().map(|&ka| ka.wrapping_add(ki)));
+        let left: &[u32] = if k == 0 { &[] } else { &piv.rows[k - 1] };
+        let right: &[u32] = if k + 1 < d { &piv.cols[k] } else { &[] };
+        let cut = blocks
+            .get(k)
+            .and_then(Option::as_ref)
+            .filter(|t| t.fits(left, right, r0 * n * r1));
+        let mut data = match cut {
+            // The values the cache holds for these entries: the search fetched them.
+            Some(t) => t.data.clone(),
+            None => {
+                let lk: Vec<u128> = (0..r0).map(|a| cache.keys.key(0, piv.left(k, a))).collect();
+                keys.clear();
+                for &kb in &rk {
+                    for i in 0..n {
+                        let ki = cache.keys.single(k, i).wrapping_add(kb);
+                        keys.extend(lk.iter().map(|&ka| ka.wrapping_add(ki)));
+                    }
+                }
+                let mut data = vec![0.0; r0 * n * r1];
+                cache.fetch(
+                    &keys,
+                    |e, buf| {
+                        let (a, i, b) = (e % r0, (e / r0) % n, e / (r0 * n));
+                        buf[..k].copy_from_slice(piv.left(k, a));
+                        buf[k] = i as u32;
+                        buf[k + 1..].copy_from_slice(piv.right(k, b));
+                    },
+                    &mut data,
+                )?;
+                data
             }
-        }
-        let mut data = vec![0.0; r0 * n * r1];
-        cache.fetch(
-            &keys,
-            |e, buf| {
-                let (a, i, b) = (e % r0, (e / r0) % n, e / (r0 * n));
-                buf[..k].copy_from_slice(piv.left(k, a));
-                buf[k] = i as u32;
-                buf[k + 1..].copy_from_slice(piv.right(k, b));
-            },
-            &mut data,
-        )?;
+        };
         if k + 1 < d {
             // P_k[p, q] = f(I_{k+1}[p], J_k[q]), square since the pivot sets pair up.
             let lp: Vec<u128> = (0..r1).map(|p| cache.keys.key(0, piv.left(k + 1, p))).collect();
