@@ -67,31 +67,29 @@ impl Core {
     /// `out[b] = sum_a v[a] * G[a, i, b]`: a row vector times slice `i`. O(r0 r1).
     #[inline]
     pub fn row_times_slice(&self, v: &[f64], i: usize, out: &mut [f64]) {
-        let (r0, n) = (self.r0, self.n);
         let r1 = self.r1.min(out.len());
-        match r0 {
-            1 => self.short_dots::<1>(v, i, r1, |b, d| out[b] = d),
-            2 => self.short_dots::<2>(v, i, r1, |b, d| out[b] = d),
-            3 => self.short_dots::<3>(v, i, r1, |b, d| out[b] = d),
-            _ => {
-                let col = |b: usize| &self.data[r0 * (i + n * b)..r0 * (i + n * b) + r0];
-                for_each_dot(v, r1, col, |b, d| out[b] = d);
-            }
-        }
+        self.slice_dots(v, i, r1, |b, d| out[b] = d);
     }
 
     /// `out[b] += w * sum_a v[a] * G[a, i, b]`.
     #[inline]
     pub fn row_times_slice_acc(&self, v: &[f64], i: usize, w: f64, out: &mut [f64]) {
-        let (r0, n) = (self.r0, self.n);
         let r1 = self.r1.min(out.len());
+        self.slice_dots(v, i, r1, |b, d| out[b] += w * d);
+    }
+
+    /// `f(b, dot(v, G[:, i, b]))` for `b < r1`: written-out dots for `r0 <= 3`
+    /// ([`Self::short_dots`]), four at a time ([`for_each_dot`]) otherwise.
+    #[inline(always)]
+    fn slice_dots(&self, v: &[f64], i: usize, r1: usize, f: impl FnMut(usize, f64)) {
+        let (r0, n) = (self.r0, self.n);
         match r0 {
-            1 => self.short_dots::<1>(v, i, r1, |b, d| out[b] += w * d),
-            2 => self.short_dots::<2>(v, i, r1, |b, d| out[b] += w * d),
-            3 => self.short_dots::<3>(v, i, r1, |b, d| out[b] += w * d),
+            1 => self.short_dots::<1>(v, i, r1, f),
+            2 => self.short_dots::<2>(v, i, r1, f),
+            3 => self.short_dots::<3>(v, i, r1, f),
             _ => {
                 let col = |b: usize| &self.data[r0 * (i + n * b)..r0 * (i + n * b) + r0];
-                for_each_dot(v, r1, col, |b, d| out[b] += w * d);
+                for_each_dot(v, r1, col, f);
             }
         }
     }

@@ -39,9 +39,9 @@ pub(crate) fn rrlu(a: &mut [f64], m: usize, n: usize, abstol: f64, max_rank: usi
     let mut lcol = vec![0.0; m];
     // The pivot search of step k scans the Schur complement the update of step k - 1 just
     // wrote, so each column is scanned right after its update, while it is in L1 (one pass
-    // over the block per step instead of two). Ties go to the first entry in column-major
-    // order, as a plain scan would.
-    // Only the winning column is scanned for the position.
+    // over the block per step instead of two); only the winning column is then scanned
+    // for the pivot's row. Ties go to the first entry in column-major order, as a plain
+    // scan would.
     let (mut bj, mut best) = (0, -1.0f64);
     for j in 0..n {
         let v = abs_max(&a[j * m..(j + 1) * m]);
@@ -49,7 +49,6 @@ pub(crate) fn rrlu(a: &mut [f64], m: usize, n: usize, abstol: f64, max_rank: usi
             (bj, best) = (j, v);
         }
     }
-    let mut bi = abs_position(&a[bj * m..(bj + 1) * m], best);
     let (error, capped) = loop {
         if k == kmax {
             break (0.0, false);
@@ -60,6 +59,7 @@ pub(crate) fn rrlu(a: &mut [f64], m: usize, n: usize, abstol: f64, max_rank: usi
         if k > 0 && best <= abstol {
             break (best, false);
         }
+        let bi = k + abs_position(&a[bj * m + k..(bj + 1) * m], best);
         if bi != k {
             for j in 0..n {
                 a.swap(bi + j * m, k + j * m);
@@ -95,9 +95,6 @@ pub(crate) fn rrlu(a: &mut [f64], m: usize, n: usize, abstol: f64, max_rank: usi
             if v > best {
                 (bj, best) = (j, v);
             }
-        }
-        if k < kmax {
-            bi = k + abs_position(&a[bj * m + k..(bj + 1) * m], best);
         }
     };
     RrLu {

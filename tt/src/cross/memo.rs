@@ -11,6 +11,8 @@
 //! memory (hard-move(8): 37.0 M lookups for 9.0 M evaluations before the line memo, 32.0 M
 //! after it, 8.9 M of those the assembly's `T` blocks).
 
+use super::pivots::Pivots;
+
 /// Lines (whole columns or whole rows of one bond's `Pi_b`) that a rook search fetched:
 /// successive passes on the same side share most of their lines (the pivots move little),
 /// and copying a line is far cheaper than looking each of its entries up in the cache,
@@ -64,18 +66,21 @@ pub(crate) struct TBlock {
 }
 
 impl TBlock {
-    /// Whether the block is `f(I_k, n_k, J_k)` for these current pivot sets (compared in
-    /// full, so a block of any earlier sweep, order or pivot insertion is never misused).
-    /// O(d r).
-    pub fn fits(&self, left: &[u32], right: &[u32], len: usize) -> bool {
-        self.left == left && self.right == right && self.data.len() == len
+    /// Whether the block is `f(I_k, n_k, J_k)` of site `k` for the current pivots `piv`
+    /// (its sets compared in full, so a block of any earlier sweep, order or pivot
+    /// insertion is never misused). O(d r).
+    pub fn fits(&self, piv: &Pivots, k: usize) -> bool {
+        let len = piv.left_count(k) * piv.sizes[k] * piv.right_count(k);
+        self.site == k
+            && self.left == piv.left_set(k)
+            && self.right == piv.right_set(k)
+            && self.data.len() == len
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::super::cache::Cache;
-    use super::super::pivots::Pivots;
     use super::super::rook::{update_bonds, BondParams};
     use super::super::sweep::{bond_groups, build_tt};
     use super::super::BondOrder;
@@ -125,12 +130,7 @@ mod tests {
                     );
                 }
                 used += (0..sizes.len())
-                    .filter(|&k| {
-                        let left: &[u32] = if k == 0 { &[] } else { &piv.rows[k - 1] };
-                        let right: &[u32] = if k + 1 < sizes.len() { &piv.cols[k] } else { &[] };
-                        let len = piv.left_count(k) * sizes[k] * piv.right_count(k);
-                        blocks[k].as_ref().is_some_and(|t| t.fits(left, right, len))
-                    })
+                    .filter(|&k| blocks[k].as_ref().is_some_and(|t| t.fits(&piv, k)))
                     .count();
             }
             assert!(used > 0, "{order:?}: no block was ever cut");

@@ -106,6 +106,16 @@ impl Pivots {
         k.checked_sub(1).map_or(1, |s| self.rows[s].len() / k)
     }
 
+    /// All prefixes of `I_k`, row-major (`piv.rows[k - 1]`; empty for `k = 0`).
+    pub(crate) fn left_set(&self, k: usize) -> &[u32] {
+        k.checked_sub(1).map_or(&[], |s| &self.rows[s])
+    }
+
+    /// All suffixes of `J_k`, row-major (`piv.cols[k]`; empty for the last site).
+    pub(crate) fn right_set(&self, k: usize) -> &[u32] {
+        self.cols.get(k).map_or(&[], |c| c)
+    }
+
     /// Prefix `a` of `I_k` (length `k`).
     pub(crate) fn left(&self, k: usize, a: usize) -> &[u32] {
         if k == 0 {

@@ -16,6 +16,7 @@ use super::memo::{LineMemo, TBlock};
 use super::pivots::Pivots;
 use crate::error::Result;
 use crate::rng::Rng;
+use crate::tensor_train::Core;
 
 /// What one bond update found.
 #[derive(Clone, Copy, Debug)]
@@ -331,7 +332,7 @@ impl BondSearch {
     /// when the last pass searched the other side. Call before [`Self::finish`].
     /// O(r0 n r1).
     pub fn t_block(&self, piv: &Pivots) -> Option<TBlock> {
-        let (b, d) = (self.b, piv.dim());
+        let b = self.b;
         if self.forward {
             let (n, r0, r1) = (piv.sizes[b], piv.left_count(b), self.j0.len());
             let cols: Vec<&[f64]> = self
@@ -339,46 +340,25 @@ impl BondSearch {
                 .iter()
                 .map(|&c| self.col_memo.get(c))
                 .collect::<Option<_>>()?;
-            let mut data = vec![0.0; r0 * n * r1];
-            // Rows a * n + i of the search are prefix a of I_b followed by node i.
-            for (q, col) in cols.iter().enumerate() {
-                for i in 0..n {
-                    for a in 0..r0 {
-                        data[a + r0 * (i + n * q)] = col[a * n + i];
-                    }
-                }
-            }
             Some(TBlock {
                 site: b,
-                left: if b == 0 {
-                    Vec::new()
-                } else {
-                    piv.rows[b - 1].clone()
-                },
+                left: piv.left_set(b).to_vec(),
                 right: self
                     .j0
                     .iter()
                     .flat_map(|&p| self.cols.get(p).iter().copied())
                     .collect(),
-                data,
+                // Rows a * n + i of the search are prefix a of I_b followed by node i.
+                data: Core::from_fn(r0, n, r1, |a, i, q| cols[q][a * n + i]).data,
             })
         } else {
             let s = b + 1;
-            let (n, r0, rc) = (piv.sizes[s], self.i0.len(), piv.right_count(s));
+            let (n, r0, r1) = (piv.sizes[s], self.i0.len(), piv.right_count(s));
             let rows: Vec<&[f64]> = self
                 .i0
                 .iter()
                 .map(|&r| self.row_memo.get(r))
                 .collect::<Option<_>>()?;
-            let mut data = vec![0.0; r0 * n * rc];
-            // Columns i * rc + j of the search are node i followed by suffix j of J_{b+1}.
-            for (a, row) in rows.iter().enumerate() {
-                for i in 0..n {
-                    for j in 0..rc {
-                        data[a + r0 * (i + n * j)] = row[i * rc + j];
-                    }
-                }
-            }
             Some(TBlock {
                 site: s,
                 left: self
@@ -386,12 +366,9 @@ impl BondSearch {
                     .iter()
                     .flat_map(|&p| self.rows.get(p).iter().copied())
                     .collect(),
-                right: if s + 1 < d {
-                    piv.cols[s].clone()
-                } else {
-                    Vec::new()
-                },
-                data,
+                right: piv.right_set(s).to_vec(),
+                // Columns i * r1 + j of the search are node i followed by suffix j of J_s.
+                data: Core::from_fn(r0, n, r1, |a, i, j| rows[a][i * r1 + j]).data,
             })
         }
     }

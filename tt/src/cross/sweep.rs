@@ -406,12 +406,7 @@ where
     for k in 0..d {
         let (r0, n, r1) = (piv.left_count(k), piv.sizes[k], piv.right_count(k));
         let rk: Vec<u128> = (0..r1).map(|b| cache.keys.key(k + 1, piv.right(k, b))).collect();
-        let left: &[u32] = if k == 0 { &[] } else { &piv.rows[k - 1] };
-        let right: &[u32] = if k + 1 < d { &piv.cols[k] } else { &[] };
-        let cut = blocks
-            .get(k)
-            .and_then(Option::as_ref)
-            .filter(|t| t.fits(left, right, r0 * n * r1));
+        let cut = blocks.get(k).and_then(Option::as_ref).filter(|t| t.fits(piv, k));
         let mut data = match cut {
             // The values the cache holds for these entries: the search fetched them.
             Some(t) => t.data.clone(),
