@@ -111,10 +111,37 @@ pub struct TtpiConfig {
     /// files of runs without it are unchanged.
     #[serde(default, skip_serializing_if = "is_zero")]
     pub value_max_rank: usize,
+    /// Rook passes per bond update of every cross ([`tt::cross::CrossOptions::rook_passes`]).
+    /// TTPI keeps 3, what its policies were validated with; the library's default is 1
+    /// (25-40 % fewer evaluations on the hard benchmark functions), which trained
+    /// hard-move(8) 18 % faster but to mu 0.898 instead of 0.939. Not written when 3.
+    #[serde(default = "three", skip_serializing_if = "is_three")]
+    pub cross_rook_passes: usize,
+    /// Pivot truncation of every cross as a fraction of its tolerance
+    /// ([`tt::cross::CrossOptions::pivot_margin`]); TTPI keeps 1 (the library's default is
+    /// 0.25). Not written when 1.
+    #[serde(default = "unit", skip_serializing_if = "is_unit")]
+    pub cross_pivot_margin: f64,
 }
 
 fn is_zero(x: &usize) -> bool {
     *x == 0
+}
+
+fn three() -> usize {
+    3
+}
+
+fn is_three(x: &usize) -> bool {
+    *x == 3
+}
+
+fn unit() -> f64 {
+    1.0
+}
+
+fn is_unit(x: &f64) -> bool {
+    *x == 1.0
 }
 
 /// At most this many actions are tried per state by the max backup (the workers' bound).
@@ -170,6 +197,8 @@ impl Default for TtpiConfig {
             backup_actions: 0,
             lookahead_table: 0,
             bond_order: sequential(),
+            cross_rook_passes: three(),
+            cross_pivot_margin: unit(),
             value_max_rank: 0,
         }
     }
@@ -258,6 +287,11 @@ pub const CONFIG_KEYS: &[(&str, &str)] = &[
         "bond_order",
         "cross bond updates: sequential, or even-odd (experimental: fewer cluster round trips, worse on hard crosses)",
     ),
+    ("cross_rook_passes", "rook passes per bond update of every cross (library default: 1)"),
+    (
+        "cross_pivot_margin",
+        "pivot truncation of every cross as a fraction of its tolerance, in (0, 1] (library default: 0.25)",
+    ),
 ];
 
 impl TtpiConfig {
@@ -270,6 +304,12 @@ impl TtpiConfig {
         table
             .entry("value_max_rank")
             .or_insert(toml::Value::Integer(self.value_max_rank as i64));
+        table
+            .entry("cross_rook_passes")
+            .or_insert(toml::Value::Integer(self.cross_rook_passes as i64));
+        table
+            .entry("cross_pivot_margin")
+            .or_insert(toml::Value::Float(self.cross_pivot_margin));
         for (k, v) in pairs {
             let Some(old) = table.get(k) else {
                 rest.insert(k.clone(), v.clone());
@@ -386,6 +426,12 @@ impl TtpiConfig {
         pos("advantage_tol", self.advantage_tol)?;
         pos("convergence_tol", self.convergence_tol)?;
         pos("round_tol", self.round_tol)?;
+        if !(self.cross_pivot_margin > 0.0 && self.cross_pivot_margin <= 1.0) {
+            return Err(format!(
+                "config key 'cross_pivot_margin' = {} must be in (0, 1]",
+                self.cross_pivot_margin
+            ));
+        }
         if self.skeleton_tol != 0.0 {
             pos("skeleton_tol", self.skeleton_tol)?;
         }
@@ -398,6 +444,7 @@ impl TtpiConfig {
             ("max_evals", self.max_evals, 100),
             ("max_sweeps", self.max_sweeps, 1),
             ("action_hold", self.action_hold, 1),
+            ("cross_rook_passes", self.cross_rook_passes, 1),
         ] {
             if v < lo {
                 return Err(format!("config key '{k}' = {v} must be at least {lo}"));

@@ -94,6 +94,11 @@ pub(crate) fn cross_opts(cfg: &TtpiConfig, tol: f64, warm: Option<&Pivots>, seed
         initial_pivots: if cfg.warm_start { warm.cloned() } else { None },
         // Validated with the config.
         bond_order: cfg.bond_order_kind().unwrap_or_default(),
+        rook_passes: cfg.cross_rook_passes,
+        pivot_margin: cfg.cross_pivot_margin,
+        // No stall rule: TTPI's crosses run few half-sweeps, and their policies were
+        // validated without it.
+        min_pivot_margin: cfg.cross_pivot_margin,
         ..CrossOptions::default()
     }
 }

@@ -249,8 +249,10 @@ fn a_killed_worker_is_survived() {
     let ep = free_endpoint();
     let out = d.join("p.json");
     let coord = remote_train(&out, &ep, "8", &["--min-workers", "2"]);
-    let _a = worker(&d, "ka", &ep);
-    let mut b = slow_worker(&d, "kb", &ep, 30);
+    // Both slowed: the training (0.3 s with two fast workers) must outlast the victim's
+    // first batches, which a 30 ms worker beside a fast one did not always get in time.
+    let _a = slow_worker(&d, "ka", &ep, 3);
+    let mut b = slow_worker(&d, "kb", &ep, 10);
     wait_until("the victim to evaluate", Duration::from_secs(60), || {
         batches_in(&b.log()) >= 5
     });

@@ -4,15 +4,18 @@
 //! [path/to/cross-functions.json]]` (or set `CROSS_FUNCTIONS`; default
 //! `../shared/bench/cross-functions.json` relative to the workspace root). Every function
 //! runs with cross seeds `0..N` (default 8): one line per seed, then the worst case.
-//! `ERROR_SEARCH=K` (and `ERROR_SEARCH_CYCLES`) turn on the cross's error search from `K`
-//! pivot points (`CrossOptions::error_search`, off by default). JSON keys used: `grid_points_per_dim`, and per entry of `functions`:
+//! `ERROR_SEARCH=K` (and `ERROR_SEARCH_CYCLES`, `ERROR_SEARCH_GATE`) turn on the cross's
+//! error search from `K` points (`CrossOptions::error_search`, off by default); `ROOK_PASSES`,
+//! `PIVOT_MARGIN` and `BOND_ORDER=even-odd` override those options, `QUADEXP_TOL` the
+//! quadexp tolerance (1e-3, the target's error). JSON keys used: `grid_points_per_dim`, and per entry of `functions`:
 //! `d`, `lo`, `hi`, `kind` (`gmm` | `ackley` | `rosenbrock` | `sines` | `quadexp`), and for
 //! `gmm` also `mu` (K x d), `s2` (K), `w` (K), for `quadexp` `P` (d x d). Only the formulas
 //! are written here.
 //!
 //! Per function: unique evaluations, wall time of the cross call, max rank, termination,
 //! relative L2 error on 10,000 random grid points (fixed seed), TTGO extrema (wired in by
-//! the lead) and reference extrema from a coordinate search on the true function.
+//! the lead) and reference extrema from a coordinate search on the true function, made
+//! exact where a bound allows it (ackley's minimum, quadexp's maximum).
 
 use std::time::Instant;
 
@@ -225,7 +228,93 @@ fn reference_extrema(b: &Bench, v: &Value, d: usize, n: usize) -> (f64, f64) {
             .fold(f64::NEG_INFINITY, |acc, x| acc.max(sign * x))
             * sign
     };
-    (best(1.0), best(-1.0))
+    let (mut top, mut bottom) = (best(1.0), best(-1.0));
+    match b {
+        Bench::Ackley { .. } => bottom = bottom.min(ackley_grid_min(b, d, n, lo, hi)),
+        Bench::QuadExp { .. } => top = top.max(quadexp_grid_max(b, d, n, lo, hi)),
+        _ => {}
+    }
+    (top, bottom)
+}
+
+/// The exact grid minimum of ackley: its value depends only on the multiset of `|x_i|`,
+/// and a coordinate with `|x| > 5` alone makes `mean(x^2) >= 25 / d`, so `f >= 20 (1 -
+/// exp(-0.2 sqrt(25 / d)))` (5.42 for d = 10), above the minimum found near 0 (3.39). So
+/// every multiset of the nodes with `0 <= x <= 5` is tried (d = 10: 19,448 of them).
+fn ackley_grid_min(b: &Bench, d: usize, n: usize, lo: f64, hi: f64) -> f64 {
+    let x = |i: usize| lo + (hi - lo) * i as f64 / (n - 1) as f64;
+    let types: Vec<u32> = (0..n)
+        .filter(|&i| (0.0..=5.0).contains(&x(i)))
+        .map(|i| i as u32)
+        .collect();
+    assert!(
+        20.0 * (1.0 - (-0.2 * (25.0 / d as f64).sqrt()).exp()) > 3.5,
+        "the bound needs d <= 10"
+    );
+    fn rec(b: &Bench, types: &[u32], from: usize, p: &mut Vec<u32>, d: usize, best: &mut f64) {
+        if p.len() == d {
+            *best = best.min(b.eval(p));
+            return;
+        }
+        for t in from..types.len() {
+            p.push(types[t]);
+            rec(b, types, t, p, d, best);
+            p.pop();
+        }
+    }
+    let mut best = f64::INFINITY;
+    rec(b, &types, 0, &mut Vec::with_capacity(d), d, &mut best);
+    best
+}
+
+/// The exact grid maximum of `exp(-0.5 x^T P x)`: with `P - lam I` positive definite
+/// (checked by a Cholesky; the benchmark's `P` has eigenvalues 0.99995 to 40), a point with
+/// some `|x_i| >= w` has `x^T P x >= lam w^2`. So the nodes with `|x| < w` (8 per variable
+/// for w = 0.08) hold the maximum once it exceeds `exp(-0.5 lam w'^2)`, `w'` the nearest
+/// node outside (0.0909: 0.9959, against 0.9988 found): asserted.
+fn quadexp_grid_max(b: &Bench, d: usize, n: usize, lo: f64, hi: f64) -> f64 {
+    let Bench::QuadExp { p: m, .. } = b else {
+        unreachable!("quadexp_grid_max of another kind")
+    };
+    let (lam, w) = (0.99, 0.08);
+    // Cholesky of P - lam I: every pivot positive.
+    let mut c: Vec<f64> = (0..d * d)
+        .map(|e| m[e] - if e / d == e % d { lam } else { 0.0 })
+        .collect();
+    for j in 0..d {
+        for k in 0..j {
+            let l = c[j * d + k];
+            for i in j..d {
+                c[i * d + j] -= c[i * d + k] * l;
+            }
+        }
+        assert!(c[j * d + j] > 0.0, "P - {lam} I is not positive definite");
+        let piv = c[j * d + j].sqrt();
+        for i in j..d {
+            c[i * d + j] /= piv;
+        }
+    }
+    let x = |i: usize| lo + (hi - lo) * i as f64 / (n - 1) as f64;
+    let near: Vec<u32> = (0..n).filter(|&i| x(i).abs() < w).map(|i| i as u32).collect();
+    let outside = (0..n)
+        .map(x)
+        .filter(|v| v.abs() >= w)
+        .fold(f64::INFINITY, |a, v| a.min(v.abs()));
+    let mut p = vec![0u32; d];
+    let mut best = f64::NEG_INFINITY;
+    for code in 0..near.len().pow(d as u32) {
+        let mut c = code;
+        for q in p.iter_mut() {
+            *q = near[c % near.len()];
+            c /= near.len();
+        }
+        best = best.max(b.eval(&p));
+    }
+    assert!(
+        best > (-0.5 * lam * outside * outside).exp(),
+        "the nodes near 0 may not hold the maximum"
+    );
+    best
 }
 
 /// For a mixture: the worst, over its components, relative L2 error of `tt` on 10,000
@@ -270,7 +359,7 @@ fn tolerance(v: &Value) -> f64 {
         Some("quadexp") => std::env::var("QUADEXP_TOL")
             .ok()
             .and_then(|t| t.parse().ok())
-            .unwrap_or(1e-4),
+            .unwrap_or(1e-3),
         _ => 1e-10,
     }
 }
@@ -301,7 +390,16 @@ fn run_one(
         tol: tolerance(v),
         seed,
         error_search: env("ERROR_SEARCH").unwrap_or(0),
+        rook_passes: env("ROOK_PASSES").unwrap_or(CrossOptions::default().rook_passes),
+        pivot_margin: std::env::var("PIVOT_MARGIN")
+            .ok()
+            .and_then(|t| t.parse().ok())
+            .unwrap_or(CrossOptions::default().pivot_margin),
         error_search_cycles: env("ERROR_SEARCH_CYCLES").unwrap_or(3),
+        error_search_gate: std::env::var("ERROR_SEARCH_GATE")
+            .ok()
+            .and_then(|t| t.parse().ok())
+            .unwrap_or(CrossOptions::default().error_search_gate),
         bond_order: match std::env::var("BOND_ORDER").as_deref() {
             Ok("even-odd") => BondOrder::EvenOdd,
             _ => BondOrder::Sequential,

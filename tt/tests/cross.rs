@@ -549,3 +549,68 @@ fn the_error_search_finds_bumps_the_stopping_rule_missed() {
         searched.search_error
     );
 }
+
+/// `exp(-0.5 x^T P x)` on `[-1, 1]^4`, `n` nodes per variable, with corrgauss5's leading
+/// 4 x 4 block of `P` (dense, strongly coupled: not low rank).
+fn corrgauss4(n: usize) -> impl Fn(&[u32], &mut [f64]) -> tt::Result<()> + Copy {
+    const P: [[f64; 4]; 4] = [
+        [1.7594, -1.0445, -0.7062, 1.7961],
+        [-1.0445, 10.5634, -9.3786, 8.1129],
+        [-0.7062, -9.3786, 17.7908, -15.1664],
+        [1.7961, 8.1129, -15.1664, 20.6237],
+    ];
+    move |idx, out| {
+        for (o, p) in out.iter_mut().zip(idx.chunks_exact(4)) {
+            let x: Vec<f64> = p
+                .iter()
+                .map(|&i| -1.0 + 2.0 * i as f64 / (n - 1) as f64)
+                .collect();
+            let q: f64 = (0..4)
+                .map(|a| (0..4).map(|b| x[a] * P[a][b] * x[b]).sum::<f64>())
+                .sum();
+            *o = (-0.5 * q).exp();
+        }
+        Ok(())
+    }
+}
+
+/// Truncating pivots at the tolerance itself leaves a relative L2 error near the
+/// tolerance, so the hold-out check sits on its threshold: the cross spins at unchanged
+/// ranks until its sweeps run out. The default margin converges, and with the margin at 1
+/// the stall rule (halving it) does too.
+#[test]
+fn a_pivot_margin_below_one_ends_the_spinning_at_the_holdout_threshold() {
+    let (n, tol) = (60, 1e-2);
+    let base = CrossOptions {
+        tol,
+        max_sweeps: 16,
+        holdout: 400,
+        ..CrossOptions::default()
+    };
+    let run = |pivot_margin: f64, min_pivot_margin: f64| {
+        let opts = CrossOptions {
+            pivot_margin,
+            min_pivot_margin,
+            ..base.clone()
+        };
+        cross(&[n; 4], corrgauss4(n), &opts).unwrap()
+    };
+    let spin = run(1.0, 1.0);
+    let new = run(base.pivot_margin, base.min_pivot_margin);
+    let stall = run(1.0, base.min_pivot_margin);
+    assert_eq!(spin.termination, Termination::MaxSweeps);
+    assert!(spin.holdout_error.unwrap() > tol);
+    for r in [&new, &stall] {
+        assert_eq!(r.termination, Termination::Converged);
+        assert!(r.holdout_error.unwrap() <= tol);
+        assert!(r.evals < spin.evals, "{} vs {}", r.evals, spin.evals);
+    }
+    // The error on 20,000 random points (the dense tensor has 13 M).
+    let mut rng = Rng::new(9);
+    let all: Vec<u32> = (0..20_000 * 4).map(|_| rng.below(n) as u32).collect();
+    let mut want = vec![0.0; all.len() / 4];
+    corrgauss4(n)(&all, &mut want).unwrap();
+    let mut got = vec![0.0; want.len()];
+    new.tt.eval_batch(&all, &mut got).unwrap();
+    assert!(rel_err(&got, &want) <= tol, "{}", rel_err(&got, &want));
+}

@@ -435,3 +435,50 @@ fn batched_queries_equal_single_queries_bit_for_bit() {
         }
     }
 }
+
+/// Rosenbrock's function on `[-2.048, 2.048]^d`, `n` nodes per variable, built by the
+/// cross (exact: rank 4).
+fn rosenbrock_tt(d: usize, n: usize) -> TensorTrain {
+    let x = move |i: u32| -2.048 + 4.096 * i as f64 / (n - 1) as f64;
+    let f = move |idx: &[u32], out: &mut [f64]| {
+        for (o, p) in out.iter_mut().zip(idx.chunks_exact(d)) {
+            *o = p
+                .windows(2)
+                .map(|w| 100.0 * (x(w[1]) - x(w[0]).powi(2)).powi(2) + (1.0 - x(w[0])).powi(2))
+                .sum();
+        }
+        Ok(())
+    };
+    let opts = tt::cross::CrossOptions {
+        tol: 1e-12,
+        ..Default::default()
+    };
+    tt::cross::cross(&vec![n; d], f, &opts).unwrap().tt
+}
+
+/// The minimum of rosenbrock lies at the end of a narrow curved valley where no single
+/// coordinate move helps; the anchored recursion is exact on such chain sums, so
+/// `minimize` finds the brute-force minimum, which the beam with coordinate refinement
+/// alone misses.
+#[test]
+fn minimize_finds_rosenbrocks_minimum_at_the_end_of_its_valley() {
+    let mut missed = 0;
+    for (d, n) in [(5, 24), (6, 14), (4, 40)] {
+        let tt = rosenbrock_tt(d, n);
+        let (_, min) = dense_max_min(&tt);
+        let got = minimize(&tt, &TtgoOptions::default()).unwrap();
+        assert!(close(got.value, min), "d {d} n {n}: {} vs {min}", got.value);
+        assert!(consistent(&tt, &got.index, got.value));
+        let plain = TtgoOptions {
+            anchored_width: 0,
+            ..TtgoOptions::default()
+        };
+        let p = minimize(&tt, &plain).unwrap();
+        assert!(p.value >= got.value - 1e-9);
+        missed += usize::from(!close(p.value, min));
+    }
+    assert!(
+        missed > 0,
+        "the beam alone found every minimum: the test shows nothing"
+    );
+}

@@ -29,6 +29,7 @@ mod sweep;
 pub use cache::KeyHasher;
 pub use pivots::Pivots;
 pub use skeleton::{interpolate, Skeleton};
+pub use sweep::STALL_HALF_SWEEPS;
 
 use crate::error::{ensure_arg, Result};
 use crate::tensor_train::TensorTrain;
@@ -36,9 +37,20 @@ use crate::tensor_train::TensorTrain;
 /// Options of [`cross`].
 #[derive(Clone, Debug)]
 pub struct CrossOptions {
-    /// Relative tolerance: pivots are truncated at `tol * max|f|` (max over all values
-    /// seen), and convergence needs the hold-out relative RMS error below `tol` as well.
+    /// Relative tolerance: pivots are truncated at `pivot_margin * tol * max|f|` (max over
+    /// all values seen), and convergence needs the hold-out relative RMS error below `tol`.
     pub tol: f64,
+    /// The rrLU's truncation as a fraction of `tol`, in (0, 1]. Why below 1: truncating at
+    /// `tol` in the max norm leaves a relative L2 error near `tol` itself, so the hold-out
+    /// check sits on its threshold and the sweeps spin (corrgauss5 at 1e-3: 30 half-sweeps
+    /// at unchanged ranks, hold-out 1.03e-3, 2.0 M evaluations; with 0.25 it converges in
+    /// 0.5-0.7 M). When the hold-out still disagrees for [`STALL_HALF_SWEEPS`] half-sweeps
+    /// in a row after the pivots were satisfied, the margin is halved, down to
+    /// `min_pivot_margin`.
+    pub pivot_margin: f64,
+    /// The smallest margin the stall rule halves `pivot_margin` to, in (0, pivot_margin];
+    /// `pivot_margin` itself turns the rule off.
+    pub min_pivot_margin: f64,
     /// Largest bond rank.
     pub max_rank: usize,
     /// Budget of unique evaluations (hold-out points included). Checked before each bond
@@ -50,8 +62,10 @@ pub struct CrossOptions {
     pub holdout: usize,
     /// Seed of every random choice (hold-out set, rook extras): same seed, same result.
     pub seed: u64,
-    /// Rook passes per bond update once the rank is revealed (3-5 is typical; rounded up
-    /// to an odd count so the site's block stays cached). More are run while the rank grows.
+    /// Rook passes per bond update once the rank is revealed (rounded up to an odd count
+    /// so the site's block stays cached). More are run while the rank grows. 1 (each
+    /// half-sweep searches one side of every bond; the next half-sweep the other) took
+    /// 25-40 % fewer evaluations than 3 on ackley10 and corrgauss5, the same elsewhere.
     pub rook_passes: usize,
     /// Pivots of an earlier run to start from (warm start); `None` starts from the
     /// largest `|f|` of a random sample.
@@ -61,11 +75,18 @@ pub struct CrossOptions {
     /// TTPI iterations) so that it does not rehash while it fills. A hint only; 0 starts
     /// small. Results do not depend on it.
     pub expected_evals: usize,
-    /// Error search before `Converged` ([`search`]): climb `|f - f_TT|` from at most this
-    /// many pivot points (0: off, the stopping rule trusts its pivot and hold-out errors).
-    /// A point whose error exceeds the tolerance becomes a global pivot and the sweeps go
-    /// on; the search repeats at the next convergence.
+    /// Error search before `Converged` ([`search`]): climb `|f - f_TT|` from this many
+    /// points: the current TT's TTGO maximum and minimum first, then pivot points, none
+    /// climbed from before (0: off, the stopping rule trusts its pivot and hold-out
+    /// errors). An end point whose error exceeds `error_search_gate * tol * max|f|`
+    /// becomes a global pivot and the sweeps go on; the search repeats at the next
+    /// convergence.
     pub error_search: usize,
+    /// The error search's threshold as a multiple of the tolerance. The tolerance bounds
+    /// an RMS error, and pointwise errors of a good approximation exceed it (ackley10 at
+    /// 1e-6: a gate of 1 "found" something every time, 4.8-5.4 M evaluations); a missed
+    /// feature is off by orders of magnitude more (needles6: 20 times max|f| seen).
+    pub error_search_gate: f64,
     /// Passes over the variables of each climb of the error search.
     pub error_search_cycles: usize,
     /// The order of the bond updates within a half-sweep ([`BondOrder`]).
@@ -103,10 +124,13 @@ impl Default for CrossOptions {
             max_sweeps: 40,
             holdout: 1000,
             seed: 0,
-            rook_passes: 3,
+            rook_passes: 1,
+            pivot_margin: 0.25,
+            min_pivot_margin: 1.0 / 1024.0,
             initial_pivots: None,
             expected_evals: 0,
             error_search: 0,
+            error_search_gate: 100.0,
             error_search_cycles: 3,
             bond_order: BondOrder::Sequential,
         }
@@ -177,6 +201,22 @@ where
     ensure_arg!(opts.max_rank >= 1, "max_rank must be at least 1");
     ensure_arg!(opts.max_sweeps >= 1, "max_sweeps must be at least 1");
     ensure_arg!(opts.rook_passes >= 1, "rook_passes must be at least 1");
+    ensure_arg!(
+        opts.pivot_margin > 0.0 && opts.pivot_margin <= 1.0,
+        "pivot_margin {} must lie in (0, 1]",
+        opts.pivot_margin
+    );
+    ensure_arg!(
+        opts.error_search_gate.is_finite() && opts.error_search_gate > 0.0,
+        "error_search_gate {} must be positive",
+        opts.error_search_gate
+    );
+    ensure_arg!(
+        opts.min_pivot_margin > 0.0 && opts.min_pivot_margin <= opts.pivot_margin,
+        "min_pivot_margin {} must lie in (0, pivot_margin = {}]",
+        opts.min_pivot_margin,
+        opts.pivot_margin
+    );
     if let Some(p) = &opts.initial_pivots {
         p.validate(sizes)?;
     }

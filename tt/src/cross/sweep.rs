@@ -39,7 +39,8 @@ where
     let mut built: Option<(TensorTrain, Option<f64>)> = None;
     let (mut sweeps, mut capped_streak) = (0usize, 0usize);
     let mut prev: Option<(f64, Vec<usize>)> = None;
-    let mut missed_before = false;
+    let mut missed_streak = 0usize;
+    let mut margin = opts.pivot_margin;
     let (mut search_error, mut search_evals) = (None, 0usize);
     let mut climbed: Vec<Vec<u32>> = Vec::new();
     let mut t_blocks: Vec<Option<TBlock>> = vec![None; d];
@@ -59,7 +60,7 @@ where
             }
             built = None;
             let prm = BondParams {
-                abstol: opts.tol * cache.max_abs(),
+                abstol: opts.tol * margin * cache.max_abs(),
                 max_rank: opts.max_rank,
                 rook_passes: opts.rook_passes,
             };
@@ -98,17 +99,10 @@ where
                 None => prev.as_ref().is_some_and(|(p, r)| *p <= opts.tol && *r == ranks),
             };
         if converged && opts.error_search > 0 {
-            // Pivot points not climbed from before: each search starts somewhere new.
-            let starts: Vec<Vec<u32>> = piv
-                .points()
-                .into_iter()
-                .map(|x| x.into_iter().map(|i| i as u32).collect::<Vec<u32>>())
-                .filter(|x| !climbed.contains(x))
-                .take(opts.error_search)
-                .collect();
+            let starts = search_starts(&tt, &piv, &climbed, opts.error_search)?;
             climbed.extend(starts.iter().cloned());
             let before = cache.evals();
-            let abstol = opts.tol * cache.max_abs();
+            let abstol = opts.error_search_gate * opts.tol * cache.max_abs();
             let found = search::error_search(&tt, &mut cache, &starts, opts.error_search_cycles, abstol)?;
             search_evals += cache.evals() - before;
             search_error = Some(found.max_error / cache.max_abs());
@@ -149,9 +143,13 @@ where
         // away from a feature. A search still making progress (ackley10 needs one more
         // half-sweep) would pay ~20 % more evaluations for pivots it finds by itself.
         let missed = pe <= opts.tol && he.is_some_and(|e| e > opts.tol);
-        let stuck = missed && missed_before;
-        missed_before = missed;
-        if stuck {
+        missed_streak = if missed { missed_streak + 1 } else { 0 };
+        // Global pivots did not settle it either: the truncation itself leaves too much
+        // error (an L2 error near the max-norm cut), so cut finer from now on.
+        if missed_streak >= STALL_HALF_SWEEPS {
+            margin = (margin * 0.5).max(opts.min_pivot_margin);
+        }
+        if missed_streak >= 2 {
             insert_global_pivots(
                 &mut piv,
                 &tt,
@@ -200,6 +198,41 @@ where
         search_evals,
     })
 }
+
+/// The error search's starts: the current TT's TTGO maximum and minimum (where a TT that
+/// is wrong near its extremum, e.g. at ackley's cusp, is wrong most), then pivot points,
+/// `count` in all, none climbed from before. O(TTGO) plus O(count r d) per candidate.
+fn search_starts(
+    tt: &TensorTrain,
+    piv: &Pivots,
+    climbed: &[Vec<u32>],
+    count: usize,
+) -> Result<Vec<Vec<u32>>> {
+    let opts = crate::ttgo::TtgoOptions::default();
+    let extrema = [
+        crate::ttgo::maximize(tt, &opts)?,
+        crate::ttgo::minimize(tt, &opts)?,
+    ];
+    let mut starts: Vec<Vec<u32>> = Vec::with_capacity(count);
+    let candidates = extrema
+        .into_iter()
+        .map(|o| o.index)
+        .chain(piv.points())
+        .map(|x| x.into_iter().map(|i| i as u32).collect::<Vec<u32>>());
+    for x in candidates {
+        if starts.len() == count {
+            break;
+        }
+        if !climbed.contains(&x) && !starts.contains(&x) {
+            starts.push(x);
+        }
+    }
+    Ok(starts)
+}
+
+/// Half-sweeps in a row with the pivots satisfied and the hold-out error above the
+/// tolerance after which the pivot margin is halved ([`CrossOptions::pivot_margin`]).
+pub const STALL_HALF_SWEEPS: usize = 3;
 
 /// Half-sweeps of a cross done in the even-odd order when it is asked for.
 const EVEN_ODD_HALF_SWEEPS: usize = 2;

@@ -10,16 +10,19 @@
 //!   beam on `T - c` with `c = p_min - margin (p_max - p_min)` (A.11), a scalar shift of
 //!   rank one (squaring the TT would square the ranks). `T - c >= 0` makes the largest
 //!   `|value|` the largest value. The whole final beam is scored by exact (signed) values
-//!   and the best point is refined coordinate by coordinate on exact values.
+//!   and the best point is refined coordinate by coordinate on exact values, then by the
+//!   anchored recursion ([`anchored`]), which may change every variable at once.
 //! - [`minimize`] maximises `-T`.
 //! - [`maximize_from`] / [`minimize_from`] also refine given starting points (a cross's
-//!   pivots) and keep the best.
+//!   pivots); the anchored recursion then starts from the best few candidates.
 //!
 //! What is guaranteed: the returned value is the TT's exact value at the returned point,
-//! no coordinate change improves it (after refinement), and with `K >= prod_{k<d} n_k` it
-//! is the exact optimum. What is not: with a smaller beam, a narrow peak whose completions
-//! carry little mass (a spike over a broad background) can be missed by the beam; only a
-//! start near it ([`maximize_from`]) finds it then.
+//! no coordinate change improves it (after refinement), with `K >= prod_{k<d} n_k` it is
+//! the exact optimum, and so it is on chain sums `sum_k h_k(x_k, x_{k+1})` (rosenbrock:
+//! the anchored recursion is Viterbi's there) whatever `K`. What is not: with a smaller
+//! beam, a narrow peak whose completions carry little mass (a spike over a broad
+//! background) can be missed by the beam; only a start near it ([`maximize_from`]) finds
+//! it then.
 //! - [`Ttgo`] does the same for many states at once (policy retrieval, A.12): the shifted,
 //!   orthogonalised TT is built once; each state is folded into a row vector and the beam
 //!   runs over the remaining variables.
@@ -27,6 +30,7 @@
 //! Not implemented: Algorithm 4's extra sweeps (`n_sweeps > 1`); coordinate refinement
 //! plays their role at a lower cost.
 
+mod anchored;
 mod batch;
 mod beam;
 mod kernel;
@@ -39,6 +43,7 @@ use crate::error::{ensure_arg, ensure_shape, Result};
 use crate::grid::Grid;
 use crate::ortho::right_orthogonalize;
 use crate::tensor_train::TensorTrain;
+use anchored::Anchored;
 use beam::Beam;
 use refine::Refine;
 
@@ -85,6 +90,11 @@ pub struct TtgoOptions {
     /// Kind of each variable; empty means all [`VarKind::Continuous`] for [`maximize`]
     /// and [`minimize`], and the kinds of the grids for [`Ttgo::new`].
     pub kinds: Vec<VarKind>,
+    /// Prefixes kept per node by the anchored recursion that ends [`maximize`] and
+    /// [`maximize_from`] ([`anchored`]: it may change every variable at once, and is
+    /// exact on chain sums such as rosenbrock); 0 turns it off. [`Ttgo`] (policies) does
+    /// not use it.
+    pub anchored_width: usize,
 }
 
 impl Default for TtgoOptions {
@@ -95,6 +105,7 @@ impl Default for TtgoOptions {
             refine_passes: 3,
             shift_margin: 0.05,
             kinds: Vec::new(),
+            anchored_width: 2,
         }
     }
 }
@@ -216,9 +227,11 @@ fn shift_below(ext: &Extremes, margin: f64) -> f64 {
 }
 
 /// Largest value of `tt` over its grid: extremes (two beams), a beam on the shifted TT,
-/// then coordinate refinement on exact values. Exact whenever `K >= prod_{k<d} n_k`.
-/// Cost O(d n r^3) for three orthogonalisations of rank `r + 1` plus three beams of
-/// O(K d n r^2) and O(refine_passes d n r^2) for the refinement.
+/// then coordinate refinement on exact values and the anchored recursion. Exact whenever
+/// `K >= prod_{k<d} n_k`, and on chain sums. Cost O(d n r^3) for three
+/// orthogonalisations of rank `r + 1` plus three beams of O(K d n r^2),
+/// O(refine_passes d n r^2) for the refinement and O(d w n^2 r) per anchored pass
+/// (`w = anchored_width`, at most 4 passes).
 pub fn maximize(tt: &TensorTrain, opts: &TtgoOptions) -> Result<Optimum> {
     let kinds = opts.resolve_kinds(tt.dim(), |_| VarKind::Continuous)?;
     let mut beam = Beam::default();
@@ -230,7 +243,29 @@ pub fn maximize(tt: &TensorTrain, opts: &TtgoOptions) -> Result<Optimum> {
         let mut r = Refine::default();
         best.value = r.maximize(tt.cores(), &[1.0], &mut best.index, opts.refine_passes, None);
     }
-    Ok(best)
+    Ok(anchored_best(tt, opts, vec![best]))
+}
+
+/// Candidates the anchored recursion starts from in [`maximize_from`]: the best distinct
+/// ones after refinement (each costs about as much as a beam of width `n`).
+const ANCHORED_STARTS: usize = 4;
+
+/// Passes of the anchored recursion per start (it stops earlier once a pass gains nothing).
+const ANCHORED_PASSES: usize = 4;
+
+/// The best of `cands` after the anchored recursion from the [`ANCHORED_STARTS`] best
+/// distinct ones (`cands` non-empty; unchanged when `anchored_width` is 0).
+fn anchored_best(tt: &TensorTrain, opts: &TtgoOptions, mut cands: Vec<Optimum>) -> Optimum {
+    cands.sort_by(|a, b| b.value.total_cmp(&a.value).then_with(|| a.index.cmp(&b.index)));
+    cands.dedup_by(|a, b| a.index == b.index);
+    if opts.anchored_width > 0 {
+        let mut a = Anchored::default();
+        for c in cands.iter_mut().take(ANCHORED_STARTS) {
+            c.value = a.maximize(tt.cores(), &mut c.index, opts.anchored_width, ANCHORED_PASSES);
+        }
+        cands.sort_by(|a, b| b.value.total_cmp(&a.value).then_with(|| a.index.cmp(&b.index)));
+    }
+    cands.swap_remove(0)
 }
 
 /// Smallest value of `tt` over its grid: [`maximize`] of `-tt`. Same cost.
@@ -242,10 +277,15 @@ pub fn minimize(tt: &TensorTrain, opts: &TtgoOptions) -> Result<Optimum> {
 /// `tt::cross::Pivots::points`) refined on exact values; the best of all. A norm beam
 /// weighs the mass of completions, so a tall narrow peak loses to a broad background
 /// even when the TT holds the peak exactly; the cross's rrLU picked its pivots where
-/// `|f|` stood out, so a peak the cross found is among them. Cost: that of [`maximize`]
-/// plus O(refine_passes d n r^2) per start.
+/// `|f|` stood out, so a peak the cross found is among them. The anchored recursion then
+/// runs from the 4 best distinct candidates. Cost: that of [`maximize`] plus
+/// O(refine_passes d n r^2) per start and 4 anchored recursions.
 pub fn maximize_from(tt: &TensorTrain, opts: &TtgoOptions, starts: &[Vec<usize>]) -> Result<Optimum> {
-    let mut best = maximize(tt, opts)?;
+    let plain = TtgoOptions {
+        anchored_width: 0,
+        ..opts.clone()
+    };
+    let mut cands = vec![maximize(tt, &plain)?];
     let sizes = tt.sizes();
     let mut r = Refine::default();
     for s in starts {
@@ -259,11 +299,9 @@ pub fn maximize_from(tt: &TensorTrain, opts: &TtgoOptions, starts: &[Vec<usize>]
         } else {
             tt.eval(&idx)?
         };
-        if value > best.value {
-            best = Optimum { index: idx, value };
-        }
+        cands.push(Optimum { index: idx, value });
     }
-    Ok(best)
+    Ok(anchored_best(tt, opts, cands))
 }
 
 /// [`minimize`] with `starts`, as [`maximize_from`].
