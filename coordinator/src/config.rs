@@ -111,12 +111,20 @@ pub struct TtpiConfig {
     /// files of runs without it are unchanged.
     #[serde(default, skip_serializing_if = "is_zero")]
     pub value_max_rank: usize,
-    /// Rook passes per bond update of every cross ([`tt::cross::CrossOptions::rook_passes`]).
-    /// TTPI keeps 3, what its policies were validated with; the library's default is 1
-    /// (25-40 % fewer evaluations on the hard benchmark functions), which trained
-    /// hard-move(8) 18 % faster but to mu 0.898 instead of 0.939. Not written when 3.
+    /// Rook passes per bond update of the value crosses
+    /// ([`tt::cross::CrossOptions::rook_passes`]). TTPI keeps 3, what its policies were
+    /// validated with; the library's default is 1. Measured with 1 for both crosses
+    /// (`ttpi bench --runs 1`, session 14): faster (hard-move(8) 4.2 s, (12) 11.4 s,
+    /// cart-pole 74 s, point-mass-acc 16.6 s) but hard-move(4) 89 %, point-mass-acc 97 %,
+    /// cart-pole 97 %, pushing 65.6 %, and hard-move(16) did not finish in 5 minutes (its
+    /// advantage crosses ran to rank 40 and the 2 M evaluation budget). Not written when 3.
     #[serde(default = "three", skip_serializing_if = "is_three")]
-    pub cross_rook_passes: usize,
+    pub value_rook_passes: usize,
+    /// The same for the advantage crosses. With 1 (the value crosses at 3): hard-move(4)
+    /// 100 %, (8) 100 % in 3.7 s, (12) 100 % mu 0.95, but pushing 76 %, point-mass-acc
+    /// 89 %, hard-move(16) stuck as above. Not written when 3.
+    #[serde(default = "three", skip_serializing_if = "is_three")]
+    pub advantage_rook_passes: usize,
     /// Pivot truncation of every cross as a fraction of its tolerance
     /// ([`tt::cross::CrossOptions::pivot_margin`]); TTPI keeps 1 (the library's default is
     /// 0.25). Not written when 1.
@@ -197,7 +205,8 @@ impl Default for TtpiConfig {
             backup_actions: 0,
             lookahead_table: 0,
             bond_order: sequential(),
-            cross_rook_passes: three(),
+            value_rook_passes: three(),
+            advantage_rook_passes: three(),
             cross_pivot_margin: unit(),
             value_max_rank: 0,
         }
@@ -287,7 +296,11 @@ pub const CONFIG_KEYS: &[(&str, &str)] = &[
         "bond_order",
         "cross bond updates: sequential, or even-odd (experimental: fewer cluster round trips, worse on hard crosses)",
     ),
-    ("cross_rook_passes", "rook passes per bond update of every cross (library default: 1)"),
+    ("value_rook_passes", "rook passes per bond update of the value crosses (library default: 1)"),
+    (
+        "advantage_rook_passes",
+        "rook passes per bond update of the advantage crosses (library default: 1)",
+    ),
     (
         "cross_pivot_margin",
         "pivot truncation of every cross as a fraction of its tolerance, in (0, 1] (library default: 0.25)",
@@ -304,9 +317,12 @@ impl TtpiConfig {
         table
             .entry("value_max_rank")
             .or_insert(toml::Value::Integer(self.value_max_rank as i64));
-        table
-            .entry("cross_rook_passes")
-            .or_insert(toml::Value::Integer(self.cross_rook_passes as i64));
+        for (k, v) in [
+            ("value_rook_passes", self.value_rook_passes),
+            ("advantage_rook_passes", self.advantage_rook_passes),
+        ] {
+            table.entry(k).or_insert(toml::Value::Integer(v as i64));
+        }
         table
             .entry("cross_pivot_margin")
             .or_insert(toml::Value::Float(self.cross_pivot_margin));
@@ -444,7 +460,8 @@ impl TtpiConfig {
             ("max_evals", self.max_evals, 100),
             ("max_sweeps", self.max_sweeps, 1),
             ("action_hold", self.action_hold, 1),
-            ("cross_rook_passes", self.cross_rook_passes, 1),
+            ("value_rook_passes", self.value_rook_passes, 1),
+            ("advantage_rook_passes", self.advantage_rook_passes, 1),
         ] {
             if v < lo {
                 return Err(format!("config key '{k}' = {v} must be at least {lo}"));

@@ -244,12 +244,8 @@ impl<'a> StochasticTrainer<'a> {
         };
         // Warm pivots from another layout (a deterministic checkpoint) do not fit: start cold.
         let warm = warm.filter(|p| p.validate(&sizes).is_ok());
-        let res = cross(
-            &sizes,
-            f,
-            &cross_opts(self.cfg, self.cfg.advantage_tol, warm, seed),
-        )
-        .map_err(|e| format!("expected value change cross (iteration {}): {e}", rec.iteration))?;
+        let res = cross(&sizes, f, &cross_opts(self.cfg, false, warm, seed))
+            .map_err(|e| format!("expected value change cross (iteration {}): {e}", rec.iteration))?;
         tracing::debug!(
             ranks = ?res.tt.ranks(), evals = res.evals, termination = ?res.termination,
             sweeps = res.sweeps, holdout = ?res.holdout_error, "noisy advantage cross"
@@ -324,7 +320,7 @@ impl<'a> StochasticTrainer<'a> {
                 f,
                 &CrossOptions {
                     max_rank: self.cfg.value_rank_cap(),
-                    ..cross_opts(self.cfg, self.cfg.value_tol, pivots.as_ref(), seed)
+                    ..cross_opts(self.cfg, true, pivots.as_ref(), seed)
                 },
             )
             .map_err(|e| format!("value cross (iteration {k}, update {}): {e}", j + 1))?;

@@ -83,7 +83,14 @@ pub(crate) fn index_to_points(idx: &[u32], grids: &[Grid], out: &mut Vec<f64>) {
     );
 }
 
-pub(crate) fn cross_opts(cfg: &TtpiConfig, tol: f64, warm: Option<&Pivots>, seed: u64) -> CrossOptions {
+/// The options of one of TTPI's crosses: `value` picks the value crosses' rook passes, else
+/// the advantage crosses'.
+pub(crate) fn cross_opts(cfg: &TtpiConfig, value: bool, warm: Option<&Pivots>, seed: u64) -> CrossOptions {
+    let (tol, rook_passes) = if value {
+        (cfg.value_tol, cfg.value_rook_passes)
+    } else {
+        (cfg.advantage_tol, cfg.advantage_rook_passes)
+    };
     CrossOptions {
         tol,
         max_rank: cfg.max_rank,
@@ -94,7 +101,7 @@ pub(crate) fn cross_opts(cfg: &TtpiConfig, tol: f64, warm: Option<&Pivots>, seed
         initial_pivots: if cfg.warm_start { warm.cloned() } else { None },
         // Validated with the config.
         bond_order: cfg.bond_order_kind().unwrap_or_default(),
-        rook_passes: cfg.cross_rook_passes,
+        rook_passes,
         pivot_margin: cfg.cross_pivot_margin,
         // No stall rule: TTPI's crosses run few half-sweeps, and their policies were
         // validated without it.
@@ -297,7 +304,7 @@ impl<'a> Trainer<'a> {
             f,
             &CrossOptions {
                 expected_evals,
-                ..cross_opts(self.cfg, self.cfg.advantage_tol, warm, seed)
+                ..cross_opts(self.cfg, false, warm, seed)
             },
         )
         .map_err(|e| format!("advantage cross: {e}"))?;
@@ -366,7 +373,7 @@ impl<'a> Trainer<'a> {
                 let seed = value_seed(self.cfg, k, j);
                 let opts = CrossOptions {
                     max_rank: self.cfg.value_rank_cap(),
-                    ..cross_opts(self.cfg, self.cfg.value_tol, pivots.as_ref(), seed)
+                    ..cross_opts(self.cfg, true, pivots.as_ref(), seed)
                 };
                 let mut dynamics = 0.0;
                 let res = cross(&sizes, self.backup_fn(&mut cache, &v_prev, &mut dynamics), &opts)

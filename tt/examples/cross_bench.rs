@@ -6,7 +6,8 @@
 //! runs with cross seeds `0..N` (default 8): one line per seed, then the worst case.
 //! `ERROR_SEARCH=K` (and `ERROR_SEARCH_CYCLES`, `ERROR_SEARCH_GATE`) turn on the cross's
 //! error search from `K` points (`CrossOptions::error_search`, off by default); `ROOK_PASSES`,
-//! `PIVOT_MARGIN` and `BOND_ORDER=even-odd` override those options, `QUADEXP_TOL` the
+//! `PIVOT_MARGIN` and `BOND_ORDER=even-odd` override those options, `ANCHORED_WIDTH`
+//! TTGO's (0: off), `QUADEXP_TOL` the
 //! quadexp tolerance (1e-3, the target's error). JSON keys used: `grid_points_per_dim`, and per entry of `functions`:
 //! `d`, `lo`, `hi`, `kind` (`gmm` | `ackley` | `rosenbrock` | `sines` | `quadexp`), and for
 //! `gmm` also `mu` (K x d), `s2` (K), `w` (K), for `quadexp` `P` (d x d). Only the formulas
@@ -153,7 +154,13 @@ fn ttgo_extrema(
     b: &Bench,
     starts: &[Vec<usize>],
 ) -> Result<(f64, f64, f64), Box<dyn std::error::Error>> {
-    let opts = TtgoOptions::default();
+    let opts = TtgoOptions {
+        anchored_width: std::env::var("ANCHORED_WIDTH")
+            .ok()
+            .and_then(|t| t.parse().ok())
+            .unwrap_or(TtgoOptions::default().anchored_width),
+        ..TtgoOptions::default()
+    };
     let t0 = Instant::now();
     let hi = maximize_from(tt, &opts, starts)?;
     let lo = minimize_from(tt, &opts, starts)?;

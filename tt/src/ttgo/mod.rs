@@ -105,7 +105,7 @@ impl Default for TtgoOptions {
             refine_passes: 3,
             shift_margin: 0.05,
             kinds: Vec::new(),
-            anchored_width: 2,
+            anchored_width: 1,
         }
     }
 }
@@ -248,7 +248,7 @@ pub fn maximize(tt: &TensorTrain, opts: &TtgoOptions) -> Result<Optimum> {
 
 /// Candidates the anchored recursion starts from in [`maximize_from`]: the best distinct
 /// ones after refinement (each costs about as much as a beam of width `n`).
-const ANCHORED_STARTS: usize = 4;
+const ANCHORED_STARTS: usize = 2;
 
 /// Passes of the anchored recursion per start (it stops earlier once a pass gains nothing).
 const ANCHORED_PASSES: usize = 4;
