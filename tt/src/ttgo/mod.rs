@@ -92,8 +92,11 @@ pub struct TtgoOptions {
     pub kinds: Vec<VarKind>,
     /// Prefixes kept per node by the anchored recursion that ends [`maximize`] and
     /// [`maximize_from`] ([`anchored`]: it may change every variable at once, and is
-    /// exact on chain sums such as rosenbrock); 0 turns it off. [`Ttgo`] (policies) does
-    /// not use it.
+    /// exact on chain sums such as rosenbrock with width 1); 0 turns it off. [`Ttgo`]
+    /// (policies) does not use it. Width 1 from 2 starts found what width 2 from 4 did on
+    /// every benchmark function and seed (rosen10's and corrgauss5's true extrema), and
+    /// costs `cross_bench`'s TTGO (max and min from the pivots) 3.2 -> 5.0 ms on gmm10,
+    /// 11.6 -> 15.5 ms on gmm20, 3.4 -> 5.2 ms on sines30 (medians over 8 seeds).
     pub anchored_width: usize,
 }
 
@@ -278,8 +281,8 @@ pub fn minimize(tt: &TensorTrain, opts: &TtgoOptions) -> Result<Optimum> {
 /// weighs the mass of completions, so a tall narrow peak loses to a broad background
 /// even when the TT holds the peak exactly; the cross's rrLU picked its pivots where
 /// `|f|` stood out, so a peak the cross found is among them. The anchored recursion then
-/// runs from the 4 best distinct candidates. Cost: that of [`maximize`] plus
-/// O(refine_passes d n r^2) per start and 4 anchored recursions.
+/// runs from the 2 best distinct candidates. Cost: that of [`maximize`] plus
+/// O(refine_passes d n r^2) per start and 2 anchored recursions.
 pub fn maximize_from(tt: &TensorTrain, opts: &TtgoOptions, starts: &[Vec<usize>]) -> Result<Optimum> {
     let plain = TtgoOptions {
         anchored_width: 0,
