@@ -38,14 +38,22 @@ pub(crate) struct Anchored {
 }
 
 impl Anchored {
-    /// Replaces `idx` (a point of `cores`, a TT with `r_0 = r_L = 1`) by the best point
-    /// the anchored recursion finds with `width` prefixes per node, repeated with the new
-    /// point as anchor while it improves, at most `passes` times. Returns its value.
-    pub fn maximize(&mut self, cores: &[Core], idx: &mut [usize], width: usize, passes: usize) -> f64 {
-        let mut value = self.pass(cores, idx, width.max(1));
+    /// Replaces `idx` (a point of `cores`, started from the row vector `v0` of length
+    /// `r_0`; `r_L = 1`) by the best point the anchored recursion finds with `width`
+    /// prefixes per node, repeated with the new point as anchor while it improves, at
+    /// most `passes` times. Returns the value `v0 G_1[i_1] ... G_L[i_L]` there.
+    pub fn maximize(
+        &mut self,
+        cores: &[Core],
+        v0: &[f64],
+        idx: &mut [usize],
+        width: usize,
+        passes: usize,
+    ) -> f64 {
+        let mut value = self.pass(cores, v0, idx, width.max(1));
         for _ in 1..passes {
             let mut next = idx.to_vec();
-            let v = self.pass(cores, &mut next, width.max(1));
+            let v = self.pass(cores, v0, &mut next, width.max(1));
             if v > value {
                 value = v;
                 idx.copy_from_slice(&next);
@@ -58,7 +66,7 @@ impl Anchored {
 
     /// One pass anchored at `idx`; writes the best point found into `idx` when it beats
     /// `idx` itself (else leaves it) and returns the value of `idx` afterwards.
-    fn pass(&mut self, cores: &[Core], idx: &mut [usize], width: usize) -> f64 {
+    fn pass(&mut self, cores: &[Core], v0: &[f64], idx: &mut [usize], width: usize) -> f64 {
         let len = cores.len();
         let stride = cores.iter().map(|c| c.r0.max(c.r1)).max().unwrap_or(1);
         self.right.resize((len + 1) * stride, 0.0);
@@ -68,10 +76,10 @@ impl Anchored {
             let (head, tail) = self.right.split_at_mut((k + 1) * stride);
             c.slice_times_col(idx[k], &tail[..c.r1], &mut head[k * stride..k * stride + c.r0]);
         }
-        let anchored = self.right[0];
+        let anchored = dot(&v0[..cores[0].r0], &self.right[..cores[0].r0]);
         self.trail.resize(len, Vec::new());
         self.left.clear();
-        self.left.push(1.0);
+        self.left.extend_from_slice(&v0[..cores[0].r0]);
         let mut kept = 1usize;
         for (k, c) in cores.iter().enumerate() {
             let (r0, n, r1) = (c.r0, c.n, c.r1);
@@ -193,7 +201,7 @@ mod tests {
             let top = tt.to_dense().into_iter().fold(f64::NEG_INFINITY, f64::max);
             let sizes = tt.sizes();
             let mut idx: Vec<usize> = (0..d).map(|k| rng.below(sizes[k])).collect();
-            let got = a.maximize(tt.cores(), &mut idx, 1, 1);
+            let got = a.maximize(tt.cores(), &[1.0], &mut idx, 1, 1);
             assert!(
                 (got - top).abs() <= 1e-12 * top.abs().max(1.0),
                 "case {case}: {got} vs {top}"
@@ -208,7 +216,7 @@ mod tests {
             let start: Vec<usize> = sizes.iter().map(|&n| rng.below(n)).collect();
             let before = tt.eval(&start).unwrap();
             let mut idx = start.clone();
-            let got = a.maximize(tt.cores(), &mut idx, 1 + (case as usize % 3), 3);
+            let got = a.maximize(tt.cores(), &[1.0], &mut idx, 1 + (case as usize % 3), 3);
             assert!((tt.eval(&idx).unwrap() - got).abs() <= 1e-12 * got.abs().max(1.0));
             assert!(got >= before, "case {case}: {got} < anchor {before}");
             for k in 0..d {
@@ -222,6 +230,43 @@ mod tests {
                     );
                 }
             }
+        }
+    }
+
+    /// A start row `v0` (a conditioned TT's state prefix) gives what the TT with `v0`
+    /// folded into its first core gives.
+    #[test]
+    fn a_start_row_is_the_first_core_folded() {
+        let mut rng = Rng::new(8);
+        let mut a = Anchored::default();
+        for case in 0..30 {
+            let (r0, d) = (1 + rng.below(4), 2 + rng.below(3));
+            let sizes: Vec<usize> = (0..d).map(|_| 2 + rng.below(5)).collect();
+            let mut cores: Vec<Core> = Vec::new();
+            for k in 0..d {
+                let (a0, a1) = (if k == 0 { r0 } else { 3 }, if k + 1 == d { 1 } else { 3 });
+                cores.push(Core::from_fn(a0, sizes[k], a1, |_, _, _| rng.range(-1.0, 1.0)));
+            }
+            let v0: Vec<f64> = (0..r0).map(|_| rng.range(-1.0, 1.0)).collect();
+            let c0 = &cores[0];
+            let folded = Core::from_fn(1, c0.n, c0.r1, |_, i, b| {
+                (0..r0).map(|q| v0[q] * c0.at(q, i, b)).sum()
+            });
+            let mut flat = vec![folded];
+            flat.extend(cores[1..].iter().cloned());
+            let start: Vec<usize> = sizes.iter().map(|&n| rng.below(n)).collect();
+            let (mut x, mut y) = (start.clone(), start.clone());
+            let vx = a.maximize(&cores, &v0, &mut x, 2, 3);
+            let vy = a.maximize(&flat, &[1.0], &mut y, 2, 3);
+            assert!(
+                (vx - vy).abs() <= 1e-12 * vy.abs().max(1.0),
+                "case {case}: {vx} vs {vy}"
+            );
+            let tt = TensorTrain::new(flat).unwrap();
+            assert!(
+                (tt.eval(&x).unwrap() - vx).abs() <= 1e-12 * vx.abs().max(1.0),
+                "case {case}"
+            );
         }
     }
 }

@@ -254,7 +254,7 @@ pub fn maximize(tt: &TensorTrain, opts: &TtgoOptions) -> Result<Optimum> {
 const ANCHORED_STARTS: usize = 2;
 
 /// Passes of the anchored recursion per start (it stops earlier once a pass gains nothing).
-const ANCHORED_PASSES: usize = 4;
+pub(crate) const ANCHORED_PASSES: usize = 4;
 
 /// The best of `cands` after the anchored recursion from the [`ANCHORED_STARTS`] best
 /// distinct ones (`cands` non-empty; unchanged when `anchored_width` is 0).
@@ -264,7 +264,13 @@ fn anchored_best(tt: &TensorTrain, opts: &TtgoOptions, mut cands: Vec<Optimum>) 
     if opts.anchored_width > 0 {
         let mut a = Anchored::default();
         for c in cands.iter_mut().take(ANCHORED_STARTS) {
-            c.value = a.maximize(tt.cores(), &mut c.index, opts.anchored_width, ANCHORED_PASSES);
+            c.value = a.maximize(
+                tt.cores(),
+                &[1.0],
+                &mut c.index,
+                opts.anchored_width,
+                ANCHORED_PASSES,
+            );
         }
         cands.sort_by(|a, b| b.value.total_cmp(&a.value).then_with(|| a.index.cmp(&b.index)));
     }
