@@ -242,11 +242,14 @@ mod tests {
         for case in 0..30 {
             let (r0, d) = (1 + rng.below(4), 2 + rng.below(3));
             let sizes: Vec<usize> = (0..d).map(|_| 2 + rng.below(5)).collect();
-            let mut cores: Vec<Core> = Vec::new();
-            for k in 0..d {
-                let (a0, a1) = (if k == 0 { r0 } else { 3 }, if k + 1 == d { 1 } else { 3 });
-                cores.push(Core::from_fn(a0, sizes[k], a1, |_, _, _| rng.range(-1.0, 1.0)));
-            }
+            let cores: Vec<Core> = sizes
+                .iter()
+                .enumerate()
+                .map(|(k, &n)| {
+                    let (a0, a1) = (if k == 0 { r0 } else { 3 }, if k + 1 == d { 1 } else { 3 });
+                    Core::from_fn(a0, n, a1, |_, _, _| rng.range(-1.0, 1.0))
+                })
+                .collect();
             let v0: Vec<f64> = (0..r0).map(|_| rng.range(-1.0, 1.0)).collect();
             let c0 = &cores[0];
             let folded = Core::from_fn(1, c0.n, c0.r1, |_, i, b| {
