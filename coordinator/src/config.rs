@@ -554,6 +554,46 @@ mod tests {
         assert!(c.apply(&p).unwrap_err().contains("value_max_rank"));
     }
 
+    /// The cross keys are settable, absent from files at their defaults (3, 3, 1), round
+    /// trip, and refused out of range.
+    #[test]
+    fn cross_keys_are_absent_from_files_at_their_defaults() {
+        let mut c = TtpiConfig::default();
+        let text = serde_json::to_string(&c).unwrap();
+        for k in ["value_rook_passes", "advantage_rook_passes", "cross_pivot_margin"] {
+            assert!(!text.contains(k), "{k} written at its default");
+        }
+        let mut p = BTreeMap::new();
+        p.insert("advantage_rook_passes".to_string(), "1".to_string());
+        p.insert("cross_pivot_margin".to_string(), "0.5".to_string());
+        assert!(c.apply(&p).unwrap().is_empty());
+        assert_eq!(
+            (c.value_rook_passes, c.advantage_rook_passes, c.cross_pivot_margin),
+            (3, 1, 0.5)
+        );
+        let text = serde_json::to_string(&c).unwrap();
+        assert!(text.contains("\"advantage_rook_passes\":1") && text.contains("\"cross_pivot_margin\":0.5"));
+        assert_eq!(serde_json::from_str::<TtpiConfig>(&text).unwrap(), c);
+        let opts = crate::ttpi::cross_opts(&c, false, None, 0);
+        assert_eq!(
+            (opts.rook_passes, opts.pivot_margin, opts.min_pivot_margin),
+            (1, 0.5, 0.5)
+        );
+        assert_eq!(crate::ttpi::cross_opts(&c, true, None, 0).rook_passes, 3);
+        for (k, v) in [
+            ("cross_pivot_margin", "0"),
+            ("cross_pivot_margin", "1.5"),
+            ("value_rook_passes", "0"),
+        ] {
+            let mut p = BTreeMap::new();
+            p.insert(k.to_string(), v.to_string());
+            assert!(
+                TtpiConfig::default().apply(&p).unwrap_err().contains(k),
+                "{k} = {v} accepted"
+            );
+        }
+    }
+
     #[test]
     fn apply_overrides_and_reports_errors() {
         let mut c = TtpiConfig::default();

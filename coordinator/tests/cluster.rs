@@ -534,8 +534,11 @@ fn a_silent_worker_does_not_stall_the_training() {
     let ep = free_endpoint();
     let out = d.join("p.json");
     let coord = remote_train(&out, &ep, "8", &["--min-workers", "2"]);
-    let _a = worker(&d, "qa", &ep);
-    let b = slow_worker(&d, "qb", &ep, 2);
+    // Both slowed, so that the training (0.4 s with fast workers) is still sending the
+    // victim batches when it stops: with the other at full speed the victim was stopped
+    // holding none, and nothing needed hedging.
+    let _a = slow_worker(&d, "qa", &ep, 3);
+    let b = slow_worker(&d, "qb", &ep, 3);
     wait_until("the victim to evaluate", Duration::from_secs(60), || {
         batches_in(&b.log()) >= 5
     });

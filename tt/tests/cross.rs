@@ -318,6 +318,23 @@ fn errors_zero_nan_function_error_and_bad_arguments() {
             max_sweeps: 0,
             ..Default::default()
         },
+        CrossOptions {
+            pivot_margin: 0.0,
+            ..Default::default()
+        },
+        CrossOptions {
+            pivot_margin: 1.5,
+            ..Default::default()
+        },
+        CrossOptions {
+            pivot_margin: 0.25,
+            min_pivot_margin: 0.5,
+            ..Default::default()
+        },
+        CrossOptions {
+            error_search_gate: 0.0,
+            ..Default::default()
+        },
     ] {
         assert!(matches!(
             cross(&sizes, one, &bad),
