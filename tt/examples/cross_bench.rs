@@ -155,10 +155,7 @@ fn ttgo_extrema(
     starts: &[Vec<usize>],
 ) -> Result<(f64, f64, f64), Box<dyn std::error::Error>> {
     let opts = TtgoOptions {
-        anchored_width: std::env::var("ANCHORED_WIDTH")
-            .ok()
-            .and_then(|t| t.parse().ok())
-            .unwrap_or(TtgoOptions::default().anchored_width),
+        anchored_width: env_or("ANCHORED_WIDTH", TtgoOptions::default().anchored_width),
         ..TtgoOptions::default()
     };
     let t0 = Instant::now();
@@ -284,23 +281,11 @@ fn quadexp_grid_max(b: &Bench, d: usize, n: usize, lo: f64, hi: f64) -> f64 {
         unreachable!("quadexp_grid_max of another kind")
     };
     let (lam, w) = (0.99, 0.08);
-    // Cholesky of P - lam I: every pivot positive.
-    let mut c: Vec<f64> = (0..d * d)
-        .map(|e| m[e] - if e / d == e % d { lam } else { 0.0 })
-        .collect();
-    for j in 0..d {
-        for k in 0..j {
-            let l = c[j * d + k];
-            for i in j..d {
-                c[i * d + j] -= c[i * d + k] * l;
-            }
-        }
-        assert!(c[j * d + j] > 0.0, "P - {lam} I is not positive definite");
-        let piv = c[j * d + j].sqrt();
-        for i in j..d {
-            c[i * d + j] /= piv;
-        }
-    }
+    let shifted = faer::Mat::from_fn(d, d, |i, j| m[i * d + j] - if i == j { lam } else { 0.0 });
+    assert!(
+        shifted.llt(faer::Side::Lower).is_ok(),
+        "P - {lam} I is not positive definite"
+    );
     let x = |i: usize| lo + (hi - lo) * i as f64 / (n - 1) as f64;
     let near: Vec<u32> = (0..n).filter(|&i| x(i).abs() < w).map(|i| i as u32).collect();
     let outside = (0..n)
@@ -358,15 +343,21 @@ fn near_centre_error(tt: &TensorTrain, b: &Bench, v: &Value, d: usize, n: usize)
     Some(worst)
 }
 
+/// The environment variable `key` parsed as a `T`, or `default` when it is unset or
+/// does not parse.
+fn env_or<T: std::str::FromStr>(key: &str, default: T) -> T {
+    std::env::var(key)
+        .ok()
+        .and_then(|t| t.parse().ok())
+        .unwrap_or(default)
+}
+
 /// Tolerance of each function's cross: ackley10's target is 1e-6, corrgauss5's 1e-3
 /// (error), the rest run to 1e-10.
 fn tolerance(v: &Value) -> f64 {
     match v["kind"].as_str() {
         Some("ackley") => 1e-6,
-        Some("quadexp") => std::env::var("QUADEXP_TOL")
-            .ok()
-            .and_then(|t| t.parse().ok())
-            .unwrap_or(1e-3),
+        Some("quadexp") => env_or("QUADEXP_TOL", 1e-3),
         _ => 1e-10,
     }
 }
@@ -392,26 +383,20 @@ fn run_one(
     n: usize,
     seed: u64,
 ) -> Result<Run, Box<dyn std::error::Error>> {
-    let env = |k: &str| std::env::var(k).ok().and_then(|t| t.parse().ok());
+    let base = CrossOptions::default();
     let opts = CrossOptions {
         tol: tolerance(v),
         seed,
-        error_search: env("ERROR_SEARCH").unwrap_or(0),
-        rook_passes: env("ROOK_PASSES").unwrap_or(CrossOptions::default().rook_passes),
-        pivot_margin: std::env::var("PIVOT_MARGIN")
-            .ok()
-            .and_then(|t| t.parse().ok())
-            .unwrap_or(CrossOptions::default().pivot_margin),
-        error_search_cycles: env("ERROR_SEARCH_CYCLES").unwrap_or(3),
-        error_search_gate: std::env::var("ERROR_SEARCH_GATE")
-            .ok()
-            .and_then(|t| t.parse().ok())
-            .unwrap_or(CrossOptions::default().error_search_gate),
+        error_search: env_or("ERROR_SEARCH", base.error_search),
+        rook_passes: env_or("ROOK_PASSES", base.rook_passes),
+        pivot_margin: env_or("PIVOT_MARGIN", base.pivot_margin),
+        error_search_cycles: env_or("ERROR_SEARCH_CYCLES", base.error_search_cycles),
+        error_search_gate: env_or("ERROR_SEARCH_GATE", base.error_search_gate),
         bond_order: match std::env::var("BOND_ORDER").as_deref() {
             Ok("even-odd") => BondOrder::EvenOdd,
             _ => BondOrder::Sequential,
         },
-        ..Default::default()
+        ..base
     };
     let sizes = vec![n; d];
     let t0 = Instant::now();

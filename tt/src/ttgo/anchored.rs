@@ -35,6 +35,8 @@ pub(crate) struct Anchored {
     trail: Vec<Vec<(u32, u32)>>,
     /// Per node of the current site: the best `width` (anchored value, parent) pairs.
     best: Vec<(f64, u32)>,
+    /// The candidate point of a repeated pass, kept apart until it proves better.
+    next: Vec<usize>,
 }
 
 impl Anchored {
@@ -51,8 +53,10 @@ impl Anchored {
         passes: usize,
     ) -> f64 {
         let mut value = self.pass(cores, v0, idx, width.max(1));
+        let mut next = std::mem::take(&mut self.next);
         for _ in 1..passes {
-            let mut next = idx.to_vec();
+            next.clear();
+            next.extend_from_slice(idx);
             let v = self.pass(cores, v0, &mut next, width.max(1));
             if v > value {
                 value = v;
@@ -61,6 +65,7 @@ impl Anchored {
                 break;
             }
         }
+        self.next = next;
         value
     }
 

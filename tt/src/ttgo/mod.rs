@@ -254,7 +254,7 @@ pub fn maximize(tt: &TensorTrain, opts: &TtgoOptions) -> Result<Optimum> {
 const ANCHORED_STARTS: usize = 2;
 
 /// Passes of the anchored recursion per start (it stops earlier once a pass gains nothing).
-pub(crate) const ANCHORED_PASSES: usize = 4;
+const ANCHORED_PASSES: usize = 4;
 
 /// The best of `cands` after the anchored recursion from the [`ANCHORED_STARTS`] best
 /// distinct ones (`cands` non-empty; unchanged when `anchored_width` is 0).
