@@ -343,13 +343,17 @@ fn near_centre_error(tt: &TensorTrain, b: &Bench, v: &Value, d: usize, n: usize)
     Some(worst)
 }
 
-/// The environment variable `key` parsed as a `T`, or `default` when it is unset or
-/// does not parse.
+/// The environment variable `key` parsed as a `T`, or `default` when it is unset; a
+/// value that does not parse ends the run with a one-line error (exit code 2) rather
+/// than being ignored.
 fn env_or<T: std::str::FromStr>(key: &str, default: T) -> T {
-    std::env::var(key)
-        .ok()
-        .and_then(|t| t.parse().ok())
-        .unwrap_or(default)
+    match std::env::var(key) {
+        Err(_) => default,
+        Ok(t) => t.parse().unwrap_or_else(|_| {
+            eprintln!("cross_bench: {key}={t:?} is not a valid value");
+            std::process::exit(2)
+        }),
+    }
 }
 
 /// Tolerance of each function's cross: ackley10's target is 1e-6, corrgauss5's 1e-3
