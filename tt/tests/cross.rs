@@ -631,3 +631,85 @@ fn a_pivot_margin_below_one_ends_the_spinning_at_the_holdout_threshold() {
     new.tt.eval_batch(&all, &mut got).unwrap();
     assert!(rel_err(&got, &want) <= tol, "{}", rel_err(&got, &want));
 }
+
+/// A budget cut inside a half-sweep whose new values blow the mixed pivots' TT up (here:
+/// after the first half-sweep, every new value is noise ten times the function's scale)
+/// returns the last finished half-sweep's TT, bit for bit, with the pivots it was built
+/// on; a cut without a blow-up keeps the mixed pivots' TT.
+#[test]
+fn a_budget_cut_inside_a_half_sweep_does_not_return_a_blown_up_tt() {
+    let sizes = vec![30; 6];
+    let smooth = ackley(6, 30, 0.3);
+    let opts = CrossOptions {
+        tol: 1e-6,
+        rook_passes: 1,
+        max_rank: 30,
+        holdout: 200,
+        ..Default::default()
+    };
+    let finished = cross(
+        &sizes,
+        smooth,
+        &CrossOptions {
+            max_sweeps: 1,
+            ..opts.clone()
+        },
+    )
+    .unwrap();
+    assert_eq!(finished.termination, Termination::MaxSweeps);
+    let two = cross(
+        &sizes,
+        smooth,
+        &CrossOptions {
+            max_sweeps: 2,
+            ..opts.clone()
+        },
+    )
+    .unwrap();
+    let switch = finished.evals;
+    let budget = (finished.evals + two.evals) / 2;
+    let same_tt =
+        |a: &TensorTrain, b: &TensorTrain| a.cores().iter().zip(b.cores()).all(|(x, y)| x.data == y.data);
+    let run = |noisy: bool| {
+        let mut seen = 0usize;
+        let f = |idx: &[u32], out: &mut [f64]| {
+            smooth(idx, out)?;
+            for (o, p) in out.iter_mut().zip(idx.chunks_exact(6)) {
+                if noisy && seen >= switch {
+                    let h = p
+                        .iter()
+                        .fold(7u64, |h, &x| h.wrapping_mul(131).wrapping_add(x as u64 + 1));
+                    *o = 100.0
+                        * (((h.wrapping_mul(0x9E37_79B9_7F4A_7C15) >> 11) as f64) / (1u64 << 53) as f64
+                            - 0.5);
+                }
+                seen += 1;
+            }
+            Ok(())
+        };
+        cross(
+            &sizes,
+            f,
+            &CrossOptions {
+                max_evals: budget,
+                ..opts.clone()
+            },
+        )
+        .unwrap()
+    };
+    let cut = run(false);
+    assert_eq!(cut.termination, Termination::MaxEvals);
+    assert_eq!(cut.sweeps, 1);
+    assert!(
+        !same_tt(&cut.tt, &finished.tt),
+        "no blow-up: the mixed pivots' TT is kept"
+    );
+    let blown = run(true);
+    assert_eq!(blown.termination, Termination::MaxEvals);
+    assert!(
+        same_tt(&blown.tt, &finished.tt),
+        "the finished half-sweep's TT is returned"
+    );
+    assert_eq!(blown.pivots.ranks(), finished.pivots.ranks());
+    assert_eq!(blown.holdout_error, finished.holdout_error);
+}

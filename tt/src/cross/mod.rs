@@ -29,7 +29,7 @@ mod sweep;
 pub use cache::KeyHasher;
 pub use pivots::Pivots;
 pub use skeleton::{interpolate, Skeleton};
-pub use sweep::STALL_HALF_SWEEPS;
+pub use sweep::{MIXED_PIVOTS_BLOWUP, STALL_HALF_SWEEPS};
 
 use crate::error::{ensure_arg, Result};
 use crate::tensor_train::TensorTrain;
@@ -142,7 +142,10 @@ impl Default for CrossOptions {
 pub enum Termination {
     /// Pivot error and hold-out error both below the tolerance.
     Converged,
-    /// The evaluation budget ran out.
+    /// The evaluation budget ran out. When it ran out inside a half-sweep, the result is
+    /// the TT of the pivots then, unless its hold-out error shows it blew up (see
+    /// [`MIXED_PIVOTS_BLOWUP`]): then the last finished
+    /// half-sweep's.
     MaxEvals,
     /// The rank cap was hit on two consecutive half-sweeps without converging.
     MaxRank,
@@ -166,7 +169,8 @@ pub struct CrossResult {
     pub pivot_error: f64,
     /// Relative RMS error on the hold-out points (`None` when `holdout == 0`).
     pub holdout_error: Option<f64>,
-    /// Final pivots, for a warm start of a later call.
+    /// The pivots `tt` was built on, for a warm start of a later call (those of the last
+    /// finished half-sweep when that TT was kept, see [`Termination::MaxEvals`]).
     pub pivots: Pivots,
     /// The last error search ([`CrossOptions::error_search`]): the largest `|f - f_TT|` it
     /// met, relative to `max|f|` (`None`: no search ran).

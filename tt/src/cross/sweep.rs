@@ -37,6 +37,11 @@ where
     let mut bond_err = vec![f64::INFINITY; bonds];
     let mut capped = vec![false; bonds];
     let mut built: Option<(TensorTrain, Option<f64>)> = None;
+    // The last finished half-sweep's TT and the pivots it was built on. A budget that runs
+    // out inside a half-sweep leaves some bonds updated and the rest not, and the TT of
+    // such mixed pivots can blow up (hard-move(16)'s advantage with one rook pass: hold-out
+    // error 106 where the half-sweep before had 1.4e-3); see `MIXED_PIVOTS_BLOWUP`.
+    let mut finished: Option<(TensorTrain, Option<f64>, Pivots)> = None;
     let (mut sweeps, mut capped_streak) = (0usize, 0usize);
     let mut prev: Option<(f64, Vec<usize>)> = None;
     let mut missed_streak = 0usize;
@@ -58,7 +63,9 @@ where
             if cache.evals() >= opts.max_evals {
                 break 'outer Termination::MaxEvals;
             }
-            built = None;
+            if let Some((tt, he)) = built.take() {
+                finished = Some((tt, he, piv.clone()));
+            }
             let prm = BondParams {
                 abstol: opts.tol * margin * cache.max_abs(),
                 max_rank: opts.max_rank,
@@ -179,7 +186,15 @@ where
         None => {
             let tt = build_tt(&piv, &mut cache, &t_blocks)?;
             let he = holdout_error(&tt, &hidx, &hval, cache.max_abs())?;
-            (tt, he)
+            match (finished, he) {
+                (Some((prev_tt, Some(prev_e), prev_piv)), Some(e))
+                    if e > opts.tol && e > MIXED_PIVOTS_BLOWUP * prev_e =>
+                {
+                    piv = prev_piv;
+                    (prev_tt, Some(prev_e))
+                }
+                _ => (tt, he),
+            }
         }
     };
     if cache.max_abs() == 0.0 {
@@ -233,6 +248,16 @@ fn search_starts(
 /// Half-sweeps in a row with the pivots satisfied and the hold-out error above the
 /// tolerance after which the pivot margin is halved ([`CrossOptions::pivot_margin`]).
 pub const STALL_HALF_SWEEPS: usize = 3;
+
+/// A cross whose budget ran out inside a half-sweep returns the last finished half-sweep's
+/// TT instead of the mixed pivots' when the latter's hold-out error is above the tolerance
+/// and this many times the former's. Measured on TTPI's hard-move advantage crosses: blown-up
+/// mixed TTs at 3.85x, 300x, 1.7e4x and 7.6e4x (policies from them made the next value
+/// crosses run to their rank cap), ordinary cuts at 0.97-1.13x. Not on a smaller gap: the
+/// mixed TT holds the updated bonds' pivots, and where the two differed by 7 % (1.42e-3
+/// against 1.33e-3) the finished one's policy succeeded in 92 % of the episodes, the mixed
+/// one's in 100 %.
+pub const MIXED_PIVOTS_BLOWUP: f64 = 2.0;
 
 /// Half-sweeps of a cross done in the even-odd order when it is asked for.
 const EVEN_ODD_HALF_SWEEPS: usize = 2;

@@ -357,6 +357,14 @@ impl System for HardMove {
             // refinement passes: at n = 16 (135 position nodes) mu 0.896 -> 0.912.
             ("train_beam", "4"),
             ("train_ttgo_refine", "0"),
+            // One rook pass per bond in the advantage cross (the library's default; TTPI's
+            // is 3). Session 15, one training each, 100 episodes: n = 4 / 8 / 12 / 16
+            // (135 position nodes) all 100 % with mu 0.799 / 0.936 / 0.950 / 0.945 against
+            // 0.801 / 0.939 / 0.925 / 0.912 with 3, and hard-move(8) trains in about half the
+            // time. From iteration 7 on, the advantage crosses of n >= 12 end on their
+            // evaluation budget inside a half-sweep either way; n = 16 needed the cross to
+            // drop a blown-up TT there (`tt::cross::MIXED_PIVOTS_BLOWUP`).
+            ("advantage_rook_passes", "1"),
         ]
     }
 }
