@@ -18,7 +18,10 @@
 //! gust_prob 0.2: -0.08 +- 0.04 (collision steps per episode 0.30 vs 0.08), 0.3: +0.05 +- 0.02, 0.5:
 //! -0.51 +- 0.04 (but success 98.9 % vs 97.7 %, collision steps 0.13 vs 0.19). All
 //! differences are below 0.1 % of the return: the expectation adds little the nominal
-//! policy lacks (see the interpolation caveat in [`crate::stochastic`]).
+//! policy lacks (see the interpolation caveat in [`crate::stochastic`]). Session 15 (hard-move's
+//! advantage crosses with one rook pass; the table's rounding): hard-move(8) +1e-5 +- 1e-5,
+//! +5e-5 +- 1e-5, +1.0e-4 +- 1e-5, mu 0.927/0.902/0.894 vs 0.937/0.930/0.924; hard-move(4)
+//! -2e-5, -5e-5, -5e-5 (se below 1e-5), mu 0.781/0.764/0.758 vs 0.800/0.796/0.794.
 
 use serde::Serialize;
 use worker::rollout::EvalReport;
