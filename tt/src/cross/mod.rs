@@ -144,8 +144,7 @@ pub enum Termination {
     Converged,
     /// The evaluation budget ran out. When it ran out inside a half-sweep, the result is
     /// the TT of the pivots then, unless its hold-out error shows it blew up (see
-    /// [`MIXED_PIVOTS_BLOWUP`]): then the last finished
-    /// half-sweep's.
+    /// [`MIXED_PIVOTS_BLOWUP`]): then the last finished half-sweep's.
     MaxEvals,
     /// The rank cap was hit on two consecutive half-sweeps without converging.
     MaxRank,
@@ -169,8 +168,10 @@ pub struct CrossResult {
     pub pivot_error: f64,
     /// Relative RMS error on the hold-out points (`None` when `holdout == 0`).
     pub holdout_error: Option<f64>,
-    /// The pivots `tt` was built on, for a warm start of a later call (those of the last
-    /// finished half-sweep when that TT was kept, see [`Termination::MaxEvals`]).
+    /// The final pivots, for a warm start of a later call: those `tt` was built on, plus
+    /// any global pivots inserted after it was built. When the last finished half-sweep's
+    /// TT is kept ([`Termination::MaxEvals`]), that half-sweep's pivots (and its inserted
+    /// global pivots).
     pub pivots: Pivots,
     /// The last error search ([`CrossOptions::error_search`]): the largest `|f - f_TT|` it
     /// met, relative to `max|f|` (`None`: no search ran).

@@ -37,7 +37,8 @@ where
     let mut bond_err = vec![f64::INFINITY; bonds];
     let mut capped = vec![false; bonds];
     let mut built: Option<(TensorTrain, Option<f64>)> = None;
-    // The last finished half-sweep's TT and the pivots it was built on. A budget that runs
+    // The last finished half-sweep's TT, its hold-out error and the pivots after it (with
+    // any global pivots that half-sweep inserted after building it). A budget that runs
     // out inside a half-sweep leaves some bonds updated and the rest not, and the TT of
     // such mixed pivots can blow up (hard-move(16)'s advantage with one rook pass: hold-out
     // error 106 where the half-sweep before had 1.4e-3); see `MIXED_PIVOTS_BLOWUP`.
