@@ -120,9 +120,11 @@ pub struct TtpiConfig {
     /// advantage crosses ran to rank 40 and the 2 M evaluation budget). Not written when 3.
     #[serde(default = "three", skip_serializing_if = "is_three")]
     pub value_rook_passes: usize,
-    /// The same for the advantage crosses. With 1 (the value crosses at 3): hard-move(4)
-    /// 100 %, (8) 100 % in 3.7 s, (12) 100 % mu 0.95, but pushing 76 %, point-mass-acc
-    /// 89 %, hard-move(16) stuck as above. Not written when 3.
+    /// The same for the advantage crosses. With 1 (the value crosses at 3), session 14:
+    /// hard-move(4) 100 %, (8) 100 % in 3.7 s, (12) 100 % mu 0.95, but pushing 76 %,
+    /// point-mass-acc 89 %, hard-move(16) stuck as above. Session 15: hard-move(16)'s
+    /// stall was a blown-up cross at its budget (`tt::cross::MIXED_PIVOTS_BLOWUP`), and
+    /// hard-move's training defaults now set 1 (every size 100 %). Not written when 3.
     #[serde(default = "three", skip_serializing_if = "is_three")]
     pub advantage_rook_passes: usize,
     /// Pivot truncation of every cross as a fraction of its tolerance

@@ -126,7 +126,6 @@ where
                     opts.max_rank,
                     limit,
                 )?;
-                built = None;
                 if sweeps >= opts.max_sweeps {
                     break Termination::MaxSweeps;
                 }
@@ -253,8 +252,8 @@ pub const STALL_HALF_SWEEPS: usize = 3;
 /// A cross whose budget ran out inside a half-sweep returns the last finished half-sweep's
 /// TT instead of the mixed pivots' when the latter's hold-out error is above the tolerance
 /// and this many times the former's. Measured on TTPI's hard-move advantage crosses: blown-up
-/// mixed TTs at 3.85x, 300x, 1.7e4x and 7.6e4x (policies from them made the next value
-/// crosses run to their rank cap), ordinary cuts at 0.97-1.13x. Not on a smaller gap: the
+/// mixed TTs at 3.85x, 300x, 1.7e4x and 7.6e4x (after the 3.85x and the 7.6e4x ones, the
+/// next value crosses ran to their rank cap), ordinary cuts at 0.97-1.13x. Not on a smaller gap: the
 /// mixed TT holds the updated bonds' pivots, and where the two differed by 7 % (1.42e-3
 /// against 1.33e-3) the finished one's policy succeeded in 92 % of the episodes, the mixed
 /// one's in 100 %.
