@@ -4,7 +4,7 @@
 //! [path/to/cross-functions.json]]` (or set `CROSS_FUNCTIONS`; default
 //! `../shared/bench/cross-functions.json` relative to the workspace root). Every function
 //! runs with cross seeds `0..N` (default 8): one line per seed, then the worst case.
-//! `ERROR_SEARCH=K` (and `ERROR_SEARCH_CYCLES`, `ERROR_SEARCH_GATE`) turn on the cross's
+//! `ERROR_SEARCH=K` (and `ERROR_SEARCH_CYCLES`, `ERROR_SEARCH_GATE`, `ERROR_SEARCH_PROBES`) turn on the cross's
 //! error search from `K` points (`CrossOptions::error_search`, off by default); `ROOK_PASSES`,
 //! `PIVOT_MARGIN` and `BOND_ORDER=even-odd` override those options, `ANCHORED_WIDTH`
 //! TTGO's (0: off), `QUADEXP_TOL` the
@@ -396,6 +396,7 @@ fn run_one(
         pivot_margin: env_or("PIVOT_MARGIN", base.pivot_margin),
         error_search_cycles: env_or("ERROR_SEARCH_CYCLES", base.error_search_cycles),
         error_search_gate: env_or("ERROR_SEARCH_GATE", base.error_search_gate),
+        error_search_probes: env_or("ERROR_SEARCH_PROBES", base.error_search_probes),
         bond_order: match std::env::var("BOND_ORDER").as_deref() {
             Ok("even-odd") => BondOrder::EvenOdd,
             _ => BondOrder::Sequential,

@@ -567,6 +567,79 @@ fn the_error_search_finds_bumps_the_stopping_rule_missed() {
     );
 }
 
+/// needles6's third bump lies 1.4-1.6 (squared distance) from the other bumps' centres and
+/// 1.0 from the background's, where its tail is below 1e-80: no climb from a pivot sees
+/// it. Random probes do: ~7e-4 of the box lies in its tail above 1e-13 of `max|f|`, and
+/// there `|f - f_TT|` is an outlier, so the search starts there first.
+#[test]
+fn error_search_probes_find_a_bump_far_from_every_pivot_on_every_seed() {
+    let f = |idx: &[u32], out: &mut [f64]| {
+        for (o, p) in out.iter_mut().zip(idx.chunks_exact(6)) {
+            *o = needles(p);
+        }
+        Ok(())
+    };
+    let bumps: Vec<Vec<u32>> = [
+        [-0.478, -0.096, 0.493, -0.429, -0.057, -0.547],
+        [-0.286, -0.136, 0.361, -0.02, 0.11, 0.231],
+        [0.303, 0.277, 0.561, 0.335, -0.559, -0.303],
+    ]
+    .iter()
+    .map(|c| c.map(node).to_vec())
+    .collect();
+    let at = |tt: &tt::TensorTrain, p: &[u32]| {
+        tt.eval(&p.iter().map(|&i| i as usize).collect::<Vec<_>>())
+            .unwrap()
+    };
+    let mut plain_missed = 0;
+    for seed in 0..4 {
+        let opts = CrossOptions {
+            tol: 1e-10,
+            seed,
+            ..Default::default()
+        };
+        let plain = cross(&[100; 6], f, &opts).unwrap();
+        plain_missed += bumps
+            .iter()
+            .filter(|b| (at(&plain.tt, b) - needles(b)).abs() > 1e-6 * needles(b))
+            .count();
+        let searched = cross(
+            &[100; 6],
+            f,
+            &CrossOptions {
+                error_search: 2,
+                error_search_probes: 5_000,
+                ..opts
+            },
+        )
+        .unwrap();
+        assert_eq!(searched.termination, Termination::Converged, "seed {seed}");
+        for b in &bumps {
+            let (t, v) = (at(&searched.tt, b), needles(b));
+            assert!(
+                (t - v).abs() <= 1e-6 * v,
+                "seed {seed}, bump {b:?}: TT {t} vs {v}"
+            );
+        }
+        assert!(
+            searched.evals <= 50_000,
+            "seed {seed}: {} evaluations",
+            searched.evals
+        );
+        // The probes are counted: the search drew 5,000 points of its own.
+        assert!(
+            searched.search_evals >= 5_000,
+            "seed {seed}: {}",
+            searched.search_evals
+        );
+    }
+    // Without the search, seeds 0..4 miss bumps (the test would say nothing otherwise).
+    assert!(
+        plain_missed >= 4,
+        "{plain_missed} (seed, bump) pairs missed without the search"
+    );
+}
+
 /// `exp(-0.5 x^T P x)` on `[-1, 1]^4`, `n` nodes per variable, with corrgauss5's leading
 /// 4 x 4 block of `P` (dense, strongly coupled: not low rank).
 fn corrgauss4(n: usize) -> impl Fn(&[u32], &mut [f64]) -> tt::Result<()> + Copy {

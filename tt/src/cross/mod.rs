@@ -76,9 +76,10 @@ pub struct CrossOptions {
     /// small. Results do not depend on it.
     pub expected_evals: usize,
     /// Error search before `Converged` ([`search`]): climb `|f - f_TT|` from this many
-    /// points: the current TT's TTGO maximum and minimum first, then pivot points, none
-    /// climbed from before (0: off, the stopping rule trusts its pivot and hold-out
-    /// errors). An end point whose error exceeds `error_search_gate * tol * max|f|`
+    /// points: the current TT's TTGO maximum and minimum first, then the hold-out and
+    /// probe points whose error is an outlier (`search::OUTLIER_FACTOR` times the median),
+    /// largest first, then pivot points; none climbed from before (0: off, the stopping
+    /// rule trusts its pivot and hold-out errors). An end point whose error exceeds `error_search_gate * tol * max|f|`
     /// becomes a global pivot and the sweeps go on; the search repeats at the next
     /// convergence.
     pub error_search: usize,
@@ -89,6 +90,12 @@ pub struct CrossOptions {
     pub error_search_gate: f64,
     /// Passes over the variables of each climb of the error search.
     pub error_search_cycles: usize,
+    /// Random grid points the error search draws (from a stream of its own, at its first
+    /// run) and evaluates once, to find a missed feature's tail among them (counted in
+    /// `evals` and `search_evals`). A feature whose tail fills a fraction `v` of the box
+    /// is missed by all `P` probes with probability about `exp(-v P)` (needles6: `v` ~
+    /// 7e-4 per bump). 0: the hold-out set alone.
+    pub error_search_probes: usize,
     /// The order of the bond updates within a half-sweep ([`BondOrder`]).
     pub bond_order: BondOrder,
 }
@@ -132,6 +139,7 @@ impl Default for CrossOptions {
             error_search: 0,
             error_search_gate: 100.0,
             error_search_cycles: 3,
+            error_search_probes: 0,
             bond_order: BondOrder::Sequential,
         }
     }

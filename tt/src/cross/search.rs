@@ -11,6 +11,15 @@
 //! not, so the climb ends on it. Points whose error exceeds the tolerance become global
 //! pivots, and the sweeps go on.
 //!
+//! Where to start: a climb only ends on a feature if it starts in the feature's tail, and
+//! the pivots may all lie far from it (needles6's third bump: 1.4-1.6 in squared distance
+//! from every pivot, where its tail is below 1e-80). A random point lies in a bump's
+//! tail far more often than in the bump (tail above 1e-13 of max|f|: radius ~0.46, about
+//! 7e-4 of needles6's box, against ~1e-7 for the bump), and there its error stands out
+//! from the TT's error elsewhere by orders of magnitude. So the search ranks a pool of
+//! random points it already has (the hold-out set, and `error_search_probes` more) by
+//! their error and starts from the outliers ([`outliers`]) before the pivots.
+//!
 //! Cost: at most `starts * cycles * sum_k n_k` evaluations (fewer: fibers through pivots
 //! are mostly cached) and as many TT evaluations.
 
@@ -26,6 +35,36 @@ pub(crate) struct Found {
     pub val: Vec<f64>,
     /// Largest `|f - f_TT|` the search met.
     pub max_error: f64,
+}
+
+/// A pool point is an outlier when its error exceeds this many times the pool's median
+/// error (and a floor of a few rounding errors of `max|f|`). A feature's tail is off by
+/// orders of magnitude; on a function the TT fits evenly (ackley10 at 1e-6) few points
+/// pass, so the search starts from the pivots as before.
+pub(crate) const OUTLIER_FACTOR: f64 = 100.0;
+
+/// The points of `pool` (row-major grid points `idx`, `d` each, with `f` there in `val`)
+/// whose `|f - tt|` exceeds [`OUTLIER_FACTOR`] times the pool's median error and
+/// `16 eps max_abs`, largest error first (ties: pool order). Cost: one TT evaluation per
+/// pool point, O(P log P) for the sort.
+pub(crate) fn outliers(tt: &TensorTrain, idx: &[u32], val: &[f64], max_abs: f64) -> Result<Vec<Vec<u32>>> {
+    let d = tt.dim();
+    if val.is_empty() {
+        return Ok(Vec::new());
+    }
+    let mut approx = vec![0.0; val.len()];
+    tt.eval_batch(idx, &mut approx)?;
+    let err: Vec<f64> = val.iter().zip(&approx).map(|(f, t)| (f - t).abs()).collect();
+    let mut sorted = err.clone();
+    let mid = sorted.len() / 2;
+    let median = *sorted.select_nth_unstable_by(mid, f64::total_cmp).1;
+    let floor = (OUTLIER_FACTOR * median).max(16.0 * f64::EPSILON * max_abs);
+    let mut order: Vec<usize> = (0..err.len()).filter(|&i| err[i] > floor).collect();
+    order.sort_by(|&a, &b| err[b].total_cmp(&err[a]).then(a.cmp(&b)));
+    Ok(order
+        .into_iter()
+        .map(|i| idx[i * d..(i + 1) * d].to_vec())
+        .collect())
 }
 
 /// Climbs `|f - tt|` from each of `starts` (grid points) for at most `cycles` passes over

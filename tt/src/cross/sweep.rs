@@ -49,6 +49,8 @@ where
     let mut margin = opts.pivot_margin;
     let (mut search_error, mut search_evals) = (None, 0usize);
     let mut climbed: Vec<Vec<u32>> = Vec::new();
+    // The error search's random probes (`CrossOptions::error_search_probes`), drawn once.
+    let mut probes: Option<(Vec<u32>, Vec<f64>)> = None;
     let mut t_blocks: Vec<Option<TBlock>> = vec![None; d];
     let termination = 'outer: loop {
         let forward = sweeps % 2 == 0;
@@ -107,9 +109,18 @@ where
                 None => prev.as_ref().is_some_and(|(p, r)| *p <= opts.tol && *r == ranks),
             };
         if converged && opts.error_search > 0 {
-            let starts = search_starts(&tt, &piv, &climbed, opts.error_search)?;
-            climbed.extend(starts.iter().cloned());
             let before = cache.evals();
+            if probes.is_none() {
+                let mut stream = Rng::new(opts.seed ^ PROBE_STREAM);
+                probes = Some(sample(&mut cache, &mut stream, sizes, opts.error_search_probes)?);
+            }
+            let (pidx, pval) = probes.as_ref().expect("drawn above");
+            let pool = (
+                [hidx.as_slice(), pidx.as_slice()].concat(),
+                [hval.as_slice(), pval.as_slice()].concat(),
+            );
+            let starts = search_starts(&tt, &piv, &climbed, opts.error_search, &pool, cache.max_abs())?;
+            climbed.extend(starts.iter().cloned());
             let abstol = opts.error_search_gate * opts.tol * cache.max_abs();
             let found = search::error_search(&tt, &mut cache, &starts, opts.error_search_cycles, abstol)?;
             search_evals += cache.evals() - before;
@@ -222,18 +233,23 @@ fn search_starts(
     piv: &Pivots,
     climbed: &[Vec<u32>],
     count: usize,
+    pool: &(Vec<u32>, Vec<f64>),
+    max_abs: f64,
 ) -> Result<Vec<Vec<u32>>> {
     let opts = crate::ttgo::TtgoOptions::default();
     let extrema = [
         crate::ttgo::maximize(tt, &opts)?,
         crate::ttgo::minimize(tt, &opts)?,
     ];
+    let as_u32 = |x: Vec<usize>| x.into_iter().map(|i| i as u32).collect::<Vec<u32>>();
     let mut starts: Vec<Vec<u32>> = Vec::with_capacity(count);
-    let candidates = extrema
-        .into_iter()
-        .map(|o| o.index)
-        .chain(piv.points())
-        .map(|x| x.into_iter().map(|i| i as u32).collect::<Vec<u32>>());
+    let mut outliers = search::outliers(tt, &pool.0, &pool.1, max_abs)?.into_iter();
+    let mut firsts = Vec::new();
+    for o in extrema {
+        firsts.extend(outliers.next());
+        firsts.push(as_u32(o.index));
+    }
+    let candidates = firsts.into_iter().chain(piv.points().into_iter().map(as_u32));
     for x in candidates {
         if starts.len() == count {
             break;
@@ -244,6 +260,10 @@ fn search_starts(
     }
     Ok(starts)
 }
+
+/// Seeds the error search's probes (`seed ^ PROBE_STREAM`), apart from the hold-out
+/// set's stream, so that the probes do not shift the cross's other random choices.
+const PROBE_STREAM: u64 = 0x9e37_79b9_7f4a_7c15;
 
 /// Half-sweeps in a row with the pivots satisfied and the hold-out error above the
 /// tolerance after which the pivot margin is halved ([`CrossOptions::pivot_margin`]).
