@@ -60,7 +60,7 @@ enum Cmd {
         /// Evaluate the system's trivial baseline action instead of the policy.
         #[arg(long)]
         baseline: bool,
-        /// Override a system parameter or an acting key (beam, ttgo_refine, box_guard,
+        /// Override a system parameter or an acting key (beam, ttgo_refine, box_guard, advantage_round,
         /// lookahead, lookahead_table) for the evaluation only, key=value (repeatable),
         /// e.g. `fail_prob=0.2` to evaluate under noise the policy was not trained for, or
         /// `lookahead=1`.
@@ -387,8 +387,15 @@ fn print_table(name: &str, r: &EvalReport) {
 }
 
 /// The hyperparameters that only shape the acting policy (not the trained V and A), so
-/// `eval --set` may change them.
-const ACTING_KEYS: &[&str] = &["beam", "ttgo_refine", "box_guard", "lookahead", "lookahead_table"];
+/// `eval --set` (and `serve`, `policy-bench`) may change them.
+pub(crate) const ACTING_KEYS: &[&str] = &[
+    "beam",
+    "ttgo_refine",
+    "box_guard",
+    "lookahead",
+    "lookahead_table",
+    "advantage_round",
+];
 
 /// The policy's system with `set` over the policy's parameters, and its configuration
 /// with the acting keys of `set` applied. Errors (one line) on a training hyperparameter,

@@ -132,10 +132,22 @@ pub struct TtpiConfig {
     /// 0.25). Not written when 1.
     #[serde(default = "unit", skip_serializing_if = "is_unit")]
     pub cross_pivot_margin: f64,
+    /// Acting (eval, act, plot, serve, bench): TTGO reads the policy off A rounded to
+    /// this relative Frobenius accuracy (`tt::round::round`), 0 = off. The beam's cost
+    /// grows with the square of A's ranks, and a budget-limited advantage cross leaves
+    /// ranks the argmax does not need: hard-move(16)'s A of rank 40 rounds to ranks up
+    /// to 20 at 1e-3, and a query costs ~10x less, at some cost in mu (README, Speed).
+    /// Training never rounds. Not written when 0.
+    #[serde(default, skip_serializing_if = "is_zero_f64")]
+    pub advantage_round: f64,
 }
 
 fn is_zero(x: &usize) -> bool {
     *x == 0
+}
+
+fn is_zero_f64(x: &f64) -> bool {
+    *x == 0.0
 }
 
 fn three() -> usize {
@@ -210,6 +222,7 @@ impl Default for TtpiConfig {
             value_rook_passes: three(),
             advantage_rook_passes: three(),
             cross_pivot_margin: unit(),
+            advantage_round: 0.0,
             value_max_rank: 0,
         }
     }
@@ -307,6 +320,10 @@ pub const CONFIG_KEYS: &[(&str, &str)] = &[
         "cross_pivot_margin",
         "pivot truncation of every cross as a fraction of its tolerance, in (0, 1] (library default: 0.25)",
     ),
+    (
+        "advantage_round",
+        "acting: round A to this relative accuracy before TTGO, in (0, 1); 0 = off (faster queries, some loss of quality)",
+    ),
 ];
 
 impl TtpiConfig {
@@ -325,9 +342,12 @@ impl TtpiConfig {
         ] {
             table.entry(k).or_insert(toml::Value::Integer(v as i64));
         }
-        table
-            .entry("cross_pivot_margin")
-            .or_insert(toml::Value::Float(self.cross_pivot_margin));
+        for (k, v) in [
+            ("cross_pivot_margin", self.cross_pivot_margin),
+            ("advantage_round", self.advantage_round),
+        ] {
+            table.entry(k).or_insert(toml::Value::Float(v));
+        }
         for (k, v) in pairs {
             let Some(old) = table.get(k) else {
                 rest.insert(k.clone(), v.clone());
@@ -453,6 +473,9 @@ impl TtpiConfig {
         if self.skeleton_tol != 0.0 {
             pos("skeleton_tol", self.skeleton_tol)?;
         }
+        if self.advantage_round != 0.0 {
+            pos("advantage_round", self.advantage_round)?;
+        }
         for (k, v, lo) in [
             ("max_rank", self.max_rank, 1),
             ("value_updates", self.value_updates, 1),
@@ -500,6 +523,7 @@ impl TtpiConfig {
             beam: self.train_beam,
             box_guard: false,
             refine_passes: self.train_ttgo_refine,
+            round_tol: 0.0,
         }
     }
 
@@ -509,6 +533,7 @@ impl TtpiConfig {
             beam: self.beam,
             box_guard: self.box_guard,
             refine_passes: self.ttgo_refine,
+            round_tol: self.advantage_round,
         }
     }
 
@@ -554,6 +579,26 @@ mod tests {
         assert_eq!(back, c);
         p.insert("value_max_rank".to_string(), "x".to_string());
         assert!(c.apply(&p).unwrap_err().contains("value_max_rank"));
+    }
+
+    /// `advantage_round` is absent from files at 0 (so their bytes do not change), reaches
+    /// only the acting policy, and is refused outside (0, 1).
+    #[test]
+    fn advantage_round_is_an_acting_option_absent_at_its_default() {
+        let mut c = TtpiConfig::default();
+        assert!(!serde_json::to_string(&c).unwrap().contains("advantage_round"));
+        let mut p = BTreeMap::new();
+        p.insert("advantage_round".to_string(), "1e-3".to_string());
+        assert!(c.apply(&p).unwrap().is_empty());
+        assert_eq!(c.policy_options().round_tol, 1e-3);
+        assert_eq!(c.training_policy_options().round_tol, 0.0);
+        let text = serde_json::to_string(&c).unwrap();
+        assert_eq!(serde_json::from_str::<TtpiConfig>(&text).unwrap(), c);
+        for bad in ["1", "1.5", "-0.1", "nan"] {
+            p.insert("advantage_round".to_string(), bad.to_string());
+            let e = c.apply(&p).unwrap_err();
+            assert!(e.contains("advantage_round"), "{bad}: {e}");
+        }
     }
 
     /// The cross keys are settable, absent from files at their defaults (3, 3, 1), round

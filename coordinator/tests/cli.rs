@@ -475,6 +475,34 @@ fn policy_bench_measures_every_phase() {
         None,
     );
     assert_one_line_error(&too_big, "--behind-bytes");
+    // Acting keys only: a training hyperparameter or a bad value is refused, for serve too.
+    for cmd in ["policy-bench", "serve"] {
+        for (set, needle) in [
+            ("max_rank=3", "'max_rank' is not one"),
+            ("advantage_round=2", "advantage_round"),
+        ] {
+            let o = ttpi(&[cmd, p.to_str().unwrap(), "--set", set], None);
+            assert_one_line_error(&o, needle);
+        }
+    }
+    let rounded = ok(ttpi(
+        &[
+            "policy-bench",
+            p.to_str().unwrap(),
+            "--queries",
+            "10",
+            "--load-states",
+            "0",
+            "--behind-bytes",
+            "0",
+            "--set",
+            "advantage_round=1e-3",
+            "--json",
+        ],
+        None,
+    ));
+    let r: serde_json::Value = serde_json::from_str(stdout(&rounded).trim().lines().last().unwrap()).unwrap();
+    assert!(!r["loopback_json_query_us"].is_null(), "{r}");
     // 20 MB is over the server's default 16 MiB cap: refused from its length.
     let reply = v["behind_big_query"]["big_query_reply"].as_str().unwrap();
     assert!(reply.contains("over the server's cap"), "{reply}");

@@ -11,7 +11,7 @@ use crate::lookahead::Lookahead;
 use crate::system::System;
 
 /// How a policy is read off the advantage.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+#[derive(Clone, Copy, Debug)]
 pub struct PolicyOptions {
     /// TTGO beam width K.
     pub beam: usize,
@@ -19,6 +19,36 @@ pub struct PolicyOptions {
     pub box_guard: bool,
     /// TTGO coordinate-refinement passes after the beam.
     pub refine_passes: usize,
+    /// Round the advantage to this relative Frobenius accuracy before TTGO
+    /// (`tt::round::round`, no rank cap); 0 = use it as it is.
+    pub round_tol: f64,
+}
+
+/// Options are cache keys (the worker's policy cache): equal when every field has the
+/// same bits.
+impl PartialEq for PolicyOptions {
+    fn eq(&self, o: &Self) -> bool {
+        self.key() == o.key()
+    }
+}
+
+impl Eq for PolicyOptions {}
+
+impl std::hash::Hash for PolicyOptions {
+    fn hash<H: std::hash::Hasher>(&self, h: &mut H) {
+        self.key().hash(h)
+    }
+}
+
+impl PolicyOptions {
+    fn key(&self) -> (usize, bool, usize, u64) {
+        (
+            self.beam,
+            self.box_guard,
+            self.refine_passes,
+            self.round_tol.to_bits(),
+        )
+    }
 }
 
 /// States per parallel TTGO chunk.
@@ -35,7 +65,8 @@ pub struct GreedyPolicy {
 
 impl GreedyPolicy {
     /// Prepares TTGO on `advantage`, a TT over the state then the action variables of
-    /// `sys`. Cost: that of [`Ttgo::new`].
+    /// `sys`, rounded first when `opts.round_tol > 0`. Cost: that of [`Ttgo::new`] (plus
+    /// O(d n r^3) for the rounding).
     pub fn new(advantage: &TtFunction, sys: &dyn System, opts: &PolicyOptions) -> tt::Result<Self> {
         let state_dim = sys.state_dim();
         if advantage.dim() != state_dim + sys.action_dim() {
@@ -50,6 +81,20 @@ impl GreedyPolicy {
             beam: opts.beam,
             refine_passes: opts.refine_passes,
             ..TtgoOptions::default()
+        };
+        if !(opts.round_tol.is_finite() && (0.0..1.0).contains(&opts.round_tol)) {
+            return Err(tt::TtError::InvalidArgument(format!(
+                "advantage rounding tolerance {} must be in [0, 1)",
+                opts.round_tol
+            )));
+        }
+        let rounded;
+        let advantage = if opts.round_tol > 0.0 {
+            let tt = tt::round::round(&advantage.tt, opts.round_tol, usize::MAX)?;
+            rounded = TtFunction::new(tt, advantage.grids.clone(), advantage.interp.clone())?;
+            &rounded
+        } else {
+            advantage
         };
         let ttgo = Ttgo::new(advantage, state_dim, &ttgo_opts)?;
         Ok(GreedyPolicy {

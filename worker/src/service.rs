@@ -522,6 +522,7 @@ fn build_job(j: &JobSpec) -> Result<Job, (ErrorCode, String)> {
         beam: DEFAULT_BEAM,
         box_guard: false,
         refine_passes: 3,
+        round_tol: 0.0,
     };
     let mut hold = 1;
     let mut backup_actions = None;
@@ -666,6 +667,7 @@ mod tests {
             beam: 4,
             box_guard: false,
             refine_passes: 3,
+            round_tol: 0.0,
         };
         GreedyPolicy::new(&adv, sys.as_ref(), &opts)
             .unwrap()

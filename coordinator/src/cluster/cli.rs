@@ -190,8 +190,19 @@ pub(super) fn runtime() -> Result<tokio::runtime::Runtime, String> {
         .map_err(|e| format!("tokio runtime: {e}"))
 }
 
-pub(super) fn load_policy(path: &Path) -> Result<(PolicyFile, PolicyServer), String> {
-    let f = PolicyFile::load(path)?;
+pub(super) fn load_policy(path: &Path, set: &[String]) -> Result<(PolicyFile, PolicyServer), String> {
+    let mut f = PolicyFile::load(path)?;
+    let sets = crate::run::parse_sets(set)?;
+    if let Some(k) = sets
+        .keys()
+        .find(|k| !crate::app::ACTING_KEYS.contains(&k.as_str()))
+    {
+        return Err(format!(
+            "--set takes the acting keys {} only; '{k}' is not one",
+            crate::app::ACTING_KEYS.join(", ")
+        ));
+    }
+    f.config.apply(&sets)?;
     if f.system == "external" {
         worker::external::use_default_session()?;
     }
@@ -245,6 +256,10 @@ pub struct ServeCmd {
     /// Large queries (over 64 states or 4 KiB) answered at once; more are refused as busy.
     #[arg(long, default_value_t = super::serve::MAX_LARGE)]
     pub max_large: usize,
+    /// Acting key over the policy file's (beam, ttgo_refine, box_guard, lookahead,
+    /// lookahead_table, advantage_round), key=value (repeatable).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub set: Vec<String>,
 }
 
 impl ServeCmd {
@@ -258,7 +273,7 @@ impl ServeCmd {
             max_states: self.max_states,
             max_large: self.max_large,
         };
-        let (_, server) = load_policy(&self.policy)?;
+        let (_, server) = load_policy(&self.policy, &self.set)?;
         let server = server.with_limits(limits);
         init_threads(self.threads);
         let key = self

@@ -43,6 +43,9 @@ pub struct PolicyBenchCmd {
     /// Print one JSON object.
     #[arg(long)]
     pub json: bool,
+    /// Acting key over the policy file's (as `serve --set`), key=value (repeatable).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub set: Vec<String>,
 }
 
 /// Largest big query the bench builds (1 GiB).
@@ -91,7 +94,7 @@ impl PolicyBenchCmd {
                 "--behind-bytes at most {MAX_BENCH_BYTES}, --load-states at most {MAX_BENCH_STATES}, --load-clients at most 64"
             ));
         }
-        let (f, server) = load_policy(&self.policy)?;
+        let (f, server) = load_policy(&self.policy, &self.set)?;
         init_threads(1);
         let sys = build_system(&f.system, &f.params).map_err(|e| e.to_string())?;
         let mut rng = tt::rng::Rng::new(7);
