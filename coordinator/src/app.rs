@@ -60,8 +60,8 @@ enum Cmd {
         /// Evaluate the system's trivial baseline action instead of the policy.
         #[arg(long)]
         baseline: bool,
-        /// Override a system parameter or an acting key (beam, ttgo_refine, box_guard, advantage_round,
-        /// lookahead, lookahead_table) for the evaluation only, key=value (repeatable),
+        /// Override a system parameter or an acting key (beam, ttgo_refine, box_guard,
+        /// lookahead, lookahead_table, advantage_round) for the evaluation only, key=value (repeatable),
         /// e.g. `fail_prob=0.2` to evaluate under noise the policy was not trained for, or
         /// `lookahead=1`.
         /// Training hyperparameters and parameters that change the grids are refused.

@@ -76,12 +76,12 @@ pub struct CrossOptions {
     /// small. Results do not depend on it.
     pub expected_evals: usize,
     /// Error search before `Converged` ([`search`]): climb `|f - f_TT|` from this many
-    /// points: the current TT's TTGO maximum and minimum first, then the hold-out and
-    /// probe points whose error is an outlier (`search::OUTLIER_FACTOR` times the median),
-    /// largest first, then pivot points; none climbed from before (0: off, the stopping
-    /// rule trusts its pivot and hold-out errors). An end point whose error exceeds `error_search_gate * tol * max|f|`
-    /// becomes a global pivot and the sweeps go on; the search repeats at the next
-    /// convergence.
+    /// points, none climbed from before: the largest outlier of the hold-out and probe
+    /// points (error above `search::OUTLIER_FACTOR` times their median), the current TT's
+    /// TTGO maximum, the next outlier, the TTGO minimum, then pivot points (0: off, the
+    /// stopping rule trusts its pivot and hold-out errors). An end point whose error
+    /// exceeds `error_search_gate * tol * max|f|` becomes a global pivot and the sweeps go
+    /// on; the search repeats at the next convergence.
     pub error_search: usize,
     /// The error search's threshold as a multiple of the tolerance. The tolerance bounds
     /// an RMS error, and pointwise errors of a good approximation exceed it (ackley10 at

@@ -18,7 +18,11 @@
 //! 7e-4 of needles6's box, against ~1e-7 for the bump), and there its error stands out
 //! from the TT's error elsewhere by orders of magnitude. So the search ranks a pool of
 //! random points it already has (the hold-out set, and `error_search_probes` more) by
-//! their error and starts from the outliers ([`outliers`]) before the pivots.
+//! their error and starts from two outliers ([`outliers`]), one before each TTGO extremum,
+//! before the pivots. Only two: every outlier in one bump's tail climbs to the same end
+//! point (climbing them all took needles6 with 32 starts to 50k-62k evaluations), and
+//! the search runs again at the next convergence, when the found bump's tail no longer
+//! stands out.
 //!
 //! Cost: at most `starts * cycles * sum_k n_k` evaluations (fewer: fibers through pivots
 //! are mostly cached) and as many TT evaluations.
