@@ -46,6 +46,12 @@ pub const CASES: &[BenchCase] = &[
         // 101, 0.02-0.03 from it (62 %); with 135, 100 %.
         sets: &["actuators=16", "pos_nodes=135"],
     },
+    BenchCase {
+        system: "hard-move",
+        // As n = 16; the training defaults of n >= 24 raise the cross budget to 6 M and
+        // act on A rounded to 1e-2 (`HardMove::training_defaults`).
+        sets: &["actuators=24", "pos_nodes=135"],
+    },
     // The six systems of the systems issue, at SYSTEMS.md's grids; each is evaluated on
     // its protocol's episode count (`System::episodes`: 1000 for pushing, else 100).
     BenchCase {
@@ -245,7 +251,7 @@ mod tests {
             let rest = cfg.apply(&pairs).unwrap();
             worker::systems::build_system(c.system, &rest).unwrap();
         }
-        assert_eq!(select(Some(&["hard-move".to_string()])).unwrap().len(), 4);
+        assert_eq!(select(Some(&["hard-move".to_string()])).unwrap().len(), 5);
         for sys in [
             "point-mass",
             "point-mass-acc",

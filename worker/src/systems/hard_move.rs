@@ -336,7 +336,7 @@ impl System for HardMove {
     /// also worked for n = 4 but let the value ranks grow to ~80 within one policy
     /// evaluation at n = 8, and the policy queries of those crosses took minutes.
     fn training_defaults(&self) -> Vec<(&'static str, &'static str)> {
-        vec![
+        let mut d = vec![
             ("value_tol", "1e-3"),
             ("round_tol", "1e-3"),
             ("advantage_tol", "1e-3"),
@@ -365,7 +365,19 @@ impl System for HardMove {
             // evaluation budget inside a half-sweep either way; n = 16 needed the cross to
             // drop a blown-up TT there (`tt::cross::MIXED_PIVOTS_BLOWUP`).
             ("advantage_rook_passes", "1"),
-        ]
+        ];
+        if self.n >= 24 {
+            // Session 16, n = 24 with 135 position nodes: at the 2 M default budget the
+            // value crosses of iteration 7 ran to rank 40 (491k evaluations); with 6 M the
+            // training takes ~190 s. Its advantage (ranks 40 over 52 variables, every cross
+            // ending on its budget) read as it is succeeds in 40 % of 10 episodes, parking
+            // 0.022 from the goal. Rounded for acting (`advantage_round`), 100 episodes:
+            // 3e-4 46 %, 1e-3 76 %, 3e-3 100 % (mu 0.755), 1e-2 100 % with mu 0.935 / 0.953
+            // / 0.942 on evaluation seeds 0 / 1 / 2, at ~0.3 ms a step. n = 16 is better
+            // unrounded (1e-2: 62 %), so only the larger sizes round.
+            d.extend([("max_evals", "6000000"), ("advantage_round", "1e-2")]);
+        }
+        d
     }
 }
 
@@ -434,6 +446,32 @@ impl EpisodeMonitor for HardMoveMonitor {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// n >= 24 trains with a 6 M budget and acts on A rounded to 1e-2; smaller sizes
+    /// keep the library's budget and the unrounded A.
+    #[test]
+    fn large_sizes_get_their_budget_and_acting_rounding() {
+        let get = |n: usize, k: &str| {
+            HardMove::new(n, 11, 7, 5)
+                .unwrap()
+                .training_defaults()
+                .into_iter()
+                .find(|(key, _)| *key == k)
+                .map(|(_, v)| v)
+        };
+        for n in [4, 16] {
+            assert_eq!(
+                (get(n, "max_evals"), get(n, "advantage_round")),
+                (None, None),
+                "n = {n}"
+            );
+        }
+        for n in [24, 32] {
+            assert_eq!(get(n, "max_evals"), Some("6000000"), "n = {n}");
+            assert_eq!(get(n, "advantage_round"), Some("1e-2"), "n = {n}");
+        }
+        assert_eq!(get(24, "advantage_rook_passes"), Some("1"));
+    }
 
     #[test]
     fn grids_names_and_order() {
