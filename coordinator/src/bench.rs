@@ -49,7 +49,7 @@ pub const CASES: &[BenchCase] = &[
     BenchCase {
         system: "hard-move",
         // As n = 16; the training defaults of n >= 24 raise the cross budget to 6 M and
-        // act on A rounded to 1e-2 (`HardMove::training_defaults`).
+        // act on A rounded to 1e-3 (`HardMove::training_defaults`).
         sets: &["actuators=24", "pos_nodes=135"],
     },
     // The six systems of the systems issue, at SYSTEMS.md's grids; each is evaluated on

@@ -369,13 +369,17 @@ impl System for HardMove {
         if self.n >= 24 {
             // Session 16, n = 24 with 135 position nodes: at the 2 M default budget the
             // value crosses of iteration 7 ran to rank 40 (491k evaluations); with 6 M the
-            // training takes ~190 s. Its advantage (ranks 40 over 52 variables, every cross
-            // ending on its budget) read as it is succeeds in 40 % of 10 episodes, parking
-            // 0.022 from the goal. Rounded for acting (`advantage_round`), 100 episodes:
-            // 3e-4 46 %, 1e-3 76 %, 3e-3 100 % (mu 0.755), 1e-2 100 % with mu 0.935 / 0.953
-            // / 0.942 on evaluation seeds 0 / 1 / 2, at ~0.3 ms a step. n = 16 is better
-            // unrounded (1e-2: 62 %), so only the larger sizes round.
-            d.extend([("max_evals", "6000000"), ("advantage_round", "1e-2")]);
+            // training takes 110-190 s. Its advantage (ranks 40 over 52 variables, every
+            // cross ending on its budget) is noisy, and the best acting rounding
+            // (`advantage_round`) depends on the training seed. 100 episodes each:
+            // - seed 0: unrounded 40 % (10 episodes), 3e-4 46 %, 1e-3 76 % (mu 0.657),
+            //   3e-3 100 % (mu 0.755), 1e-2 100 % (mu 0.935; 0.953 / 0.942 on evaluation
+            //   seeds 1 / 2);
+            // - seed 1: unrounded 80 % (20 episodes), 1e-3 87 % (mu 0.623), 3e-3 16 %,
+            //   1e-2 9 %.
+            // 1e-3 has the best mean over both, and acting costs ~6x less than unrounded
+            // (7.5 ms a step). n = 16 is better unrounded (1e-2: 62 %): only n >= 24 rounds.
+            d.extend([("max_evals", "6000000"), ("advantage_round", "1e-3")]);
         }
         d
     }
@@ -447,7 +451,7 @@ impl EpisodeMonitor for HardMoveMonitor {
 mod tests {
     use super::*;
 
-    /// n >= 24 trains with a 6 M budget and acts on A rounded to 1e-2; smaller sizes
+    /// n >= 24 trains with a 6 M budget and acts on A rounded to 1e-3; smaller sizes
     /// keep the library's budget and the unrounded A.
     #[test]
     fn large_sizes_get_their_budget_and_acting_rounding() {
@@ -468,7 +472,7 @@ mod tests {
         }
         for n in [24, 32] {
             assert_eq!(get(n, "max_evals"), Some("6000000"), "n = {n}");
-            assert_eq!(get(n, "advantage_round"), Some("1e-2"), "n = {n}");
+            assert_eq!(get(n, "advantage_round"), Some("1e-3"), "n = {n}");
         }
         assert_eq!(get(24, "advantage_rook_passes"), Some("1"));
     }
