@@ -82,7 +82,8 @@ impl GreedyPolicy {
             refine_passes: opts.refine_passes,
             ..TtgoOptions::default()
         };
-        if !(opts.round_tol.is_finite() && (0.0..1.0).contains(&opts.round_tol)) {
+        // `contains` is false for NaN and infinities as well.
+        if !(0.0..1.0).contains(&opts.round_tol) {
             return Err(tt::TtError::InvalidArgument(format!(
                 "advantage rounding tolerance {} must be in [0, 1)",
                 opts.round_tol

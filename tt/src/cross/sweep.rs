@@ -49,8 +49,9 @@ where
     let mut margin = opts.pivot_margin;
     let (mut search_error, mut search_evals) = (None, 0usize);
     let mut climbed: Vec<Vec<u32>> = Vec::new();
-    // The error search's random probes (`CrossOptions::error_search_probes`), drawn once.
-    let mut probes: Option<(Vec<u32>, Vec<f64>)> = None;
+    // The error search's pool of start candidates: the hold-out set and the random probes
+    // (`CrossOptions::error_search_probes`), drawn and assembled once, at the first search.
+    let mut pool: Option<(Vec<u32>, Vec<f64>)> = None;
     let mut t_blocks: Vec<Option<TBlock>> = vec![None; d];
     let termination = 'outer: loop {
         let forward = sweeps % 2 == 0;
@@ -110,16 +111,16 @@ where
             };
         if converged && opts.error_search > 0 {
             let before = cache.evals();
-            if probes.is_none() {
+            if pool.is_none() {
                 let mut stream = Rng::new(opts.seed ^ PROBE_STREAM);
-                probes = Some(sample(&mut cache, &mut stream, sizes, opts.error_search_probes)?);
+                let (pidx, pval) = sample(&mut cache, &mut stream, sizes, opts.error_search_probes)?;
+                pool = Some((
+                    [hidx.as_slice(), &pidx].concat(),
+                    [hval.as_slice(), &pval].concat(),
+                ));
             }
-            let (pidx, pval) = probes.as_ref().expect("drawn above");
-            let pool = (
-                [hidx.as_slice(), pidx.as_slice()].concat(),
-                [hval.as_slice(), pval.as_slice()].concat(),
-            );
-            let starts = search_starts(&tt, &piv, &climbed, opts.error_search, &pool, cache.max_abs())?;
+            let pool = pool.as_ref().expect("assembled above");
+            let starts = search_starts(&tt, &piv, &climbed, opts.error_search, pool, cache.max_abs())?;
             climbed.extend(starts.iter().cloned());
             let abstol = opts.error_search_gate * opts.tol * cache.max_abs();
             let found = search::error_search(&tt, &mut cache, &starts, opts.error_search_cycles, abstol)?;
