@@ -132,7 +132,9 @@ impl SplitEval {
 }
 
 /// `out += w * sum over the stencils' node combinations of their weight times the row
-/// of `table` at `base` plus their offsets` (depth-first over the variables).
+/// of `table` at `base` plus their offsets` (depth-first over the variables); halves
+/// of three or more variables recurse through [`gather_deep`].
+#[inline(always)]
 fn gather(
     table: &[f64],
     strides: &[usize],
@@ -143,27 +145,66 @@ fn gather(
     out: &mut [f64],
 ) {
     match st.split_first() {
-        None => {
-            let row = &table[base * rank..(base + 1) * rank];
-            for (o, &t) in out.iter_mut().zip(row) {
-                *o += w * t;
-            }
-        }
-        Some((first, rest)) => {
+        None => axpy_row(table, rank, base, w, out),
+        // One and two variables written out (the same products in the same order as the
+        // recursion): the common halves, where the recursion's calls cost as much as the
+        // rows (pivoting's V, 2 + 2 variables of rank 12).
+        Some((first, [])) => {
             for (i, wi) in first.pairs() {
                 if wi != 0.0 {
-                    gather(
-                        table,
-                        &strides[1..],
-                        rest,
-                        rank,
-                        base + i * strides[0],
-                        w * wi,
-                        out,
-                    );
+                    axpy_row(table, rank, base + i * strides[0], w * wi, out);
                 }
             }
         }
+        Some((first, [second])) => {
+            for (i, wi) in first.pairs() {
+                if wi == 0.0 {
+                    continue;
+                }
+                let (wi, bi) = (w * wi, base + i * strides[0]);
+                for (j, wj) in second.pairs() {
+                    if wj != 0.0 {
+                        axpy_row(table, rank, bi + j * strides[1], wi * wj, out);
+                    }
+                }
+            }
+        }
+        Some(_) => gather_deep(table, strides, st, rank, base, w, out),
+    }
+}
+
+/// [`gather`]'s recursion over the first variable, for halves of three or more.
+fn gather_deep(
+    table: &[f64],
+    strides: &[usize],
+    st: &[Stencil],
+    rank: usize,
+    base: usize,
+    w: f64,
+    out: &mut [f64],
+) {
+    let (first, rest) = st.split_first().expect("gather_deep: at least one variable");
+    for (i, wi) in first.pairs() {
+        if wi != 0.0 {
+            gather(
+                table,
+                &strides[1..],
+                rest,
+                rank,
+                base + i * strides[0],
+                w * wi,
+                out,
+            );
+        }
+    }
+}
+
+/// `out += w * table[row]` for the row of `rank` numbers at `row`. O(rank).
+#[inline(always)]
+fn axpy_row(table: &[f64], rank: usize, row: usize, w: f64, out: &mut [f64]) {
+    let row = &table[row * rank..(row + 1) * rank];
+    for (o, &t) in out.iter_mut().zip(row) {
+        *o += w * t;
     }
 }
 
@@ -273,5 +314,84 @@ mod tests {
         let mut g = f.clone();
         g.tt.cores_mut()[1].data[3] = f64::from_bits(g.tt.cores()[1].data[3].to_bits() ^ 1);
         assert!(t.is_for(&f) && !t.is_for(&g));
+    }
+
+    /// The plain depth-first recursion `gather` had before its one- and two-variable
+    /// cases were written out.
+    fn gather_recursive(
+        table: &[f64],
+        strides: &[usize],
+        st: &[Stencil],
+        rank: usize,
+        base: usize,
+        w: f64,
+        out: &mut [f64],
+    ) {
+        match st.split_first() {
+            None => axpy_row(table, rank, base, w, out),
+            Some((first, rest)) => {
+                for (i, wi) in first.pairs() {
+                    if wi != 0.0 {
+                        gather_recursive(
+                            table,
+                            &strides[1..],
+                            rest,
+                            rank,
+                            base + i * strides[0],
+                            w * wi,
+                            out,
+                        );
+                    }
+                }
+            }
+        }
+    }
+
+    /// The written-out cases give the recursion's bits (policy files depend on them), for
+    /// halves of 0 to 4 variables, linear and cubic stencils, zero weights on nodes.
+    #[test]
+    fn gather_gives_the_bits_of_the_plain_recursion() {
+        let sizes = [5, 7, 4, 6];
+        let grids = vec![
+            Grid::uniform(-1.0, 2.0, 5).unwrap(),
+            Grid::periodic(-3.0, 3.0, 7).unwrap(),
+            Grid::discrete(vec![0.0, 1.0, 2.5, 4.0]).unwrap(),
+            Grid::uniform(0.0, 1.0, 6).unwrap(),
+        ];
+        let mut rng = Rng::new(9);
+        for interp in [Interp::Linear, Interp::Cubic] {
+            let f = TtFunction::with_interp(random_tt(&sizes, &[3, 5, 2], 4), grids.clone(), interp).unwrap();
+            for k in 0..=4 {
+                let t = SplitEval::at_split(&f, k);
+                for trial in 0..100 {
+                    // Every 4th point on a node of each grid: weights 0 and 1 there.
+                    let x: Vec<f64> = if trial % 4 == 0 {
+                        vec![0.5, 0.0, 2.5, 0.2]
+                    } else {
+                        vec![
+                            rng.range(-1.5, 2.5),
+                            rng.range(-7.0, 7.0),
+                            rng.range(-0.5, 4.5),
+                            rng.range(-0.2, 1.2),
+                        ]
+                    };
+                    let st: Vec<Stencil> = x
+                        .iter()
+                        .enumerate()
+                        .map(|(j, &v)| grids[j].stencil(v, interp))
+                        .collect();
+                    let (ls, rs) = st.split_at(t.split);
+                    for (table, strides, half) in
+                        [(&t.left, &t.left_strides, ls), (&t.right, &t.right_strides, rs)]
+                    {
+                        let (mut got, mut want) = (vec![0.0; t.rank], vec![0.0; t.rank]);
+                        gather(table, strides, half, t.rank, 0, 1.0, &mut got);
+                        gather_recursive(table, strides, half, t.rank, 0, 1.0, &mut want);
+                        let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+                        assert_eq!(bits(&got), bits(&want), "split {k}, {} variables", half.len());
+                    }
+                }
+            }
+        }
     }
 }

@@ -27,6 +27,7 @@
 
 use std::f64::consts::FRAC_PI_2;
 
+use super::trig::sin_cos_slice_portable;
 use super::{nodes_param, HoldMonitor};
 use crate::spec::{training, Dynamics, ProtocolSpec, SpecSystem, SuccessRule, SystemSpec, VariableSpec};
 use crate::system::{EpisodeMonitor, ParamSpec, Params, System, SystemError};
@@ -112,7 +113,9 @@ pub fn build(p: &Params) -> Result<Box<dyn System>, SystemError> {
         // over the whole grid. Measured: 100 % of 1000 episodes after 21 s of training
         // (TTGO alone 59 %, without the table 96-100 % by seed). Dense value iteration on
         // a 50 x 50 x 9 grid per theta_des reaches 100 % with holds of 1, 5 or 10, so the
-        // hold buys speed (10x fewer updates), not accuracy.
+        // hold buys speed (10x fewer updates), not accuracy. Session 17's step (polynomial
+        // cosine, square root for `hypot`, reciprocal products: other rounding, so a new
+        // policy file): 100 % of 1000 episodes again, after 13.7 s of training.
         training: training(&[
             ("action_hold", "10"),
             ("backup", "max"),
@@ -147,33 +150,21 @@ fn sign(x: f64) -> f64 {
 pub struct Pivoting;
 
 impl Dynamics for Pivoting {
-    /// O(N); allocates nothing.
+    /// O(N); allocates nothing. In blocks of 64 states, in passes the compiler vectorises
+    /// first: the cosines (a branch-free polynomial, [`super::trig`]; glibc's `cos` and
+    /// `hypot` were 28 % of pivoting's acting, `perf`), the clamped forces and their norms
+    /// (a scalar square root per element was then 45 % of this function), then the rest.
+    /// 4 lanes wide where the CPU has AVX2 (the same IEEE operations, so the same bits).
     fn step(&self, states: &[f64], actions: &[f64], next: &mut [f64], reward: &mut [f64]) {
         debug_assert_eq!(states.len(), reward.len() * 4);
         debug_assert_eq!(actions.len(), reward.len() * 3);
         debug_assert_eq!(next.len(), states.len());
-        let r_corner = M * G * (L1 * L1 + L2 * L2).sqrt();
-        let corner_angle = (L2 / L1).atan();
-        for (i, r) in reward.iter_mut().enumerate() {
-            let s = &states[4 * i..4 * i + 4];
-            let (theta, theta_dot, p_y, theta_des) = (s[0], s[1], s[2], s[3]);
-            let a = &actions[3 * i..3 * i + 3];
-            let (f1, f2_req, v_y) = (a[0], a[1], a[2]);
-            // The slide decision reads the requested force, before the cone clamp.
-            let slide = f2_req.abs() >= MU * f1;
-            let f2 = f2_req.clamp(-MU * f1, MU * f1);
-            let tau_g = r_corner * (theta + corner_angle).cos();
-            let tau = 2.0 * L1 * f2 + p_y * f1 - tau_g;
-            let theta_acc = tau / INERTIA;
-            let p_y_dot = if slide { v_y * sign(f2) } else { 0.0 };
-            let o = &mut next[4 * i..4 * i + 4];
-            o[0] = (theta + DT * theta_dot).clamp(0.0, FRAC_PI_2);
-            o[1] = (theta_dot + DT * theta_acc).clamp(-THETA_DOT_MAX, THETA_DOT_MAX);
-            o[2] = (p_y + DT * p_y_dot).clamp(-PY_MAX, PY_MAX);
-            o[3] = theta_des;
-            let d = (theta - theta_des) / 0.1;
-            *r = -(100.0 * d * d + 0.1 * f1.hypot(f2)) * DT;
+        #[cfg(target_arch = "x86_64")]
+        if std::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU has AVX2 (checked just above).
+            return unsafe { step_avx2(states, actions, next, reward) };
         }
+        step_blocks(states, actions, next, reward)
     }
     fn monitor(&self, _s0: &[f64]) -> Option<Box<dyn EpisodeMonitor>> {
         Some(Box::new(HoldMonitor::new(HORIZON, 1, |_s: &[f64], n: &[f64]| {
@@ -184,5 +175,99 @@ impl Dynamics for Pivoting {
     fn baseline_action(&self, _state: &[f64], action: &mut [f64]) -> bool {
         action.fill(0.0);
         true
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn step_avx2(states: &[f64], actions: &[f64], next: &mut [f64], reward: &mut [f64]) {
+    step_blocks(states, actions, next, reward)
+}
+
+/// [`Pivoting`]'s step (see its doc), compiled for whichever lanes the caller has.
+#[inline(always)]
+fn step_blocks(states: &[f64], actions: &[f64], next: &mut [f64], reward: &mut [f64]) {
+    const BLOCK: usize = 64;
+    let r_corner = M * G * (L1 * L1 + L2 * L2).sqrt();
+    let corner_angle = (L2 / L1).atan();
+    let mut angle = [0.0; BLOCK];
+    let (mut sin, mut cos) = ([0.0; BLOCK], [0.0; BLOCK]);
+    let (mut f2, mut norm) = ([0.0; BLOCK], [0.0; BLOCK]);
+    for (b, rb) in reward.chunks_mut(BLOCK).enumerate() {
+        let i0 = b * BLOCK;
+        let m = rb.len();
+        for (j, t) in angle[..m].iter_mut().enumerate() {
+            *t = states[4 * (i0 + j)] + corner_angle;
+        }
+        sin_cos_slice_portable(&angle[..m], &mut sin, &mut cos);
+        for (j, (f, n)) in f2[..m].iter_mut().zip(&mut norm[..m]).enumerate() {
+            let a = &actions[3 * (i0 + j)..3 * (i0 + j) + 2];
+            // The friction cone. f1 >= 0 on its grid, and min/max (unlike `clamp`)
+            // have no bounds check to keep this loop from vectorising.
+            *f = a[1].max(-MU * a[0]).min(MU * a[0]);
+            *n = a[0] * a[0] + *f * *f;
+        }
+        // |(f1, f2)| without `hypot`'s overflow guard: both are bounded by 4 m g.
+        for n in &mut norm[..m] {
+            *n = n.sqrt();
+        }
+        for (j, r) in rb.iter_mut().enumerate() {
+            let i = i0 + j;
+            let s = &states[4 * i..4 * i + 4];
+            let (theta, theta_dot, p_y, theta_des) = (s[0], s[1], s[2], s[3]);
+            let a = &actions[3 * i..3 * i + 3];
+            let (f1, f2_req, v_y) = (a[0], a[1], a[2]);
+            // The slide decision reads the requested force, before the cone clamp.
+            let slide = f2_req.abs() >= MU * f1;
+            let f2 = f2[j];
+            let tau_g = r_corner * cos[j];
+            let tau = 2.0 * L1 * f2 + p_y * f1 - tau_g;
+            let theta_acc = tau * (1.0 / INERTIA);
+            let p_y_dot = if slide { v_y * sign(f2) } else { 0.0 };
+            let o = &mut next[4 * i..4 * i + 4];
+            o[0] = (theta + DT * theta_dot).clamp(0.0, FRAC_PI_2);
+            o[1] = (theta_dot + DT * theta_acc).clamp(-THETA_DOT_MAX, THETA_DOT_MAX);
+            o[2] = (p_y + DT * p_y_dot).clamp(-PY_MAX, PY_MAX);
+            o[3] = theta_des;
+            let d = (theta - theta_des) * 10.0;
+            *r = -(100.0 * d * d + 0.1 * norm[j]) * DT;
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The AVX2 build of the step gives the portable build's bits (policy files must not
+    /// depend on the CPU), on blocks of every length across the slide and clamp cases.
+    #[test]
+    fn the_avx2_step_gives_the_portable_bits() {
+        let mut rng = tt::rng::Rng::new(17);
+        for n in [1usize, 3, 64, 65, 200] {
+            let mut states = Vec::new();
+            let mut actions = Vec::new();
+            for _ in 0..n {
+                states.extend([
+                    rng.range(-0.1, FRAC_PI_2 + 0.1),
+                    rng.range(-4.0, 4.0),
+                    rng.range(-0.03, 0.03),
+                    rng.range(0.0, FRAC_PI_2),
+                ]);
+                actions.extend([
+                    rng.range(0.0, F1_MAX),
+                    rng.range(-F2_MAX, F2_MAX),
+                    rng.range(0.0, VY_MAX),
+                ]);
+            }
+            let (mut n1, mut r1) = (vec![0.0; 4 * n], vec![0.0; n]);
+            step_blocks(&states, &actions, &mut n1, &mut r1);
+            let (mut n2, mut r2) = (vec![0.0; 4 * n], vec![0.0; n]);
+            Pivoting.step(&states, &actions, &mut n2, &mut r2);
+            let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(&n1), bits(&n2), "next states, {n} rows");
+            assert_eq!(bits(&r1), bits(&r2), "rewards, {n} rows");
+            assert!(r1.iter().all(|r| r.is_finite() && *r < 0.0));
+        }
     }
 }

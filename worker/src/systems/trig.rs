@@ -56,9 +56,28 @@ pub fn sin_cos(x: f64) -> (f64, f64) {
 }
 
 /// [`sin_cos`] of every `x[j]` into `sin[j]`, `cos[j]` (equal lengths): the same bits,
-/// in a loop without branches (so the compiler vectorises it) when every `|x| <= 1e5`.
-/// O(n).
+/// in a loop without branches (so the compiler vectorises it) when every `|x| <= 1e5`;
+/// 4 lanes wide where the CPU has AVX2 (plain IEEE adds and multiplies there too, so the
+/// same bits). O(n).
 pub fn sin_cos_slice(x: &[f64], sin: &mut [f64], cos: &mut [f64]) {
+    #[cfg(target_arch = "x86_64")]
+    if std::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU has AVX2 (checked just above).
+        return unsafe { sin_cos_slice_avx2(x, sin, cos) };
+    }
+    sin_cos_slice_portable(x, sin, cos)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn sin_cos_slice_avx2(x: &[f64], sin: &mut [f64], cos: &mut [f64]) {
+    sin_cos_slice_portable(x, sin, cos)
+}
+
+/// [`sin_cos_slice`] compiled for the caller's target features (for callers that are
+/// themselves compiled for AVX2).
+#[inline(always)]
+pub(crate) fn sin_cos_slice_portable(x: &[f64], sin: &mut [f64], cos: &mut [f64]) {
     let (sin, cos) = (&mut sin[..x.len()], &mut cos[..x.len()]);
     if x.iter().all(|v| v.abs() <= FAST_LIMIT) {
         for ((&v, s), c) in x.iter().zip(sin.iter_mut()).zip(cos.iter_mut()) {
