@@ -20,7 +20,7 @@ use std::f64::consts::PI;
 
 use tt::rng::Rng;
 
-use super::trig::{sin_cos, sin_cos_slice};
+use super::trig::{sin_cos, sin_cos_slice_portable};
 use super::{nodes_param, wrap_pi, HoldMonitor};
 use crate::spec::{training, Dynamics, ProtocolSpec, SpecSystem, SuccessRule, SystemSpec, VariableSpec};
 use crate::system::{EpisodeMonitor, ParamSpec, Params, System, SystemError};
@@ -144,42 +144,18 @@ fn accelerations_sc(s: f64, c: f64, theta_dot: f64, force: f64) -> (f64, f64) {
 pub struct CartPole;
 
 impl Dynamics for CartPole {
-    /// O(N); allocates nothing.
+    /// O(N); allocates nothing. 4 lanes wide where the CPU has AVX2 (the same IEEE
+    /// operations, so the same bits).
     fn step(&self, states: &[f64], actions: &[f64], next: &mut [f64], reward: &mut [f64]) {
         debug_assert_eq!(states.len(), reward.len() * 4);
         debug_assert_eq!(actions.len(), reward.len());
         debug_assert_eq!(next.len(), states.len());
-        // In blocks: the sines and cosines of a block first (a vectorised loop), then the
-        // rest, so that independent elements overlap instead of one long chain of
-        // polynomial, division and update per element.
-        const BLOCK: usize = 64;
-        let (mut th, mut sin, mut cos) = ([0.0; BLOCK], [0.0; BLOCK], [0.0; BLOCK]);
-        for (b, rb) in reward.chunks_mut(BLOCK).enumerate() {
-            let i0 = b * BLOCK;
-            let m = rb.len();
-            for (j, t) in th[..m].iter_mut().enumerate() {
-                *t = states[4 * (i0 + j) + 2];
-            }
-            sin_cos_slice(&th[..m], &mut sin, &mut cos);
-            for (j, r) in rb.iter_mut().enumerate() {
-                let i = i0 + j;
-                let s = &states[4 * i..4 * i + 4];
-                let (x, x_dot, th, th_dot) = (s[0], s[1], s[2], s[3]);
-                let f = actions[i];
-                let (x_acc, th_acc) = accelerations_sc(sin[j], cos[j], th_dot, f);
-                let o = &mut next[4 * i..4 * i + 4];
-                o[1] = x_dot + DT * x_acc;
-                o[0] = x + DT * o[1];
-                o[3] = th_dot + DT * th_acc;
-                o[2] = wrap_pi(th + DT * o[3]);
-                let cost = 10.0 * (1.0 - cos[j])
-                    + x * x
-                    + 0.1 * th_dot * th_dot
-                    + 0.01 * x_dot * x_dot
-                    + 0.001 * f * f;
-                *r = -cost * DT;
-            }
+        #[cfg(target_arch = "x86_64")]
+        if std::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU has AVX2 (checked just above).
+            return unsafe { step_avx2(states, actions, next, reward) };
         }
+        step_blocks(states, actions, next, reward)
     }
     fn initial_state(&self, rng: &mut Rng) -> Option<Vec<f64>> {
         let th = wrap_pi(PI + rng.range(-0.2, 0.2));
@@ -197,5 +173,77 @@ impl Dynamics for CartPole {
     fn baseline_action(&self, _state: &[f64], action: &mut [f64]) -> bool {
         action.fill(0.0);
         true
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn step_avx2(states: &[f64], actions: &[f64], next: &mut [f64], reward: &mut [f64]) {
+    step_blocks(states, actions, next, reward)
+}
+
+/// [`CartPole`]'s step (see its doc), compiled for whichever lanes the caller has.
+#[inline(always)]
+fn step_blocks(states: &[f64], actions: &[f64], next: &mut [f64], reward: &mut [f64]) {
+    // In blocks: the sines and cosines of a block first (a vectorised loop), then the
+    // rest, so that independent elements overlap instead of one long chain of
+    // polynomial, division and update per element.
+    const BLOCK: usize = 64;
+    let (mut th, mut sin, mut cos) = ([0.0; BLOCK], [0.0; BLOCK], [0.0; BLOCK]);
+    for (b, rb) in reward.chunks_mut(BLOCK).enumerate() {
+        let i0 = b * BLOCK;
+        let m = rb.len();
+        for (j, t) in th[..m].iter_mut().enumerate() {
+            *t = states[4 * (i0 + j) + 2];
+        }
+        sin_cos_slice_portable(&th[..m], &mut sin, &mut cos);
+        for (j, r) in rb.iter_mut().enumerate() {
+            let i = i0 + j;
+            let s = &states[4 * i..4 * i + 4];
+            let (x, x_dot, th, th_dot) = (s[0], s[1], s[2], s[3]);
+            let f = actions[i];
+            let (x_acc, th_acc) = accelerations_sc(sin[j], cos[j], th_dot, f);
+            let o = &mut next[4 * i..4 * i + 4];
+            o[1] = x_dot + DT * x_acc;
+            o[0] = x + DT * o[1];
+            o[3] = th_dot + DT * th_acc;
+            o[2] = wrap_pi(th + DT * o[3]);
+            let cost =
+                10.0 * (1.0 - cos[j]) + x * x + 0.1 * th_dot * th_dot + 0.01 * x_dot * x_dot + 0.001 * f * f;
+            *r = -cost * DT;
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The AVX2 build of the step gives the portable build's bits (policy files must not
+    /// depend on the CPU), on blocks of every length, angles on both sides of +-pi.
+    #[test]
+    fn the_avx2_step_gives_the_portable_bits() {
+        let mut rng = Rng::new(23);
+        for n in [1usize, 5, 64, 65, 300] {
+            let mut states = Vec::new();
+            let mut actions = Vec::new();
+            for _ in 0..n {
+                states.extend([
+                    rng.range(-3.0, 3.0),
+                    rng.range(-5.0, 5.0),
+                    rng.range(-3.3, 3.3),
+                    rng.range(-9.0, 9.0),
+                ]);
+                actions.push(rng.range(-20.0, 20.0));
+            }
+            let (mut n1, mut r1) = (vec![0.0; 4 * n], vec![0.0; n]);
+            step_blocks(&states, &actions, &mut n1, &mut r1);
+            let (mut n2, mut r2) = (vec![0.0; 4 * n], vec![0.0; n]);
+            CartPole.step(&states, &actions, &mut n2, &mut r2);
+            let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(&n1), bits(&n2), "next states, {n} rows");
+            assert_eq!(bits(&r1), bits(&r2), "rewards, {n} rows");
+            assert!(r1.iter().all(|r| r.is_finite() && *r <= 0.0));
+        }
     }
 }
