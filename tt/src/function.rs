@@ -155,8 +155,27 @@ impl TtFunction {
     /// [`Self::prefix_into`] through `cache`: only the variables from the first one where
     /// `x` differs from the cache's last point on are contracted. The same arithmetic in
     /// the same order, so the same bits. Cost O(sum over the changed variables of
-    /// `s r^2`).
+    /// `s r^2`). Compiled for AVX2 where the CPU has it: the four accumulators of each row
+    /// dot are then one 4-lane register, the same IEEE operations (no fused
+    /// multiply-add), so the same bits; these contractions were 28 % of catch-point's and
+    /// point-mass-acc's training (`perf`, session 17).
     pub fn prefix_cached<'c>(&self, x: &[f64], cache: &'c mut PrefixCache) -> &'c [f64] {
+        #[cfg(target_arch = "x86_64")]
+        if std::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU has AVX2 (checked just above).
+            return unsafe { self.prefix_cached_avx2(x, cache) };
+        }
+        self.prefix_cached_body(x, cache)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn prefix_cached_avx2<'c>(&self, x: &[f64], cache: &'c mut PrefixCache) -> &'c [f64] {
+        self.prefix_cached_body(x, cache)
+    }
+
+    #[inline(always)]
+    fn prefix_cached_body<'c>(&self, x: &[f64], cache: &'c mut PrefixCache) -> &'c [f64] {
         let r = self.tt.max_rank();
         let m = x.len();
         if cache.stride != r || cache.rows.len() < (m + 1) * r {
@@ -304,7 +323,16 @@ mod tests {
 
     #[test]
     fn prefix_cache_gives_the_uncached_bits_for_any_sequence_of_points() {
-        let tt = random_tt(&[6, 5, 7, 4], &[3, 4, 2], 12);
+        // Small ranks take the written-out short dots, the larger ones four dots at a time
+        // with remainders (and, where the CPU has it, the AVX2 build against the
+        // portable `prefix_into`).
+        for ranks in [[3, 4, 2], [9, 13, 6]] {
+            prefix_cache_case(&ranks);
+        }
+    }
+
+    fn prefix_cache_case(ranks: &[usize]) {
+        let tt = random_tt(&[6, 5, 7, 4], ranks, 12);
         let grids = vec![
             Grid::uniform(0.0, 1.0, 6).unwrap(),
             Grid::periodic(0.0, 1.0, 5).unwrap(),
@@ -326,7 +354,7 @@ mod tests {
             let want = f.prefix_into(&x[..m], &mut scratch).to_vec();
             let got = f.prefix_cached(&x[..m], &mut cache);
             let bits = |v: &[f64]| v.iter().map(|a| a.to_bits()).collect::<Vec<_>>();
-            assert_eq!(bits(got), bits(&want), "step {step}");
+            assert_eq!(bits(got), bits(&want), "step {step}, ranks {ranks:?}");
         }
     }
 

@@ -72,7 +72,7 @@ impl Core {
     }
 
     /// `out[b] += w * sum_a v[a] * G[a, i, b]`.
-    #[inline]
+    #[inline(always)]
     pub fn row_times_slice_acc(&self, v: &[f64], i: usize, w: f64, out: &mut [f64]) {
         let r1 = self.r1.min(out.len());
         self.slice_dots(v, i, r1, |b, d| out[b] += w * d);
@@ -131,7 +131,7 @@ impl Core {
 /// order of operations (so the same bits): one dot's additions form a chain of
 /// dependent steps, and four independent chains keep the adder busy. The hot loop of V
 /// evaluations and of TTGO's refinement.
-#[inline]
+#[inline(always)]
 pub(crate) fn dot4(a: &[f64], b: [&[f64]; 4]) -> [f64; 4] {
     let len = a.len();
     let b = b.map(|x| &x[..len]);
@@ -157,7 +157,7 @@ pub(crate) fn dot4(a: &[f64], b: [&[f64]; 4]) -> [f64; 4] {
 
 /// `f(j, dot(a, col(j)))` for `j` in `0..n`, four dots at a time through [`dot4`] (so
 /// the same bits as one [`dot`] each). O(n |a|).
-#[inline]
+#[inline(always)]
 pub(crate) fn for_each_dot<'c>(
     a: &[f64],
     n: usize,
@@ -178,7 +178,7 @@ pub(crate) fn for_each_dot<'c>(
 }
 
 /// Dot product of two equal-length slices.
-#[inline]
+#[inline(always)]
 pub(crate) fn dot(a: &[f64], b: &[f64]) -> f64 {
     // Four accumulators let the compiler vectorise without reassociation flags.
     let mut s = [0.0f64; 4];
