@@ -259,18 +259,23 @@ mod tests {
     use crate::rng::Rng;
     use crate::tensor_train::tests::random_tt;
 
-    /// Every split of functions with uniform, periodic and discrete variables, linear and
-    /// cubic, agrees with the row-vector evaluation to rounding, inside and outside the
-    /// grids; the split chosen is the smallest under the bound.
-    #[test]
-    fn split_tables_match_the_row_vector_contraction() {
-        let sizes = [5, 7, 4, 6];
+    /// Four variables (uniform, periodic, discrete, uniform) with their node counts.
+    fn mixed_grids() -> ([usize; 4], Vec<Grid>) {
         let grids = vec![
             Grid::uniform(-1.0, 2.0, 5).unwrap(),
             Grid::periodic(-3.0, 3.0, 7).unwrap(),
             Grid::discrete(vec![0.0, 1.0, 2.5, 4.0]).unwrap(),
             Grid::uniform(0.0, 1.0, 6).unwrap(),
         ];
+        ([5, 7, 4, 6], grids)
+    }
+
+    /// Every split of functions with uniform, periodic and discrete variables, linear and
+    /// cubic, agrees with the row-vector evaluation to rounding, inside and outside the
+    /// grids; the split chosen is the smallest under the bound.
+    #[test]
+    fn split_tables_match_the_row_vector_contraction() {
+        let (sizes, grids) = mixed_grids();
         let mut rng = Rng::new(3);
         for interp in [Interp::Linear, Interp::Cubic] {
             let f =
@@ -351,13 +356,7 @@ mod tests {
     /// halves of 0 to 4 variables, linear and cubic stencils, zero weights on nodes.
     #[test]
     fn gather_gives_the_bits_of_the_plain_recursion() {
-        let sizes = [5, 7, 4, 6];
-        let grids = vec![
-            Grid::uniform(-1.0, 2.0, 5).unwrap(),
-            Grid::periodic(-3.0, 3.0, 7).unwrap(),
-            Grid::discrete(vec![0.0, 1.0, 2.5, 4.0]).unwrap(),
-            Grid::uniform(0.0, 1.0, 6).unwrap(),
-        ];
+        let (sizes, grids) = mixed_grids();
         let mut rng = Rng::new(9);
         for interp in [Interp::Linear, Interp::Cubic] {
             let f = TtFunction::with_interp(random_tt(&sizes, &[3, 5, 2], 4), grids.clone(), interp).unwrap();

@@ -150,12 +150,7 @@ impl Dynamics for CartPole {
         debug_assert_eq!(states.len(), reward.len() * 4);
         debug_assert_eq!(actions.len(), reward.len());
         debug_assert_eq!(next.len(), states.len());
-        #[cfg(target_arch = "x86_64")]
-        if std::is_x86_feature_detected!("avx2") {
-            // SAFETY: the CPU has AVX2 (checked just above).
-            return unsafe { step_avx2(states, actions, next, reward) };
-        }
-        step_blocks(states, actions, next, reward)
+        step_lanes(states, actions, next, reward)
     }
     fn initial_state(&self, rng: &mut Rng) -> Option<Vec<f64>> {
         let th = wrap_pi(PI + rng.range(-0.2, 0.2));
@@ -176,11 +171,7 @@ impl Dynamics for CartPole {
     }
 }
 
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-unsafe fn step_avx2(states: &[f64], actions: &[f64], next: &mut [f64], reward: &mut [f64]) {
-    step_blocks(states, actions, next, reward)
-}
+step_with_lanes!();
 
 /// [`CartPole`]'s step (see its doc), compiled for whichever lanes the caller has.
 #[inline(always)]
@@ -236,14 +227,7 @@ mod tests {
                 ]);
                 actions.push(rng.range(-20.0, 20.0));
             }
-            let (mut n1, mut r1) = (vec![0.0; 4 * n], vec![0.0; n]);
-            step_blocks(&states, &actions, &mut n1, &mut r1);
-            let (mut n2, mut r2) = (vec![0.0; 4 * n], vec![0.0; n]);
-            CartPole.step(&states, &actions, &mut n2, &mut r2);
-            let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
-            assert_eq!(bits(&n1), bits(&n2), "next states, {n} rows");
-            assert_eq!(bits(&r1), bits(&r2), "rewards, {n} rows");
-            assert!(r1.iter().all(|r| r.is_finite() && *r <= 0.0));
+            crate::systems::assert_lanes_agree(step_blocks, step_lanes, &states, &actions, 4);
         }
     }
 }

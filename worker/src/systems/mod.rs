@@ -10,6 +10,56 @@ use std::sync::RwLock;
 
 use crate::system::{EpisodeMonitor, EpisodeOutcome, ParamSpec, Params, System, SystemError};
 
+/// Defines `fn step_lanes(states, actions, next, reward)`: the module's
+/// `#[inline(always)] fn step_blocks` of the same signature, compiled for AVX2 where the
+/// CPU has it and portable elsewhere. With plain IEEE operations (Rust never fuses a
+/// multiply-add) both builds give the same bits, which each user tests with
+/// `assert_lanes_agree`; the macro keeps the one `unsafe` dispatch in one place.
+macro_rules! step_with_lanes {
+    () => {
+        fn step_lanes(states: &[f64], actions: &[f64], next: &mut [f64], reward: &mut [f64]) {
+            #[cfg(target_arch = "x86_64")]
+            if std::is_x86_feature_detected!("avx2") {
+                // SAFETY: the CPU has AVX2 (checked just above).
+                return unsafe { step_avx2(states, actions, next, reward) };
+            }
+            step_blocks(states, actions, next, reward)
+        }
+
+        #[cfg(target_arch = "x86_64")]
+        #[target_feature(enable = "avx2")]
+        unsafe fn step_avx2(states: &[f64], actions: &[f64], next: &mut [f64], reward: &mut [f64]) {
+            step_blocks(states, actions, next, reward)
+        }
+    };
+}
+
+/// A step function's signature (`states`, `actions`, `next`, `reward`).
+#[cfg(test)]
+pub(crate) type StepFn = fn(&[f64], &[f64], &mut [f64], &mut [f64]);
+
+/// Asserts that `portable` and `lanes` (`step_with_lanes!`) give the same bits on the
+/// rows of `states` (`sd` numbers each) and `actions`, and that every reward is finite
+/// and at most 0; policy files must not depend on the CPU.
+#[cfg(test)]
+pub(crate) fn assert_lanes_agree(
+    portable: StepFn,
+    lanes: StepFn,
+    states: &[f64],
+    actions: &[f64],
+    sd: usize,
+) {
+    let n = states.len() / sd;
+    let (mut n1, mut r1) = (vec![0.0; sd * n], vec![0.0; n]);
+    portable(states, actions, &mut n1, &mut r1);
+    let (mut n2, mut r2) = (vec![0.0; sd * n], vec![0.0; n]);
+    lanes(states, actions, &mut n2, &mut r2);
+    let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+    assert_eq!(bits(&n1), bits(&n2), "next states, {n} rows");
+    assert_eq!(bits(&r1), bits(&r2), "rewards, {n} rows");
+    assert!(r1.iter().all(|r| r.is_finite() && *r <= 0.0), "rewards {r1:?}");
+}
+
 pub mod cart_pole;
 pub mod catch_point;
 pub mod hard_move;

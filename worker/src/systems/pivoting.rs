@@ -159,12 +159,7 @@ impl Dynamics for Pivoting {
         debug_assert_eq!(states.len(), reward.len() * 4);
         debug_assert_eq!(actions.len(), reward.len() * 3);
         debug_assert_eq!(next.len(), states.len());
-        #[cfg(target_arch = "x86_64")]
-        if std::is_x86_feature_detected!("avx2") {
-            // SAFETY: the CPU has AVX2 (checked just above).
-            return unsafe { step_avx2(states, actions, next, reward) };
-        }
-        step_blocks(states, actions, next, reward)
+        step_lanes(states, actions, next, reward)
     }
     fn monitor(&self, _s0: &[f64]) -> Option<Box<dyn EpisodeMonitor>> {
         Some(Box::new(HoldMonitor::new(HORIZON, 1, |_s: &[f64], n: &[f64]| {
@@ -178,11 +173,7 @@ impl Dynamics for Pivoting {
     }
 }
 
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-unsafe fn step_avx2(states: &[f64], actions: &[f64], next: &mut [f64], reward: &mut [f64]) {
-    step_blocks(states, actions, next, reward)
-}
+step_with_lanes!();
 
 /// [`Pivoting`]'s step (see its doc), compiled for whichever lanes the caller has.
 #[inline(always)]
@@ -260,14 +251,7 @@ mod tests {
                     rng.range(0.0, VY_MAX),
                 ]);
             }
-            let (mut n1, mut r1) = (vec![0.0; 4 * n], vec![0.0; n]);
-            step_blocks(&states, &actions, &mut n1, &mut r1);
-            let (mut n2, mut r2) = (vec![0.0; 4 * n], vec![0.0; n]);
-            Pivoting.step(&states, &actions, &mut n2, &mut r2);
-            let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
-            assert_eq!(bits(&n1), bits(&n2), "next states, {n} rows");
-            assert_eq!(bits(&r1), bits(&r2), "rewards, {n} rows");
-            assert!(r1.iter().all(|r| r.is_finite() && *r < 0.0));
+            crate::systems::assert_lanes_agree(step_blocks, step_lanes, &states, &actions, 4);
         }
     }
 }
