@@ -445,8 +445,8 @@ fn peak_weights(score: &[f64], ks: usize, n: usize, kind: VarKind, eps: f64, out
     let col = |i: usize| &score[ks * i..ks * (i + 1)];
     for i in 0..n {
         let (prev, next) = match kind {
-            // Wrapped by compares, not `%`: with a few rows per parent, two integer
-            // divisions per node were most of this function (catch-point's heading).
+            // Wrapped by compares, not `%`: with a few rows per parent, the integer
+            // divisions were 6 % of `Beam::run`'s samples (catch-point's heading).
             VarKind::Periodic => (
                 if i == 0 { n - 1 } else { i - 1 },
                 if i + 1 == n { 0 } else { i + 1 },
