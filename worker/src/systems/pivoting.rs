@@ -183,7 +183,7 @@ fn step_blocks(states: &[f64], actions: &[f64], next: &mut [f64], reward: &mut [
     let corner_angle = (L2 / L1).atan();
     let mut angle = [0.0; BLOCK];
     let (mut sin, mut cos) = ([0.0; BLOCK], [0.0; BLOCK]);
-    let (mut f2, mut norm) = ([0.0; BLOCK], [0.0; BLOCK]);
+    let (mut f2_cone, mut norm) = ([0.0; BLOCK], [0.0; BLOCK]);
     for (b, rb) in reward.chunks_mut(BLOCK).enumerate() {
         let i0 = b * BLOCK;
         let m = rb.len();
@@ -191,10 +191,10 @@ fn step_blocks(states: &[f64], actions: &[f64], next: &mut [f64], reward: &mut [
             *t = states[4 * (i0 + j)] + corner_angle;
         }
         sin_cos_slice_portable(&angle[..m], &mut sin, &mut cos);
-        for (j, (f, n)) in f2[..m].iter_mut().zip(&mut norm[..m]).enumerate() {
+        for (j, (f, n)) in f2_cone[..m].iter_mut().zip(&mut norm[..m]).enumerate() {
             let a = &actions[3 * (i0 + j)..3 * (i0 + j) + 2];
-            // The friction cone. f1 >= 0 on its grid, and min/max (unlike `clamp`)
-            // have no bounds check to keep this loop from vectorising.
+            // The friction cone. f1 >= 0 on its grid, so min/max equal `clamp` here,
+            // without its `min <= max` assertion in the loop the compiler vectorises.
             *f = a[1].max(-MU * a[0]).min(MU * a[0]);
             *n = a[0] * a[0] + *f * *f;
         }
@@ -210,7 +210,7 @@ fn step_blocks(states: &[f64], actions: &[f64], next: &mut [f64], reward: &mut [
             let (f1, f2_req, v_y) = (a[0], a[1], a[2]);
             // The slide decision reads the requested force, before the cone clamp.
             let slide = f2_req.abs() >= MU * f1;
-            let f2 = f2[j];
+            let f2 = f2_cone[j];
             let tau_g = r_corner * cos[j];
             let tau = 2.0 * L1 * f2 + p_y * f1 - tau_g;
             let theta_acc = tau * (1.0 / INERTIA);
