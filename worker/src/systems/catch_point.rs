@@ -172,11 +172,18 @@ impl System for CatchPoint {
         action.fill(0.0);
     }
 
-    /// Five policy iterations already give 100 % success with mu = 1 on the protocol
-    /// (seeds 0-3 checked; four did too) in ~4 s; the generic 25 took 53 s for the same
-    /// result, the relative value change still at 6 %.
+    /// Three policy iterations with one rook pass per bond update already give 100 %
+    /// success with mu = 1: 1000 episodes for each of the training seeds 0-7 (seeds 3-7 at
+    /// evaluation seeds 0 and 7 both), in 0.5-0.6 s (session 18). V is not converged then
+    /// (relative change 0.44) but the greedy policy is: the generic 25 iterations took
+    /// 53 s for the same result, 5 iterations with 3 rook passes 2.0 s. Two iterations
+    /// fall short (99.9 % of 1000; 98.1 % for seed 2 with one rook pass).
     fn training_defaults(&self) -> Vec<(&'static str, &'static str)> {
-        vec![("max_iterations", "5")]
+        vec![
+            ("max_iterations", "3"),
+            ("value_rook_passes", "1"),
+            ("advantage_rook_passes", "1"),
+        ]
     }
 }
 
