@@ -335,14 +335,27 @@ impl Beam {
         } else {
             f64::NEG_INFINITY
         };
+        // The filter in ascending child order, as blocks of 8: one vectorised test per
+        // block, and only a block holding a kept child is scanned (a full beam keeps a
+        // few of its `ks n` children; the child-by-child filter was 16 % of `Beam::run`).
         self.cand.clear();
-        self.cand.extend(
-            weight
-                .iter()
-                .enumerate()
-                .filter(|(_, &w)| w >= t)
-                .map(|(child, &w)| (w, child as u32)),
-        );
+        let mut blocks = weight.chunks_exact(8);
+        let mut base = 0u32;
+        for b in &mut blocks {
+            if b.iter().fold(false, |any, &w| any | (w >= t)) {
+                for (j, &w) in b.iter().enumerate() {
+                    if w >= t {
+                        self.cand.push((w, base + j as u32));
+                    }
+                }
+            }
+            base += 8;
+        }
+        for (j, &w) in blocks.remainder().iter().enumerate() {
+            if w >= t {
+                self.cand.push((w, base + j as u32));
+            }
+        }
         // Descending weight, ties by child id: a total order, so the kept set is
         // deterministic.
         let order = |x: &(f64, u32), y: &(f64, u32)| y.0.total_cmp(&x.0).then(x.1.cmp(&y.1));
@@ -438,8 +451,8 @@ fn smaller(m: f64, v: f64) -> f64 {
 /// as a whole; periodic variables wrap, interval ends have one neighbour. Written as
 /// passes over whole columns (all parents at once) so that it vectorises.
 fn peak_weights(score: &[f64], ks: usize, n: usize, kind: VarKind, eps: f64, out: &mut [f64]) {
-    out.copy_from_slice(score);
     if kind == VarKind::Discrete || n == 1 {
+        out.copy_from_slice(score);
         return;
     }
     let col = |i: usize| &score[ks * i..ks * (i + 1)];
@@ -455,10 +468,11 @@ fn peak_weights(score: &[f64], ks: usize, n: usize, kind: VarKind, eps: f64, out
             _ => (i.saturating_sub(1), (i + 1).min(n - 1)),
         };
         let (c, p, q) = (col(i), col(prev), col(next));
+        // A select, not a branch: `||` with a conditional store compiled to two
+        // data-dependent branches per child (10 % of `Beam::run`'s samples on
+        // hard-move(8)'s training); `|` on both compares lets the loop vectorise.
         for (((o, &v), &a), &b) in out[ks * i..ks * (i + 1)].iter_mut().zip(c).zip(p).zip(q) {
-            if v < a || v < b {
-                *o = eps * v;
-            }
+            *o = if (v < a) | (v < b) { eps * v } else { v };
         }
     }
 }

@@ -98,6 +98,11 @@ pub fn build(p: &Params) -> Result<Box<dyn System>, SystemError> {
         // - One iteration of 60 updates (release, 2 cores): 100 % in 220 s; 40 gave 81 %,
         //   80 gave 100 % in 388 s (times before session 12's V tables and polynomial
         //   sin/cos: 60 updates now take 137 s).
+        // - Session 18 (one run each, 100 episodes): 20 crosses with up to 2 skeleton
+        //   updates after each (`skeleton_updates`) 0 % in 28.3 s, 30 with 1 0 % in 47.1 s;
+        //   one skeleton update of either run passed its check (hold-out 1e-2; the crosses
+        //   end at rank 40 with hold-out errors 0.02-0.04), so they were 20 and 30 value
+        //   iterations, too few: issue 16's < 60 s stays missed.
         // - `lookahead = 1`: TTGO on A alone reached 1 % with the same V; one pass of the
         //   polish on the held model is exact over the 101 forces.
         // - `round_tol` 3e-2 above `value_tol` 1e-2: with both at 1e-2 the ranks climbed

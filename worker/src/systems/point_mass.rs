@@ -410,7 +410,12 @@ impl System for PointMassAcc {
     /// 1-3 later), which reuse the cached actions; max_rank 30 (the crosses hit 40 while
     /// rounding keeps 14-16). Other settings measured: 6 iterations 59 %; 40 rank 95 %
     /// (93 s, before this session's policy-cache speed-up);
-    /// 3 crosses + 10 skeletons 95 % (161 s); 1 cross + 40 skeletons 24 %.
+    /// 3 crosses + 10 skeletons 95 % (161 s); 1 cross + 40 skeletons 24 %. Session 18
+    /// (`ttpi train point-mass-acc`, 100 episodes, one run each; the default took 40.3 s,
+    /// 100 %): one rook pass in the value crosses 77 % (27.1 s), one cross per iteration
+    /// 27 % (10.7 s), `skeleton_tol` 1.2e-3 2 % (58.9 s: more skeletons kept, a worse V,
+    /// longer crosses), 7 iterations 90 % (31.2 s). So issue 16's < 20 s stays missed:
+    /// every cheaper recipe measured loses success.
     fn training_defaults(&self) -> Vec<(&'static str, &'static str)> {
         vec![
             ("value_tol", "3e-4"),
