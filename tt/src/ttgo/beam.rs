@@ -110,9 +110,7 @@ pub(crate) struct Beam {
     z: Vec<f64>,
     /// Squared norms of every row's children (`lda x n`), at direct sites.
     sq: Vec<f64>,
-    /// One state's squared norms of every child, `ks x n` column-major.
-    score: Vec<f64>,
-    /// Peak-weighted scores, same layout.
+    /// One state's peak-weighted squared norms of every child, `ks x n` column-major.
     weight: Vec<f64>,
     /// Heaviest child of each parent (selection threshold).
     parent_max: Vec<f64>,
@@ -245,7 +243,6 @@ impl Beam {
             let lda_next = (nb * keep).next_multiple_of(4);
             self.next_phi.clear();
             self.next_phi.resize(lda_next * r1, 0.0);
-            grow(&mut self.score, ks * n);
             grow(&mut self.weight, ks * n);
             grow(&mut self.row, r0);
             grow(&mut self.child, r1);
@@ -264,13 +261,10 @@ impl Beam {
                 }
             }
             for p in 0..nb {
-                let score = &mut self.score[..ks * n];
                 let sq = if gram.is_some() { &self.prod } else { &self.sq };
-                for i in 0..n {
-                    let col = lda * i + p * ks;
-                    score[ks * i..ks * (i + 1)].copy_from_slice(&sq[col..col + ks]);
-                }
-                peak_weights(score, ks, n, kinds[s], eps, &mut self.weight[..ks * n]);
+                // State p's scores are rows p ks .. (p + 1) ks of every column of `sq`.
+                let scores = Strided { data: sq, offset: p * ks, stride: lda };
+                peak_weights(&scores, ks, n, kinds[s], eps, &mut self.weight[..ks * n]);
                 self.select(ks, n, keep);
                 let slots = (p * len + s) * beam;
                 for j in 0..keep {
@@ -445,17 +439,55 @@ fn smaller(m: f64, v: f64) -> f64 {
     }
 }
 
+/// Columns `data[offset + stride i ..][..ks]`, `i < n`: one state's scores inside the
+/// batch's `lda x n` table, read in place (copying them out, one short `memcpy` per
+/// column, cost point-mass-acc's one-parent first site more than the weighting itself).
+struct Strided<'a> {
+    data: &'a [f64],
+    offset: usize,
+    stride: usize,
+}
+
+impl Strided<'_> {
+    #[inline]
+    fn col(&self, i: usize, ks: usize) -> &[f64] {
+        let at = self.offset + self.stride * i;
+        &self.data[at..at + ks]
+    }
+}
+
 /// Weights `q * score` of every child (`ks x n` column-major, child `b + ks i`): `q = 1`
 /// for a (weak) local maximum of its parent's scores along the variable, or for a discrete
 /// variable, else `q = eps`. Plateaus count as peaks, so a flat profile is not penalised
 /// as a whole; periodic variables wrap, interval ends have one neighbour. Written as
-/// passes over whole columns (all parents at once) so that it vectorises.
-fn peak_weights(score: &[f64], ks: usize, n: usize, kind: VarKind, eps: f64, out: &mut [f64]) {
+/// passes over whole columns (all parents at once) so that it vectorises. O(ks n).
+fn peak_weights(score: &Strided, ks: usize, n: usize, kind: VarKind, eps: f64, out: &mut [f64]) {
     if kind == VarKind::Discrete || n == 1 {
-        out.copy_from_slice(score);
+        for i in 0..n {
+            out[ks * i..ks * (i + 1)].copy_from_slice(score.col(i, ks));
+        }
         return;
     }
-    let col = |i: usize| &score[ks * i..ks * (i + 1)];
+    // A select, not a branch: `||` with a conditional store compiled to two
+    // data-dependent branches per child (10 % of `Beam::run`'s samples on hard-move(8)'s
+    // training); `|` on both compares lets the loop vectorise.
+    let weigh = |v: f64, a: f64, b: f64| if (v < a) | (v < b) { eps * v } else { v };
+    if ks == 1 {
+        // One parent (a beam's first site): the columns are single numbers.
+        let at = |i: usize| score.data[score.offset + score.stride * i];
+        let (first_prev, last_next) = match kind {
+            VarKind::Periodic => (at(n - 1), at(0)),
+            // At an end the missing neighbour is the point itself (never higher).
+            _ => (at(0), at(n - 1)),
+        };
+        let (mut prev, mut v) = (first_prev, at(0));
+        for (i, o) in out[..n].iter_mut().enumerate() {
+            let next = if i + 1 == n { last_next } else { at(i + 1) };
+            *o = weigh(v, prev, next);
+            (prev, v) = (v, next);
+        }
+        return;
+    }
     for i in 0..n {
         let (prev, next) = match kind {
             // Wrapped by compares, not `%`: with a few rows per parent, the integer
@@ -467,12 +499,9 @@ fn peak_weights(score: &[f64], ks: usize, n: usize, kind: VarKind, eps: f64, out
             // At an end the missing neighbour is the point itself (never higher).
             _ => (i.saturating_sub(1), (i + 1).min(n - 1)),
         };
-        let (c, p, q) = (col(i), col(prev), col(next));
-        // A select, not a branch: `||` with a conditional store compiled to two
-        // data-dependent branches per child (10 % of `Beam::run`'s samples on
-        // hard-move(8)'s training); `|` on both compares lets the loop vectorise.
+        let (c, p, q) = (score.col(i, ks), score.col(prev, ks), score.col(next, ks));
         for (((o, &v), &a), &b) in out[ks * i..ks * (i + 1)].iter_mut().zip(c).zip(p).zip(q) {
-            *o = if (v < a) | (v < b) { eps * v } else { v };
+            *o = weigh(v, a, b);
         }
     }
 }
@@ -545,20 +574,38 @@ mod tests {
 
     #[test]
     fn peak_weights_penalise_non_peaks_only_along_continuous_variables() {
-        // Two parents (ks = 2) interleaved: parent 0 = [1, 3, 2, 5, 4], parent 1 = [5, 1, 2, 1, 4].
+        // Two parents (ks = 2) interleaved: parent 0 = [1, 3, 2, 5, 4], parent 1 = [5, 1, 2, 1, 4],
+        // read in place as rows 2 and 3 of a 7-row table (the other rows are noise).
         let p0 = [1.0, 3.0, 2.0, 5.0, 4.0];
         let p1 = [5.0, 1.0, 2.0, 1.0, 4.0];
+        let lda = 7;
+        let mut table = vec![9.0; lda * 5];
+        for i in 0..5 {
+            table[2 + lda * i] = p0[i];
+            table[3 + lda * i] = p1[i];
+        }
         let score: Vec<f64> = (0..5).flat_map(|i| [p0[i], p1[i]]).collect();
+        let both = Strided { data: &table, offset: 2, stride: lda };
         let mut w = vec![0.0; 10];
         let pick = |w: &[f64], b: usize| (0..5).map(|i| w[b + 2 * i]).collect::<Vec<_>>();
-        peak_weights(&score, 2, 5, VarKind::Continuous, 0.5, &mut w);
+        peak_weights(&both, 2, 5, VarKind::Continuous, 0.5, &mut w);
         assert_eq!(pick(&w, 0), [0.5, 3.0, 1.0, 5.0, 2.0]);
         assert_eq!(pick(&w, 1), [5.0, 0.5, 2.0, 0.5, 4.0]);
-        peak_weights(&score, 2, 5, VarKind::Periodic, 0.5, &mut w);
+        peak_weights(&both, 2, 5, VarKind::Periodic, 0.5, &mut w);
         // Wrapping: p0[0] = 1 now has neighbour 4, p1[4] = 4 has neighbour 5.
         assert_eq!(pick(&w, 0), [0.5, 3.0, 1.0, 5.0, 2.0]);
         assert_eq!(pick(&w, 1), [5.0, 0.5, 2.0, 0.5, 2.0]);
-        peak_weights(&score, 2, 5, VarKind::Discrete, 0.5, &mut w);
+        // One parent at a time (the ks = 1 path) weighs as its column of the pair.
+        for kind in [VarKind::Continuous, VarKind::Periodic] {
+            peak_weights(&both, 2, 5, kind, 0.5, &mut w);
+            for b in 0..2 {
+                let one = Strided { data: &table, offset: 2 + b, stride: lda };
+                let mut w1 = vec![0.0; 5];
+                peak_weights(&one, 1, 5, kind, 0.5, &mut w1);
+                assert_eq!(w1, pick(&w, b), "{kind:?} parent {b}");
+            }
+        }
+        peak_weights(&both, 2, 5, VarKind::Discrete, 0.5, &mut w);
         assert_eq!(w, score);
     }
 }
