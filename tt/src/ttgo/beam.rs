@@ -263,7 +263,11 @@ impl Beam {
             for p in 0..nb {
                 let sq = if gram.is_some() { &self.prod } else { &self.sq };
                 // State p's scores are rows p ks .. (p + 1) ks of every column of `sq`.
-                let scores = Strided { data: sq, offset: p * ks, stride: lda };
+                let scores = Strided {
+                    data: sq,
+                    offset: p * ks,
+                    stride: lda,
+                };
                 peak_weights(&scores, ks, n, kinds[s], eps, &mut self.weight[..ks * n]);
                 self.select(ks, n, keep);
                 let slots = (p * len + s) * beam;
@@ -585,7 +589,11 @@ mod tests {
             table[3 + lda * i] = p1[i];
         }
         let score: Vec<f64> = (0..5).flat_map(|i| [p0[i], p1[i]]).collect();
-        let both = Strided { data: &table, offset: 2, stride: lda };
+        let both = Strided {
+            data: &table,
+            offset: 2,
+            stride: lda,
+        };
         let mut w = vec![0.0; 10];
         let pick = |w: &[f64], b: usize| (0..5).map(|i| w[b + 2 * i]).collect::<Vec<_>>();
         peak_weights(&both, 2, 5, VarKind::Continuous, 0.5, &mut w);
@@ -599,7 +607,11 @@ mod tests {
         for kind in [VarKind::Continuous, VarKind::Periodic] {
             peak_weights(&both, 2, 5, kind, 0.5, &mut w);
             for b in 0..2 {
-                let one = Strided { data: &table, offset: 2 + b, stride: lda };
+                let one = Strided {
+                    data: &table,
+                    offset: 2 + b,
+                    stride: lda,
+                };
                 let mut w1 = vec![0.0; 5];
                 peak_weights(&one, 1, 5, kind, 0.5, &mut w1);
                 assert_eq!(w1, pick(&w, b), "{kind:?} parent {b}");
