@@ -786,3 +786,46 @@ fn a_budget_cut_inside_a_half_sweep_does_not_return_a_blown_up_tt() {
     assert_eq!(blown.pivots.ranks(), finished.pivots.ranks());
     assert_eq!(blown.holdout_error, finished.holdout_error);
 }
+
+/// `growth_divisor` 2 grows a bond's rank by r/2 per pass (from rank 6) instead of r/4:
+/// on an exact rank-16 tensor it recovers the tensor (dense check) in fewer calls of `f`
+/// than the default, and 0 or 5 are refused.
+#[test]
+fn faster_rank_growth_recovers_the_tensor_in_fewer_passes() {
+    let sizes = [24, 24, 24, 24];
+    let truth = random_tt(&sizes, &[16, 16, 16], 7);
+    let dense = truth.to_dense();
+    let idx = all_indices(&sizes);
+    let run = |growth_divisor: usize| {
+        let mut seen = HashSet::new();
+        let res = cross(
+            &sizes,
+            counted(&truth, &mut seen),
+            &CrossOptions {
+                tol: 1e-10,
+                growth_divisor,
+                ..CrossOptions::default()
+            },
+        )
+        .unwrap();
+        let mut approx = vec![0.0; dense.len()];
+        res.tt.eval_batch(&idx, &mut approx).unwrap();
+        assert_eq!(
+            res.termination,
+            Termination::Converged,
+            "divisor {growth_divisor}"
+        );
+        assert!(rel_err(&approx, &dense) < 1e-8, "divisor {growth_divisor}");
+        res.calls
+    };
+    let (slow, fast) = (run(4), run(2));
+    assert!(fast < slow, "calls: divisor 2 {fast}, divisor 4 {slow}");
+    for bad in [0, 5] {
+        let opts = CrossOptions {
+            growth_divisor: bad,
+            ..CrossOptions::default()
+        };
+        let err = cross(&sizes, |_: &[u32], _: &mut [f64]| Ok(()), &opts).unwrap_err();
+        assert!(matches!(err, TtError::InvalidArgument(_)), "{bad}: {err}");
+    }
+}

@@ -111,6 +111,7 @@ mod tests {
                 abstol: 1e-12,
                 max_rank: 5,
                 rook_passes: 2,
+                growth_divisor: 4,
             };
             let mut used = 0;
             for sweep in 0..4 {

@@ -98,6 +98,15 @@ pub struct CrossOptions {
     pub error_search_probes: usize,
     /// The order of the bond updates within a half-sweep ([`BondOrder`]).
     pub bond_order: BondOrder,
+    /// While a bond's rank grows (its last rook pass kept every row and column of the
+    /// block) and is at least 6, each pass adds `max(1, r / growth_divisor)` random extra
+    /// lines instead of `r / 4` (4, the default, turns it off). Fewer evaluations, but
+    /// the crosses stop nearer their tolerance. Session 19, `cross_bench` over seeds 0..32,
+    /// 4 -> 2: ackley10 (1e-6) mean evaluations 412k -> 361k, max 555k -> 492k, worst
+    /// relative error 1.11e-6 -> 1.87e-6; corrgauss5 (1e-3) mean 551k -> 519k, max
+    /// 798k -> 680k, seeds above 1e-3 one (1.01e-3) -> three (up to 1.38e-3); gmm10,
+    /// gmm20, rosen10, sines30 and needles6 (ranks up to 5) identical.
+    pub growth_divisor: usize,
 }
 
 /// The order of the 2-site bond updates within a half-sweep.
@@ -141,6 +150,7 @@ impl Default for CrossOptions {
             error_search_cycles: 3,
             error_search_probes: 0,
             bond_order: BondOrder::Sequential,
+            growth_divisor: 4,
         }
     }
 }
@@ -196,7 +206,7 @@ pub struct CrossResult {
 /// arithmetic for ranks `r`.
 ///
 /// Errors: `InvalidArgument` for empty sizes, `tol` not in (0, 1), zero `max_rank` or
-/// `max_sweeps` or `rook_passes`, or pivots that do not fit; `ZeroFunction` when every
+/// `max_sweeps` or `rook_passes`, `growth_divisor` outside 1..=4, or pivots that do not fit; `ZeroFunction` when every
 /// value seen is zero; `NonFinite` for NaN/inf values; `f`'s own errors unchanged.
 pub fn cross<F>(sizes: &[usize], f: F, opts: &CrossOptions) -> Result<CrossResult>
 where
@@ -214,6 +224,11 @@ where
     ensure_arg!(opts.max_rank >= 1, "max_rank must be at least 1");
     ensure_arg!(opts.max_sweeps >= 1, "max_sweeps must be at least 1");
     ensure_arg!(opts.rook_passes >= 1, "rook_passes must be at least 1");
+    ensure_arg!(
+        (1..=4).contains(&opts.growth_divisor),
+        "growth_divisor {} must lie in 1..=4",
+        opts.growth_divisor
+    );
     ensure_arg!(
         opts.pivot_margin > 0.0 && opts.pivot_margin <= 1.0,
         "pivot_margin {} must lie in (0, 1]",

@@ -67,14 +67,23 @@ pub(crate) struct BondParams {
     pub abstol: f64,
     pub max_rank: usize,
     pub rook_passes: usize,
+    /// [`super::CrossOptions::growth_divisor`].
+    pub growth_divisor: usize,
 }
+
+/// The smallest fixed side (pivots) that gets [`BondParams::growth_divisor`]'s extras while
+/// its rank grows. Below it `r/4` and `r/2` differ by at most one line, and the smooth
+/// benchmark functions (ranks 2-5) that reach their rank there kept their counts only
+/// without the faster growth (gmm10 +3 % with it from rank 1).
+pub(crate) const GROWTH_MIN_RANK: usize = 6;
 
 /// The rook search of one bond: candidates `I_b x n_b` plus the current `I_{b+1}` (pivot
 /// history: non-strict nesting) and `n_{b+1} x J_{b+1}` plus the current `J_b`. Each pass
 /// evaluates either all rows of the current pivot columns or all columns of the current
 /// pivot rows, O(n r^2) entries, then re-pivots by rrLU; `max(1, r/4)` random extra
 /// columns (forward sweeps) or rows (backward) are added first, and again whenever the
-/// block did not reveal a rank below the cap. O(passes n r^3) arithmetic.
+/// block did not reveal a rank below the cap (`r / growth_divisor` while the last pass
+/// kept every line of its block, from rank [`GROWTH_MIN_RANK`]). O(passes n r^3) arithmetic.
 ///
 /// It reads the pivot sets of bonds `b - 1`, `b` and `b + 1` and writes only bond `b`'s
 /// ([`BondSearch::finish`]), so searches of non-adjacent bonds are independent.
@@ -106,11 +115,16 @@ pub(crate) struct BondSearch {
     need: Vec<usize>,
     /// The assembled block of the pass (column-major `rs x cs`), overwritten by the LU.
     block: Vec<f64>,
+    /// The last pass kept every row and column of its block (the rank is still growing).
+    growing: bool,
+    /// [`BondParams::growth_divisor`].
+    growth_divisor: usize,
 }
 
 impl BondSearch {
     /// The search of bond `b` from the current pivots. O((n r)(b + d)) to list candidates.
-    pub fn new(piv: &Pivots, keys: &Keys, b: usize, forward: bool, max_rank: usize) -> Self {
+    pub fn new(piv: &Pivots, keys: &Keys, b: usize, forward: bool, prm: &BondParams) -> Self {
+        let max_rank = prm.max_rank;
         let d = piv.dim();
         let (nb, nb1) = (piv.sizes[b], piv.sizes[b + 1]);
         let mut rows = Side::new(b + 1);
@@ -169,6 +183,8 @@ impl BondSearch {
             searching_rows: false,
             need: Vec::new(),
             block: Vec::new(),
+            growing: false,
+            growth_divisor: prm.growth_divisor,
         }
     }
 
@@ -179,7 +195,11 @@ impl BondSearch {
     pub fn request(&mut self, keys: &mut Vec<u128>, rng: &mut Rng) {
         // Each pass searches one side in full and holds the other at the current pivots
         // plus max(1, r/4) random extras, so its residual is a real error estimate and the
-        // rank can grow by up to r/4 per pass (TT-NOTES: r/4 extras beat r by 2.7x).
+        // rank can grow by up to r/4 per pass (TT-NOTES: r/4 extras beat r by 2.7x). While
+        // the last pass kept every line (the rank is not yet revealed) and the rank is at
+        // least GROWTH_MIN_RANK, r / growth_divisor: the passes that only grow the rank each
+        // cost O(n r^2), so reaching rank R at growth factor g costs about
+        // n R^2 / (1 - 1/g^2): 2.8 n R^2 at g = 1.25, 1.8 n R^2 at g = 1.5.
         let search_rows = self.pass.is_multiple_of(2) == self.forward;
         self.prev_i.clone_from(&self.i0);
         self.prev_j.clone_from(&self.j0);
@@ -188,7 +208,12 @@ impl BondSearch {
         } else {
             (&mut self.i0, self.rows.len())
         };
-        let extra = (fixed.len() / 4).max(1).min(total - fixed.len());
+        let divisor = if self.growing && fixed.len() >= GROWTH_MIN_RANK {
+            self.growth_divisor
+        } else {
+            4
+        };
+        let extra = (fixed.len() / divisor).max(1).min(total - fixed.len());
         add_random(fixed, extra, total, rng);
         self.rs.clear();
         self.cs.clear();
@@ -303,6 +328,7 @@ impl BondSearch {
         let (m, n) = (self.rs.len(), self.cs.len());
         let lu = rrlu(&mut self.block, m, n, prm.abstol, self.cap);
         let low_rank = lu.rows.len() < m.min(n) && !lu.capped;
+        self.growing = !low_rank && !lu.capped;
         let ni: Vec<usize> = lu.rows.iter().map(|&p| self.rs[p]).collect();
         let nj: Vec<usize> = lu.cols.iter().map(|&p| self.cs[p]).collect();
         self.last = BondUpdate {
@@ -411,7 +437,7 @@ where
     debug_assert!(group.windows(2).all(|w| w[0].abs_diff(w[1]) >= 2));
     let mut searches: Vec<BondSearch> = group
         .iter()
-        .map(|&b| BondSearch::new(piv, &cache.keys, b, forward, prm.max_rank))
+        .map(|&b| BondSearch::new(piv, &cache.keys, b, forward, prm))
         .collect();
     let mut active: Vec<usize> = (0..searches.len()).collect();
     let (mut keys, mut block, mut ends) = (Vec::new(), Vec::new(), Vec::new());
@@ -512,6 +538,7 @@ mod tests {
             abstol: 1e-12,
             max_rank: 4,
             rook_passes: 3,
+            growth_divisor: 4,
         };
         let (mut fetched, mut entries) = (0, 0);
         for (b, forward) in [
@@ -522,7 +549,7 @@ mod tests {
             (1, false),
             (0, false),
         ] {
-            let mut s = BondSearch::new(&piv, &cache.keys, b, forward, prm.max_rank);
+            let mut s = BondSearch::new(&piv, &cache.keys, b, forward, &prm);
             loop {
                 let mut keys = Vec::new();
                 s.request(&mut keys, &mut rng);

@@ -74,6 +74,7 @@ where
                 abstol: opts.tol * margin * cache.max_abs(),
                 max_rank: opts.max_rank,
                 rook_passes: opts.rook_passes,
+                growth_divisor: opts.growth_divisor,
             };
             let us = update_bonds(
                 &mut piv,
