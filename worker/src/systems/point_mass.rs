@@ -414,8 +414,13 @@ impl System for PointMassAcc {
     /// (`ttpi train point-mass-acc`, 100 episodes, one run each; the default took 40.3 s,
     /// 100 %): one rook pass in the value crosses 77 % (27.1 s), one cross per iteration
     /// 27 % (10.7 s), `skeleton_tol` 1.2e-3 2 % (58.9 s: more skeletons kept, a worse V,
-    /// longer crosses), 7 iterations 90 % (31.2 s). So issue 16's < 20 s stays missed:
-    /// every cheaper recipe measured loses success.
+    /// longer crosses), 7 iterations 90 % (31.2 s). Session 19, the TTGO of the policy
+    /// queried inside training (same protocol; the default took 32.3 s, 100 %, mu 0.996):
+    /// `train_beam` 5 80 % (28.6 s), 3 86 % (27.0 s), 1 40 % (28.4 s), `train_ttgo_refine`
+    /// 1 96 % (30.9 s), beam 3 with 1 refinement 65 % (28.2 s): the beam's width barely
+    /// moves the time (the state prefix, V in the kernel and the first action core's
+    /// product do not depend on it). So issue 16's < 20 s stays missed: every cheaper
+    /// recipe measured loses success.
     fn training_defaults(&self) -> Vec<(&'static str, &'static str)> {
         vec![
             ("value_tol", "3e-4"),
