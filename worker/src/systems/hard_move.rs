@@ -379,6 +379,12 @@ impl System for HardMove {
             //   1e-2 9 %.
             // 1e-3 has the best mean over both, and acting costs ~6x less than unrounded
             // (7.5 ms a step). n = 16 is better unrounded (1e-2: 62 %): only n >= 24 rounds.
+            // n = 32 is not solved (session 19, 135 position nodes): with these settings
+            // iteration 8's value crosses ran to rank 40 (over 8 minutes, 81 % of the
+            // samples in TTGO's gemm: every evaluation is a policy query over 64 action
+            // variables), the same with 12 M; with value_max_rank=10 it trains in 1366 s
+            // (policy queries 1281 s, ~170k an iteration from iteration 8) and reaches 1
+            // of 10 episodes (mu 0.457).
             d.extend([("max_evals", "6000000"), ("advantage_round", "1e-3")]);
         }
         d
