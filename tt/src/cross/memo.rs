@@ -81,7 +81,7 @@ impl TBlock {
 #[cfg(test)]
 mod tests {
     use super::super::cache::Cache;
-    use super::super::rook::{update_bonds, BondParams};
+    use super::super::rook::{update_bonds, BondParams, EXTRAS_DIVISOR};
     use super::super::sweep::{bond_groups, build_tt};
     use super::super::BondOrder;
     use super::*;
@@ -111,7 +111,7 @@ mod tests {
                 abstol: 1e-12,
                 max_rank: 5,
                 rook_passes: 2,
-                growth_divisor: 4,
+                growth_divisor: EXTRAS_DIVISOR,
             };
             let mut used = 0;
             for sweep in 0..4 {

@@ -150,7 +150,7 @@ impl Default for CrossOptions {
             error_search_cycles: 3,
             error_search_probes: 0,
             bond_order: BondOrder::Sequential,
-            growth_divisor: 4,
+            growth_divisor: rook::EXTRAS_DIVISOR,
         }
     }
 }
@@ -206,8 +206,9 @@ pub struct CrossResult {
 /// arithmetic for ranks `r`.
 ///
 /// Errors: `InvalidArgument` for empty sizes, `tol` not in (0, 1), zero `max_rank` or
-/// `max_sweeps` or `rook_passes`, `growth_divisor` outside 1..=4, or pivots that do not fit; `ZeroFunction` when every
-/// value seen is zero; `NonFinite` for NaN/inf values; `f`'s own errors unchanged.
+/// `max_sweeps` or `rook_passes`, `growth_divisor` outside 1..=4, or pivots that do not
+/// fit; `ZeroFunction` when every value seen is zero; `NonFinite` for NaN/inf values;
+/// `f`'s own errors unchanged.
 pub fn cross<F>(sizes: &[usize], f: F, opts: &CrossOptions) -> Result<CrossResult>
 where
     F: FnMut(&[u32], &mut [f64]) -> Result<()>,
@@ -225,9 +226,10 @@ where
     ensure_arg!(opts.max_sweeps >= 1, "max_sweeps must be at least 1");
     ensure_arg!(opts.rook_passes >= 1, "rook_passes must be at least 1");
     ensure_arg!(
-        (1..=4).contains(&opts.growth_divisor),
-        "growth_divisor {} must lie in 1..=4",
-        opts.growth_divisor
+        (1..=rook::EXTRAS_DIVISOR).contains(&opts.growth_divisor),
+        "growth_divisor {} must lie in 1..={}",
+        opts.growth_divisor,
+        rook::EXTRAS_DIVISOR
     );
     ensure_arg!(
         opts.pivot_margin > 0.0 && opts.pivot_margin <= 1.0,

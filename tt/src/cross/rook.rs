@@ -71,6 +71,11 @@ pub(crate) struct BondParams {
     pub growth_divisor: usize,
 }
 
+/// Each rook pass adds `max(1, r / EXTRAS_DIVISOR)` random extra lines to the side held
+/// fixed ([`BondSearch::request`]); [`super::CrossOptions::growth_divisor`] equal to it
+/// turns the faster growth off.
+pub(crate) const EXTRAS_DIVISOR: usize = 4;
+
 /// The smallest fixed side (pivots) that gets [`BondParams::growth_divisor`]'s extras while
 /// its rank grows. Below it `r/4` and `r/2` differ by at most one line, and the smooth
 /// benchmark functions (ranks 2-5) that reach their rank there kept their counts only
@@ -117,14 +122,11 @@ pub(crate) struct BondSearch {
     block: Vec<f64>,
     /// The last pass kept every row and column of its block (the rank is still growing).
     growing: bool,
-    /// [`BondParams::growth_divisor`].
-    growth_divisor: usize,
 }
 
 impl BondSearch {
     /// The search of bond `b` from the current pivots. O((n r)(b + d)) to list candidates.
-    pub fn new(piv: &Pivots, keys: &Keys, b: usize, forward: bool, prm: &BondParams) -> Self {
-        let max_rank = prm.max_rank;
+    pub fn new(piv: &Pivots, keys: &Keys, b: usize, forward: bool, max_rank: usize) -> Self {
         let d = piv.dim();
         let (nb, nb1) = (piv.sizes[b], piv.sizes[b + 1]);
         let mut rows = Side::new(b + 1);
@@ -184,7 +186,6 @@ impl BondSearch {
             need: Vec::new(),
             block: Vec::new(),
             growing: false,
-            growth_divisor: prm.growth_divisor,
         }
     }
 
@@ -192,7 +193,7 @@ impl BondSearch {
     /// `keys` the keys of the block's lines the memo lacks, column-major over the needed
     /// rows or columns (so the fresh entries reach `f` in the order of the whole block).
     /// O(n r^2).
-    pub fn request(&mut self, keys: &mut Vec<u128>, rng: &mut Rng) {
+    pub fn request(&mut self, keys: &mut Vec<u128>, rng: &mut Rng, prm: &BondParams) {
         // Each pass searches one side in full and holds the other at the current pivots
         // plus max(1, r/4) random extras, so its residual is a real error estimate and the
         // rank can grow by up to r/4 per pass (TT-NOTES: r/4 extras beat r by 2.7x). While
@@ -209,9 +210,9 @@ impl BondSearch {
             (&mut self.i0, self.rows.len())
         };
         let divisor = if self.growing && fixed.len() >= GROWTH_MIN_RANK {
-            self.growth_divisor
+            prm.growth_divisor
         } else {
-            4
+            EXTRAS_DIVISOR
         };
         let extra = (fixed.len() / divisor).max(1).min(total - fixed.len());
         add_random(fixed, extra, total, rng);
@@ -437,7 +438,7 @@ where
     debug_assert!(group.windows(2).all(|w| w[0].abs_diff(w[1]) >= 2));
     let mut searches: Vec<BondSearch> = group
         .iter()
-        .map(|&b| BondSearch::new(piv, &cache.keys, b, forward, prm))
+        .map(|&b| BondSearch::new(piv, &cache.keys, b, forward, prm.max_rank))
         .collect();
     let mut active: Vec<usize> = (0..searches.len()).collect();
     let (mut keys, mut block, mut ends) = (Vec::new(), Vec::new(), Vec::new());
@@ -445,7 +446,7 @@ where
         keys.clear();
         ends.clear();
         for &a in &active {
-            searches[a].request(&mut keys, rng);
+            searches[a].request(&mut keys, rng, prm);
             ends.push(keys.len());
         }
         block.resize(keys.len(), 0.0);
@@ -538,7 +539,7 @@ mod tests {
             abstol: 1e-12,
             max_rank: 4,
             rook_passes: 3,
-            growth_divisor: 4,
+            growth_divisor: EXTRAS_DIVISOR,
         };
         let (mut fetched, mut entries) = (0, 0);
         for (b, forward) in [
@@ -549,10 +550,10 @@ mod tests {
             (1, false),
             (0, false),
         ] {
-            let mut s = BondSearch::new(&piv, &cache.keys, b, forward, &prm);
+            let mut s = BondSearch::new(&piv, &cache.keys, b, forward, prm.max_rank);
             loop {
                 let mut keys = Vec::new();
-                s.request(&mut keys, &mut rng);
+                s.request(&mut keys, &mut rng, &prm);
                 assert_eq!(keys.len(), s.block_len());
                 let mut got = vec![0.0; keys.len()];
                 cache
