@@ -244,11 +244,22 @@ impl Grid {
                 let t = (self.fold(x) - lo) / (hi - lo) * n as f64;
                 let i = (t as usize).min(n - 1);
                 let f = t - i as f64;
+                // `i < n`, so "mod n" of the neighbours (below 2n + 2) is at most two
+                // conditional subtractions: an integer division per node was costly in the
+                // hot loop.
+                let wrap = |k: usize| {
+                    let k = if k >= n { k - n } else { k };
+                    if k >= n {
+                        k - n
+                    } else {
+                        k
+                    }
+                };
                 if interp == Interp::Cubic && n >= 4 {
                     // Nodes i-1, i, i+1, i+2 (mod n); the local coordinate of x is 1 + f.
-                    cubic_stencil(1.0 + f, |s| (i + n + s - 1) % n)
+                    cubic_stencil(1.0 + f, |s| wrap(i + n + s - 1))
                 } else {
-                    linear_stencil(i, (i + 1) % n, f)
+                    linear_stencil(i, wrap(i + 1), f)
                 }
             }
         }
@@ -347,6 +358,25 @@ mod tests {
         // Between the last node and the wrap point, the weights use node n-1 and node 0.
         let s = g.stencil(std::f64::consts::PI - 0.1, Interp::Linear);
         assert_eq!(&s.idx[..2], &[n - 1, 0]);
+    }
+
+    /// The conditional subtractions give the stencil nodes "mod n" gives, in every cell
+    /// of periodic grids as small as the cubic stencil allows.
+    #[test]
+    fn periodic_stencil_nodes_are_the_neighbours_mod_n() {
+        for n in [2usize, 3, 4, 5, 9] {
+            let g = Grid::periodic(0.0, n as f64, n).unwrap();
+            for i in 0..n {
+                let x = i as f64 + 0.25;
+                let lin = g.stencil(x, Interp::Linear);
+                assert_eq!(&lin.idx[..2], &[i, (i + 1) % n], "n {n} cell {i}");
+                if n >= 4 {
+                    let cub = g.stencil(x, Interp::Cubic);
+                    let want: Vec<usize> = (0..4).map(|s| (i + n + s - 1) % n).collect();
+                    assert_eq!(&cub.idx[..], &want[..], "n {n} cell {i}");
+                }
+            }
+        }
     }
 
     #[test]

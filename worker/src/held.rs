@@ -60,6 +60,10 @@ impl System for Held<'_> {
     }
     /// `m` inner steps. O(m N); allocates only while this thread's buffers grow.
     fn step(&self, states: &[f64], actions: &[f64], next: &mut [f64], reward: &mut [f64]) {
+        // A system's own held kernel keeps the rows in registers across the m steps.
+        if self.m > 1 && self.inner.step_held(states, actions, self.m, next, reward) {
+            return;
+        }
         self.inner.step(states, actions, next, reward);
         if self.m == 1 {
             return;

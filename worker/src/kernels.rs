@@ -200,6 +200,7 @@ pub fn action_table(sys: &dyn System, per_variable: usize, limit: usize) -> Resu
 #[derive(Default)]
 pub struct QBuffers {
     states: Vec<f64>,
+    actions: Vec<f64>,
     next: Vec<f64>,
     reward: Vec<f64>,
     scratch: ValueScratch,
@@ -208,8 +209,8 @@ pub struct QBuffers {
 }
 
 /// `Q(s, a_j) = R(s, a_j) + gamma V(f(s, a_j))` at one state `s` for every row `a_j` of
-/// `actions` (`n x da`, row-major), returned in a slice of `b`. The one-state kernel of
-/// the max backup and of the lookahead polish. O(n (step + d r^2)); allocates only while
+/// `actions` (`n x da`, row-major), returned in a slice of `b`: [`q_at_states`] for one
+/// state, the kernel of the lookahead polish. O(n (step + d r^2)); allocates only while
 /// the buffers grow.
 pub fn q_at_state<'b>(
     sys: &dyn System,
@@ -218,16 +219,38 @@ pub fn q_at_state<'b>(
     actions: &[f64],
     b: &'b mut QBuffers,
 ) -> &'b [f64] {
-    let (ds, da) = (s.len(), sys.action_dim());
+    q_at_states(sys, value, s, actions, b)
+}
+
+/// `Q(s_p, a_j)` for `k` states (`states`: `k x ds`, row-major) and every row `a_j` of
+/// `actions`, at position `p n + j` of the returned slice: the kernel of the max backup.
+/// One call of the system's `step` for all `k n` pairs, so a held model's `m` steps and
+/// its vector lanes run over long rows instead of `n` at a time (cart-pole's backup, 12
+/// states a call, one thread: 88k -> 111k states/s). The step and V act row by row, so a pair's
+/// bits do not depend on `k`. O(k n (step + d r^2)); allocates only while the buffers
+/// grow.
+pub fn q_at_states<'b>(
+    sys: &dyn System,
+    value: &ValueEval,
+    states: &[f64],
+    actions: &[f64],
+    b: &'b mut QBuffers,
+) -> &'b [f64] {
+    let (ds, da) = (sys.state_dim(), sys.action_dim());
     let n = actions.len() / da;
+    let k = states.len() / ds;
     b.states.clear();
-    for _ in 0..n {
-        b.states.extend_from_slice(s);
+    b.actions.clear();
+    for s in states.chunks_exact(ds) {
+        for _ in 0..n {
+            b.states.extend_from_slice(s);
+        }
+        b.actions.extend_from_slice(actions);
     }
-    b.next.resize(n * ds, 0.0);
-    b.reward.resize(n, 0.0);
+    b.next.resize(k * n * ds, 0.0);
+    b.reward.resize(k * n, 0.0);
     let t0 = Instant::now();
-    sys.step(&b.states, actions, &mut b.next, &mut b.reward);
+    sys.step(&b.states, &b.actions, &mut b.next, &mut b.reward);
     b.step_nanos += t0.elapsed().as_nanos() as u64;
     let gamma = sys.gamma();
     for (r, nx) in b.reward.iter_mut().zip(b.next.chunks_exact(ds)) {
@@ -260,15 +283,16 @@ pub fn backup_max(
     let na = table.len() / da;
     let step_nanos = AtomicU64::new(0);
     let value = ValueEval::new(value);
-    // Fewer states per chunk: each one costs n_a steps.
+    // Fewer states per chunk: each one costs n_a steps. A chunk's states go to the step
+    // together (`q_at_states`).
     let chunk = (CHUNK / na.max(1)).max(1);
     out.par_chunks_mut(chunk).enumerate().for_each(|(c, o)| {
         let mut b = QBuffers::default();
-        for (q, op) in o.iter_mut().enumerate() {
-            let p = c * chunk + q;
-            let qs = q_at_state(sys, &value, &states[p * ds..(p + 1) * ds], table, &mut b);
+        let p0 = c * chunk;
+        let qs = q_at_states(sys, &value, &states[p0 * ds..(p0 + o.len()) * ds], table, &mut b);
+        for (op, q) in o.iter_mut().zip(qs.chunks_exact(na)) {
             // NaN never wins; an all-NaN row gives NaN, which the cross reports.
-            let best = qs
+            let best = q
                 .iter()
                 .copied()
                 .fold(f64::NEG_INFINITY, |m, v| if v > m { v } else { m });

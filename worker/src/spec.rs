@@ -455,6 +455,19 @@ pub trait Dynamics: Send + Sync {
     fn step_rows(&self) -> Option<usize> {
         None
     }
+    /// As [`System::step_held`], with the spec's discount per step `gamma`.
+    #[allow(clippy::too_many_arguments)]
+    fn step_held(
+        &self,
+        _states: &[f64],
+        _actions: &[f64],
+        _m: usize,
+        _gamma: f64,
+        _next: &mut [f64],
+        _reward: &mut [f64],
+    ) -> bool {
+        false
+    }
 }
 
 /// A [`System`] made of a [`SystemSpec`] and a [`Dynamics`].
@@ -544,6 +557,17 @@ impl<D: Dynamics> System for SpecSystem<D> {
     }
     fn step_rows(&self) -> Option<usize> {
         self.dynamics.step_rows()
+    }
+    fn step_held(
+        &self,
+        states: &[f64],
+        actions: &[f64],
+        m: usize,
+        next: &mut [f64],
+        reward: &mut [f64],
+    ) -> bool {
+        self.dynamics
+            .step_held(states, actions, m, self.spec.gamma, next, reward)
     }
     fn state_dim(&self) -> usize {
         self.state_grids.len()

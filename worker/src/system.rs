@@ -176,6 +176,21 @@ pub trait System: Send + Sync {
     fn check_failure(&self) -> Result<(), String> {
         self.failure().map_or(Ok(()), Err)
     }
+    /// `m >= 2` steps with each row's action held, in one call: `next` gets the state after
+    /// the last, `reward` the discounted sum `sum_{i<m} gamma^i R(s_i, a)` accumulated as
+    /// [`crate::held::Held`] does (the same bits as its `m` calls of [`System::step`]).
+    /// Returns false, touching nothing, when the system has no such kernel (the default);
+    /// `Held` then calls `step` `m` times.
+    fn step_held(
+        &self,
+        _states: &[f64],
+        _actions: &[f64],
+        _m: usize,
+        _next: &mut [f64],
+        _reward: &mut [f64],
+    ) -> bool {
+        false
+    }
     /// Rows per [`System::step`] call the kernels should give this system (None: their
     /// own chunk, 256). An external system asks for large calls, each a round trip.
     fn step_rows(&self) -> Option<usize> {

@@ -97,7 +97,10 @@ pub fn build(p: &Params) -> Result<Box<dyn System>, SystemError> {
         //   dense 40^4 V has TT ranks 3/5/18 at 3e-2.
         // - One iteration of 60 updates (release, 2 cores): 100 % in 220 s; 40 gave 81 %,
         //   80 gave 100 % in 388 s (times before session 12's V tables and polynomial
-        //   sin/cos: 60 updates now take 137 s).
+        //   sin/cos: 60 updates now take 137 s). Session 20's held kernel and batched max
+        //   backup (the same policy file): 219.7 -> 152.8 s on a slower day (medians of 3,
+        //   alternating binaries); 38.1 M evaluations of 21 forces x 10 steps, so about
+        //   8 G steps, and the step is still half of the backup's time.
         // - Session 18 (one run each, 100 episodes): 20 crosses with up to 2 skeleton
         //   updates after each (`skeleton_updates`) 0 % in 28.3 s, 30 with 1 0 % in 47.1 s;
         //   one skeleton update of either run passed its check (hold-out 1e-2; the crosses
@@ -169,6 +172,22 @@ impl Dynamics for CartPole {
             |_s: &[f64], n: &[f64]| wrap_pi(n[2]).abs() <= 0.2 && n[0].abs() <= 1.5,
         )))
     }
+    /// The held model's `m` steps in one pass over each block (see [`held_blocks`]).
+    fn step_held(
+        &self,
+        states: &[f64],
+        actions: &[f64],
+        m: usize,
+        gamma: f64,
+        next: &mut [f64],
+        reward: &mut [f64],
+    ) -> bool {
+        debug_assert_eq!(states.len(), reward.len() * 4);
+        debug_assert_eq!(actions.len(), reward.len());
+        debug_assert_eq!(next.len(), states.len());
+        held_lanes(states, actions, m, gamma, next, reward);
+        true
+    }
     /// Zero force (also on a force grid without a node at 0).
     fn baseline_action(&self, _state: &[f64], action: &mut [f64]) -> bool {
         action.fill(0.0);
@@ -181,33 +200,118 @@ step_with_lanes!();
 /// [`CartPole`]'s step (see its doc), compiled for whichever lanes the caller has.
 #[inline(always)]
 fn step_blocks(states: &[f64], actions: &[f64], next: &mut [f64], reward: &mut [f64]) {
-    // In blocks: the sines and cosines of a block first (a vectorised loop), then the
-    // rest, so that independent elements overlap instead of one long chain of
-    // polynomial, division and update per element.
+    held_blocks(states, actions, 1, GAMMA, next, reward)
+}
+
+/// [`held_blocks`] on 4 lanes where the CPU has AVX2 (the same IEEE operations, so the
+/// same bits).
+fn held_lanes(states: &[f64], actions: &[f64], m: usize, gamma: f64, next: &mut [f64], reward: &mut [f64]) {
+    #[cfg(target_arch = "x86_64")]
+    if std::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU has AVX2 (checked just above).
+        return unsafe { held_avx2(states, actions, m, gamma, next, reward) };
+    }
+    held_blocks(states, actions, m, gamma, next, reward)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn held_avx2(
+    states: &[f64],
+    actions: &[f64],
+    m: usize,
+    gamma: f64,
+    next: &mut [f64],
+    reward: &mut [f64],
+) {
+    held_blocks(states, actions, m, gamma, next, reward)
+}
+
+/// `m >= 1` steps with each row's force held ([`crate::System::step_held`]; `m = 1` is
+/// the plain step), compiled for whichever lanes the caller has.
+#[inline(always)]
+fn held_blocks(states: &[f64], actions: &[f64], m: usize, gamma: f64, next: &mut [f64], reward: &mut [f64]) {
+    // In blocks of 64 states, transposed into one array per variable: the arithmetic
+    // then runs lane by lane with no stride, branch or call (the sines and cosines, the
+    // division and the wrap of theta all vectorise), and only the gather and scatter touch
+    // the interleaved rows, once per block for all m steps. Each element's operations
+    // are those of the scalar step in the same order, and the rewards are summed as
+    // `Held` sums them, so the same bits (tests check both).
     const BLOCK: usize = 64;
-    let (mut th, mut sin, mut cos) = ([0.0; BLOCK], [0.0; BLOCK], [0.0; BLOCK]);
+    let mut v = [[0.0f64; BLOCK]; 5];
+    let (mut sin, mut cos) = ([0.0; BLOCK], [0.0; BLOCK]);
+    let mut out = [[0.0f64; BLOCK]; 4];
+    let mut r = [0.0f64; BLOCK];
     for (b, rb) in reward.chunks_mut(BLOCK).enumerate() {
         let i0 = b * BLOCK;
-        let m = rb.len();
-        for (j, t) in th[..m].iter_mut().enumerate() {
-            *t = states[4 * (i0 + j) + 2];
+        let len = rb.len();
+        let rows = &states[4 * i0..4 * (i0 + len)];
+        for (j, s) in rows.chunks_exact(4).enumerate() {
+            (v[0][j], v[1][j], v[2][j], v[3][j]) = (s[0], s[1], s[2], s[3]);
         }
-        sin_cos_slice_portable(&th[..m], &mut sin, &mut cos);
-        for (j, r) in rb.iter_mut().enumerate() {
-            let i = i0 + j;
-            let s = &states[4 * i..4 * i + 4];
-            let (x, x_dot, th, th_dot) = (s[0], s[1], s[2], s[3]);
-            let f = actions[i];
-            let (x_acc, th_acc) = accelerations_sc(sin[j], cos[j], th_dot, f);
-            let o = &mut next[4 * i..4 * i + 4];
-            o[1] = x_dot + DT * x_acc;
-            o[0] = x + DT * o[1];
-            o[3] = th_dot + DT * th_acc;
-            o[2] = wrap_pi(th + DT * o[3]);
-            let cost =
-                10.0 * (1.0 - cos[j]) + x * x + 0.1 * th_dot * th_dot + 0.01 * x_dot * x_dot + 0.001 * f * f;
-            *r = -cost * DT;
+        v[4][..len].copy_from_slice(&actions[i0..i0 + len]);
+        let mut discount = 1.0;
+        for step in 0..m {
+            sin_cos_slice_portable(&v[2][..len], &mut sin, &mut cos);
+            let [x, x_dot, th, th_dot, f] = &v;
+            let [nx, nx_dot, nth, nth_dot] = &mut out;
+            for j in 0..len {
+                let (x_acc, th_acc) = accelerations_sc(sin[j], cos[j], th_dot[j], f[j]);
+                nx_dot[j] = x_dot[j] + DT * x_acc;
+                nx[j] = x[j] + DT * nx_dot[j];
+                nth_dot[j] = th_dot[j] + DT * th_acc;
+                nth[j] = wrap_near_pi(th[j] + DT * nth_dot[j]);
+                let cost = 10.0 * (1.0 - cos[j])
+                    + x[j] * x[j]
+                    + 0.1 * th_dot[j] * th_dot[j]
+                    + 0.01 * x_dot[j] * x_dot[j]
+                    + 0.001 * f[j] * f[j];
+                r[j] = -cost * DT;
+            }
+            // NaN marks an angle more than a period outside: the scalar wrap then.
+            for j in 0..len {
+                if nth[j].is_nan() {
+                    nth[j] = wrap_pi(th[j] + DT * nth_dot[j]);
+                }
+            }
+            if step == 0 {
+                rb.copy_from_slice(&r[..len]);
+            } else {
+                discount *= gamma;
+                for (acc, &ri) in rb.iter_mut().zip(&r[..len]) {
+                    *acc += discount * ri;
+                }
+            }
+            for (dst, src) in v.iter_mut().zip(&out) {
+                dst[..len].copy_from_slice(&src[..len]);
+            }
         }
+        for (j, o) in next[4 * i0..4 * (i0 + len)].chunks_exact_mut(4).enumerate() {
+            (o[0], o[1], o[2], o[3]) = (v[0][j], v[1][j], v[2][j], v[3][j]);
+        }
+    }
+}
+
+/// [`wrap_pi`] for angles within one period of `[-pi, pi)` (the same bits there, by
+/// selects a vector loop can take), NaN beyond, where the caller falls back to
+/// [`wrap_pi`]. O(1).
+#[inline(always)]
+fn wrap_near_pi(theta: f64) -> f64 {
+    const P: f64 = 2.0 * PI;
+    let t = theta + PI;
+    let shifted = if t < 0.0 {
+        t + P
+    } else if t >= P {
+        t - P
+    } else {
+        t
+    };
+    let y = shifted - PI;
+    let y = if y >= PI { -PI } else { y };
+    if (-P..2.0 * P).contains(&t) {
+        y
+    } else {
+        f64::NAN
     }
 }
 
@@ -233,6 +337,101 @@ mod tests {
                 actions.push(rng.range(-20.0, 20.0));
             }
             crate::systems::assert_lanes_agree(step_blocks, step_lanes, &states, &actions, 4);
+        }
+    }
+
+    /// The step as written before the blocks were transposed, one state at a time.
+    fn step_scalar(states: &[f64], actions: &[f64], next: &mut [f64], reward: &mut [f64]) {
+        for (i, r) in reward.iter_mut().enumerate() {
+            let s = &states[4 * i..4 * i + 4];
+            let (x, x_dot, th, th_dot) = (s[0], s[1], s[2], s[3]);
+            let f = actions[i];
+            let (sin, cos) = sin_cos(th);
+            let (x_acc, th_acc) = accelerations_sc(sin, cos, th_dot, f);
+            let o = &mut next[4 * i..4 * i + 4];
+            o[1] = x_dot + DT * x_acc;
+            o[0] = x + DT * o[1];
+            o[3] = th_dot + DT * th_acc;
+            o[2] = wrap_pi(th + DT * o[3]);
+            let cost =
+                10.0 * (1.0 - cos) + x * x + 0.1 * th_dot * th_dot + 0.01 * x_dot * x_dot + 0.001 * f * f;
+            *r = -cost * DT;
+        }
+    }
+
+    /// The held kernel (through `Held`, as training calls it) gives the bits of `Held`'s
+    /// own loop over the scalar step: `m` steps, rewards discounted and summed in order,
+    /// on the portable and the AVX2 build, blocks of every length, wraps on the way.
+    #[test]
+    fn the_held_kernel_gives_the_bits_of_held_steps() {
+        let sys = build(&Params::resolve(&specs(), &Default::default()).unwrap()).unwrap();
+        let mut rng = Rng::new(31);
+        for (n, m) in [(1usize, 2usize), (21, 10), (64, 3), (130, 10)] {
+            let mut states = Vec::new();
+            let mut actions = Vec::new();
+            for k in 0..n {
+                let th = if k % 3 == 0 { PI - 1e-3 } else { rng.range(-PI, PI) };
+                let th_dot = if k % 7 == 0 {
+                    rng.range(-1500.0, 1500.0)
+                } else {
+                    rng.range(-10.0, 10.0)
+                };
+                states.extend([rng.range(-2.0, 2.0), rng.range(-4.0, 4.0), th, th_dot]);
+                actions.push(rng.range(-10.0, 10.0));
+            }
+            // Held's loop, by hand, over the scalar step.
+            let (mut here, mut want_next, mut want_r, mut r) =
+                (states.clone(), vec![0.0; 4 * n], vec![0.0; n], vec![0.0; n]);
+            step_scalar(&here, &actions, &mut want_next, &mut want_r);
+            let mut discount = 1.0;
+            for _ in 1..m {
+                discount *= GAMMA;
+                here.copy_from_slice(&want_next);
+                step_scalar(&here, &actions, &mut want_next, &mut r);
+                for (acc, ri) in want_r.iter_mut().zip(&r) {
+                    *acc += discount * ri;
+                }
+            }
+            let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            let held = crate::held::Held::new(sys.as_ref(), m);
+            let (mut got_next, mut got_r) = (vec![0.0; 4 * n], vec![0.0; n]);
+            held.step(&states, &actions, &mut got_next, &mut got_r);
+            assert_eq!(bits(&got_next), bits(&want_next), "next, {n} rows, m {m}");
+            assert_eq!(bits(&got_r), bits(&want_r), "rewards, {n} rows, m {m}");
+            held_blocks(&states, &actions, m, GAMMA, &mut got_next, &mut got_r);
+            assert_eq!(
+                bits(&got_next),
+                bits(&want_next),
+                "portable next, {n} rows, m {m}"
+            );
+            assert_eq!(bits(&got_r), bits(&want_r), "portable rewards, {n} rows, m {m}");
+        }
+    }
+
+    /// The transposed blocks give the scalar step's bits, the wrap included: angles at
+    /// +-pi, and angular velocities that carry theta more than a period past the wrap
+    /// (the scalar fallback), on blocks of every length.
+    #[test]
+    fn the_transposed_step_gives_the_scalar_bits() {
+        let mut rng = Rng::new(29);
+        for n in [1usize, 7, 64, 129] {
+            let mut states = Vec::new();
+            let mut actions = Vec::new();
+            for k in 0..n {
+                let th = match k % 4 {
+                    0 => PI,
+                    1 => -PI,
+                    _ => rng.range(-3.3, 3.3),
+                };
+                let th_dot = if k % 5 == 0 {
+                    rng.range(-2000.0, 2000.0)
+                } else {
+                    rng.range(-12.0, 12.0)
+                };
+                states.extend([rng.range(-3.0, 3.0), rng.range(-5.0, 5.0), th, th_dot]);
+                actions.push(rng.range(-20.0, 20.0));
+            }
+            crate::systems::assert_lanes_agree(step_scalar, step_blocks, &states, &actions, 4);
         }
     }
 }
