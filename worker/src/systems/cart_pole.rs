@@ -158,7 +158,7 @@ impl Dynamics for CartPole {
         debug_assert_eq!(states.len(), reward.len() * 4);
         debug_assert_eq!(actions.len(), reward.len());
         debug_assert_eq!(next.len(), states.len());
-        step_lanes(states, actions, next, reward)
+        held_lanes(states, actions, 1, GAMMA, next, reward)
     }
     fn initial_state(&self, rng: &mut Rng) -> Option<Vec<f64>> {
         let th = wrap_pi(PI + rng.range(-0.2, 0.2));
@@ -195,16 +195,8 @@ impl Dynamics for CartPole {
     }
 }
 
-step_with_lanes!();
-
-/// [`CartPole`]'s step (see its doc), compiled for whichever lanes the caller has.
-#[inline(always)]
-fn step_blocks(states: &[f64], actions: &[f64], next: &mut [f64], reward: &mut [f64]) {
-    held_blocks(states, actions, 1, GAMMA, next, reward)
-}
-
 /// [`held_blocks`] on 4 lanes where the CPU has AVX2 (the same IEEE operations, so the
-/// same bits).
+/// same bits): the plain step (`m = 1`) and the held model's.
 fn held_lanes(states: &[f64], actions: &[f64], m: usize, gamma: f64, next: &mut [f64], reward: &mut [f64]) {
     #[cfg(target_arch = "x86_64")]
     if std::is_x86_feature_detected!("avx2") {
@@ -319,8 +311,9 @@ fn wrap_near_pi(theta: f64) -> f64 {
 mod tests {
     use super::*;
 
-    /// The AVX2 build of the step gives the portable build's bits (policy files must not
-    /// depend on the CPU), on blocks of every length, angles on both sides of +-pi.
+    /// The AVX2 build of the step and of the 10-step held model gives the portable
+    /// build's bits (policy files must not depend on the CPU), on blocks of every length,
+    /// angles on both sides of +-pi.
     #[test]
     fn the_avx2_step_gives_the_portable_bits() {
         let mut rng = Rng::new(23);
@@ -337,7 +330,23 @@ mod tests {
                 actions.push(rng.range(-20.0, 20.0));
             }
             crate::systems::assert_lanes_agree(step_blocks, step_lanes, &states, &actions, 4);
+            crate::systems::assert_lanes_agree(held10_blocks, held10_lanes, &states, &actions, 4);
         }
+    }
+
+    /// The plain step of the portable build and of the dispatched one.
+    fn step_blocks(states: &[f64], actions: &[f64], next: &mut [f64], reward: &mut [f64]) {
+        held_blocks(states, actions, 1, GAMMA, next, reward)
+    }
+    fn step_lanes(states: &[f64], actions: &[f64], next: &mut [f64], reward: &mut [f64]) {
+        held_lanes(states, actions, 1, GAMMA, next, reward)
+    }
+    /// The 10-step held model, likewise.
+    fn held10_blocks(states: &[f64], actions: &[f64], next: &mut [f64], reward: &mut [f64]) {
+        held_blocks(states, actions, 10, GAMMA, next, reward)
+    }
+    fn held10_lanes(states: &[f64], actions: &[f64], next: &mut [f64], reward: &mut [f64]) {
+        held_lanes(states, actions, 10, GAMMA, next, reward)
     }
 
     /// The step as written before the blocks were transposed, one state at a time.
