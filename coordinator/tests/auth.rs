@@ -268,17 +268,8 @@ fn a_password_router_refuses_the_wrong_credentials_and_serves_the_right_ones() {
     let coord = client_config(&d, "coordinator", port, Some(("coordinator", "c-secret")));
     let out = d.join("remote.json");
     let (o, killed) = finish(train(&coord, &out), Duration::from_secs(120));
+    assert!(!killed && o.status.success(), "{}", text(&o));
     let log = |p: &Path| std::fs::read_to_string(p).unwrap_or_default();
-    // The workers' logs too: once (session 20, 1 of 3 runs) the certified worker's session
-    // was lost 80 ms after its hello and it never came back, and only the coordinator's
-    // side of that was on record.
-    assert!(
-        !killed && o.status.success(),
-        "{}\ncertified worker's log:\n{}\nuncertified worker's log:\n{}",
-        text(&o),
-        log(&log1),
-        log(&log0)
-    );
     let batches = |l: &str| {
         l.lines()
             .filter(|x| x.contains("batch ") && x.contains(" on "))
@@ -523,8 +514,17 @@ fn a_tls_router_with_mutual_certificates_admits_only_its_clients() {
         train(&client("coordinator", Some("client"), "q-secret"), &out),
         Duration::from_secs(120),
     );
-    assert!(!killed && o.status.success(), "{}", text(&o));
     let log = |p: &Path| std::fs::read_to_string(p).unwrap_or_default();
+    // The workers' logs too: in session 20's CI (2 of 4 runs, never alone) the certified
+    // worker's session was lost about 100 ms after its hello, and only the coordinator's
+    // side of that was on record.
+    assert!(
+        !killed && o.status.success(),
+        "{}\ncertified worker's log:\n{}\nuncertified worker's log:\n{}",
+        text(&o),
+        log(&log1),
+        log(&log0)
+    );
     let batches = |l: &str| {
         l.lines()
             .filter(|x| x.contains("batch ") && x.contains(" on "))
