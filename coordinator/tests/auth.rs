@@ -507,8 +507,8 @@ fn a_tls_router_with_mutual_certificates_admits_only_its_clients() {
     assert!(!query(None, port).status.success());
     // A worker without a certificate never joins; one with its certificate and account
     // does the work of a coordinator that has both too.
-    let (_w0, log0) = worker(&d, "uncertified", &client("uncertified", None, "q-secret"));
-    let (_w1, log1) = worker(&d, "certified", &client("certified", Some("client"), "q-secret"));
+    let (mut w0, log0) = worker(&d, "uncertified", &client("uncertified", None, "q-secret"));
+    let (mut w1, log1) = worker(&d, "certified", &client("certified", Some("client"), "q-secret"));
     let out = d.join("remote.json");
     let (o, killed) = finish(
         train(&client("coordinator", Some("client"), "q-secret"), &out),
@@ -518,11 +518,19 @@ fn a_tls_router_with_mutual_certificates_admits_only_its_clients() {
     // The workers' logs too: in session 20's CI (2 of 4 runs, never alone) the certified
     // worker's session was lost about 100 ms after its hello, and only the coordinator's
     // side of that was on record.
+    // Whether each worker process is still alive tells a lost session from a dead worker.
+    let state = |w: &mut Proc| match w.0.try_wait() {
+        Ok(None) => "still running".to_string(),
+        Ok(Some(s)) => format!("exited: {s}"),
+        Err(e) => format!("unknown: {e}"),
+    };
     assert!(
         !killed && o.status.success(),
-        "{}\ncertified worker's log:\n{}\nuncertified worker's log:\n{}",
+        "{}\ncertified worker ({}), its log:\n{}\nuncertified worker ({}), its log:\n{}",
         text(&o),
+        state(&mut w1),
         log(&log1),
+        state(&mut w0),
         log(&log0)
     );
     let batches = |l: &str| {
