@@ -273,6 +273,41 @@ fn a_killed_worker_is_survived() {
     );
 }
 
+/// The only worker dies mid-training: the coordinator waits (`--min-workers 1`) instead of
+/// failing, and a replacement finishes the same policy. (Session 20's CI saw a lone worker
+/// lost between taking its slot and its model check counted as a refusal, and the run end
+/// with "every worker refused the job or its model".)
+#[test]
+fn the_only_worker_lost_waits_for_a_replacement() {
+    let want = reference(3);
+    let d = dir("replace");
+    let ep = free_endpoint();
+    let out = d.join("p.json");
+    let coord = remote_train(&out, &ep, "8", &["--min-workers", "1"]);
+    let mut a = slow_worker(&d, "ra", &ep, 5);
+    wait_until("the first worker to evaluate", Duration::from_secs(60), || {
+        batches_in(&a.log()) >= 5
+    });
+    // SIGKILL, then long enough for the coordinator to see the loss with work left.
+    a.kill();
+    std::thread::sleep(Duration::from_millis(500));
+    let b = worker(&d, "rb", &ep);
+    let o = ok(finish(coord, Duration::from_secs(120)));
+    let err = plain(&String::from_utf8_lossy(&o.stderr));
+    assert!(err.contains("worker lost"), "{err}");
+    assert!(err.contains("worker joined") && err.contains("rb"), "{err}");
+    assert!(
+        batches_in(&b.log()) > 0,
+        "the replacement got no batch: {}",
+        b.log()
+    );
+    assert_eq!(
+        std::fs::read(&out).unwrap(),
+        want,
+        "policy differs after the only worker was replaced"
+    );
+}
+
 #[test]
 fn a_late_worker_joins_and_gets_work() {
     let want = reference(3);

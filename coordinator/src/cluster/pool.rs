@@ -402,12 +402,20 @@ impl Pool {
     }
 
     /// What `worker` lacks of `job` and `model` (the job first), or None when it holds
-    /// both (as far as it acknowledged); `Err` when it refused one of them. O(1).
-    pub(super) fn lacks(&self, worker: &str, job: &JobWire, model: &ModelWire) -> Result<Option<Put>, ()> {
+    /// both (as far as it acknowledged); `Err` when it refused one of them or is gone
+    /// (lost since its slot was taken: not a refusal, it may come back). O(1).
+    pub(super) fn lacks(
+        &self,
+        worker: &str,
+        job: &JobWire,
+        model: &ModelWire,
+    ) -> Result<Option<Put>, Unusable> {
         let w = self.workers.lock().expect("pool lock");
-        let Some(s) = w.get(worker) else { return Err(()) };
+        let Some(s) = w.get(worker) else {
+            return Err(Unusable::Gone);
+        };
         if s.refused.contains(&job.job_id) || s.refused.contains(&model.hash) {
-            Err(())
+            Err(Unusable::Refused)
         } else if !s.jobs.contains(&job.job_id) {
             Ok(Some(Put::Job))
         } else if !s.models.contains(&model.hash) {
@@ -504,6 +512,15 @@ impl Pool {
             s.models.remove(&model);
         }
     }
+}
+
+/// Why [`Pool::lacks`] gives no batch to a worker.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(super) enum Unusable {
+    /// It refused the job or the model: not asked again in this request.
+    Refused,
+    /// Its liveliness went away: its batches wait for it or another worker.
+    Gone,
 }
 
 /// Asks a new worker for its hello: protocol version (a mismatch is refused at once,

@@ -33,7 +33,8 @@ use zenoh::Wait;
 
 use super::counters::{add_both, Counters};
 use super::pool::{
-    BatchSource, Event, JobWire, ModelWire, Outcome, Part, Pool, Slot, MAX_ATTEMPTS, MAX_BATCH, MIN_SPLIT,
+    BatchSource, Event, JobWire, ModelWire, Outcome, Part, Pool, Slot, Unusable, MAX_ATTEMPTS, MAX_BATCH,
+    MIN_SPLIT,
 };
 
 /// A batch is hedged once in flight this many times the request's median batch time.
@@ -151,9 +152,15 @@ impl Pool {
                         self.start_put(&worker, put, job, model, counters);
                         continue;
                     }
-                    Err(()) => {
+                    Err(Unusable::Refused) => {
                         self.release(&worker, false);
                         refused.insert(worker);
+                        continue;
+                    }
+                    // Lost since take_slot: its batch stays queued (CI once saw a lone
+                    // worker lost here counted as a refusal, which ended the training).
+                    Err(Unusable::Gone) => {
+                        self.release(&worker, false);
                         continue;
                     }
                 }
@@ -223,7 +230,8 @@ impl Pool {
                     }
                     continue;
                 }
-                if !usable && !refused.is_empty() && alive.iter().all(|w| refused.contains(w)) {
+                // Only alive workers can have refused it all: with none alive, wait.
+                if !usable && !alive.is_empty() && alive.iter().all(|w| refused.contains(w)) {
                     let why = refused
                         .iter()
                         .find_map(|w| self.refusal(w).map(|m| format!(": worker '{w}': {m}")))
