@@ -139,7 +139,9 @@ fn serve_router(d: &Path, cfg: &Path) -> Proc {
         .args(["serve", policy.to_str().unwrap(), "--key", "ttpi/policy/auth"])
         .args(["--zenoh-config", cfg.to_str().unwrap()])
         .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
+        // A file, not a pipe: nobody reads the router's log while it runs, and a full
+        // pipe would block its logging (its tracing writes) and so the router.
+        .stderr(std::fs::File::create(d.join("router.log")).unwrap())
         .spawn()
         .unwrap();
     let mut line = String::new();
@@ -458,7 +460,7 @@ fn a_tls_router_with_mutual_certificates_admits_only_its_clients() {
         ),
     )
     .unwrap();
-    let _srv = serve_router(&d, &router_cfg);
+    let mut srv = serve_router(&d, &router_cfg);
     // A client config: its certificate (or none), and its password.
     let client = |name: &str, cert: Option<&str>, password: &str| {
         let cert = cert
@@ -526,12 +528,15 @@ fn a_tls_router_with_mutual_certificates_admits_only_its_clients() {
     };
     assert!(
         !killed && o.status.success(),
-        "{}\ncertified worker ({}), its log:\n{}\nuncertified worker ({}), its log:\n{}",
+        "{}\ncertified worker ({}), its log:\n{}\nuncertified worker ({}), its log:\n{}\n\
+         router ({}), its log:\n{}",
         text(&o),
         state(&mut w1),
         log(&log1),
         state(&mut w0),
-        log(&log0)
+        log(&log0),
+        state(&mut srv),
+        log(&d.join("router.log"))
     );
     let batches = |l: &str| {
         l.lines()
