@@ -7,7 +7,7 @@
 //! `ERROR_SEARCH=K` (and `ERROR_SEARCH_CYCLES`, `ERROR_SEARCH_GATE`, `ERROR_SEARCH_PROBES`) turn on the cross's
 //! error search from `K` points (`CrossOptions::error_search`, off by default); `ROOK_PASSES`,
 //! `GROWTH_DIVISOR` (4: the rank growth before session 19),
-//! `PIVOT_MARGIN` and `BOND_ORDER=even-odd` override those options, `ANCHORED_WIDTH`
+//! `PIVOT_MARGIN`, `MID_SWEEP_STOP=0` (off) and `BOND_ORDER=even-odd` override those options, `ANCHORED_WIDTH`
 //! TTGO's (0: off), `QUADEXP_TOL` the
 //! quadexp tolerance (1e-3, the target's error). JSON keys used: `grid_points_per_dim`, and per entry of `functions`:
 //! `d`, `lo`, `hi`, `kind` (`gmm` | `ackley` | `rosenbrock` | `sines` | `quadexp`), and for
@@ -395,6 +395,7 @@ fn run_one(
         error_search: env_or("ERROR_SEARCH", base.error_search),
         rook_passes: env_or("ROOK_PASSES", base.rook_passes),
         growth_divisor: env_or("GROWTH_DIVISOR", base.growth_divisor),
+        mid_sweep_stop: env_or("MID_SWEEP_STOP", base.mid_sweep_stop as usize) != 0,
         pivot_margin: env_or("PIVOT_MARGIN", base.pivot_margin),
         error_search_cycles: env_or("ERROR_SEARCH_CYCLES", base.error_search_cycles),
         error_search_gate: env_or("ERROR_SEARCH_GATE", base.error_search_gate),

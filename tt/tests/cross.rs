@@ -2,7 +2,7 @@
 
 use std::collections::HashSet;
 
-use tt::cross::{cross, BondOrder, CrossOptions, Termination};
+use tt::cross::{cross, BondOrder, CrossOptions, Termination, MID_SWEEP_STOP_FACTOR};
 use tt::rng::Rng;
 use tt::{Core, TensorTrain, TtError};
 
@@ -828,4 +828,51 @@ fn faster_rank_growth_recovers_the_tensor_in_fewer_passes() {
         let err = cross(&sizes, |_: &[u32], _: &mut [f64]| Ok(()), &opts).unwrap_err();
         assert!(matches!(err, TtError::InvalidArgument(_)), "{bad}: {err}");
     }
+}
+
+/// `CrossOptions::mid_sweep_stop`: after a half-sweep that only missed the hold-out, the
+/// cross stops at the bond update that settles it instead of finishing the half-sweep.
+/// On ackley (5 variables of 16 nodes, tolerance 1e-6, seeds 0..8) it must fire on some
+/// seed (fewer evaluations than without it), and every result must be as accurate as
+/// the option asks, checked on all 16^5 points against the function itself.
+#[test]
+fn a_cross_stops_inside_a_half_sweep_once_the_hold_out_agrees() {
+    let (d, n) = (5, 16);
+    let sizes = vec![n; d];
+    let f = ackley(d, n, 0.3);
+    let all = all_indices(&sizes);
+    let mut truth = vec![0.0; all.len() / d];
+    f(&all, &mut truth).unwrap();
+    let mut fired = 0;
+    for seed in 0..8 {
+        let opts = |stop: bool| CrossOptions {
+            tol: 1e-6,
+            holdout: 300,
+            seed,
+            mid_sweep_stop: stop,
+            ..Default::default()
+        };
+        let on = cross(&sizes, f, &opts(true)).unwrap();
+        let off = cross(&sizes, f, &opts(false)).unwrap();
+        assert_eq!(on.termination, Termination::Converged, "seed {seed}");
+        let err = rel_err(&on.tt.to_dense(), &truth);
+        assert!(err <= 1e-6, "seed {seed}: error {err:e} on every point");
+        if on.evals < off.evals {
+            fired += 1;
+            let he = on.holdout_error.expect("a hold-out set");
+            assert!(he <= MID_SWEEP_STOP_FACTOR * 1e-6, "seed {seed}: hold-out {he:e}");
+        } else {
+            // Not fired: the same cross, bit for bit.
+            assert_eq!(on.evals, off.evals, "seed {seed}");
+            let same = on
+                .tt
+                .cores()
+                .iter()
+                .zip(off.tt.cores())
+                .all(|(a, b)| a.data == b.data);
+            assert!(same, "seed {seed}: another TT without a mid-sweep stop");
+        }
+    }
+    // Seeds 2 and 5 when written (8,805 against 10,502 and 9,901 against 12,011).
+    assert!(fired > 0);
 }

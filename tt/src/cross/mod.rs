@@ -29,7 +29,7 @@ mod sweep;
 pub use cache::KeyHasher;
 pub use pivots::Pivots;
 pub use skeleton::{interpolate, Skeleton};
-pub use sweep::{MIXED_PIVOTS_BLOWUP, STALL_HALF_SWEEPS};
+pub use sweep::{MID_SWEEP_STOP_FACTOR, MIXED_PIVOTS_BLOWUP, STALL_HALF_SWEEPS};
 
 use crate::error::{ensure_arg, Result};
 use crate::tensor_train::TensorTrain;
@@ -107,6 +107,19 @@ pub struct CrossOptions {
     /// 798k -> 680k, seeds above 1e-3 one (1.01e-3) -> three (up to 1.38e-3); gmm10,
     /// gmm20, rosen10, sines30 and needles6 (ranks up to 5) identical.
     pub growth_divisor: usize,
+    /// After a half-sweep whose pivots were satisfied but whose hold-out error was not
+    /// below `tol`, check the hold-out after each bond update of the next half-sweep and
+    /// stop there (`Converged`) once it is below [`MID_SWEEP_STOP_FACTOR`] `* tol` (0.5: an
+    /// early exit asks for a margin the half-sweep's own end does not). Costs a TT
+    /// assembly per bond update of those half-sweeps (the cores' fibers the bond updates
+    /// have not evaluated yet count as evaluations). Session 21, `cross_bench`: ackley10
+    /// (1e-6), seeds 0..8, median / max evaluations 371k / 518k -> 279k / 394k (worst
+    /// error 8.7e-7 -> 6.4e-7), seeds 0..32 390k / 555k -> 274k / 394k (worst error
+    /// 1.11e-6 both); corrgauss5 (1e-3) 517k / 612k -> 542k / 630k (worst 9.2e-4 both),
+    /// needles6 12.4k / 15.8k -> 10.6k / 16.6k; gmm10, gmm20, rosen10 and sines30 never
+    /// meet the condition (identical). TTPI turns it off (its policies were validated
+    /// without it).
+    pub mid_sweep_stop: bool,
 }
 
 /// The order of the 2-site bond updates within a half-sweep.
@@ -151,6 +164,7 @@ impl Default for CrossOptions {
             error_search_probes: 0,
             bond_order: BondOrder::Sequential,
             growth_divisor: rook::EXTRAS_DIVISOR,
+            mid_sweep_stop: true,
         }
     }
 }

@@ -89,6 +89,23 @@ where
                 bond_err[b] = u.error;
                 capped[b] = u.capped;
             }
+            // The last half-sweep only missed the hold-out: each bond update of this one
+            // may be the one that settles it (ackley10's seed 1 paid a whole fourth
+            // half-sweep for it). `CrossOptions::mid_sweep_stop`; not with the error
+            // search, whose check comes at a half-sweep's end.
+            if opts.mid_sweep_stop
+                && missed_streak >= 1
+                && opts.error_search == 0
+                && pivot_error(&bond_err, cache.max_abs()) <= opts.tol
+            {
+                let tt = build_tt(&piv, &mut cache, &t_blocks)?;
+                let he = holdout_error(&tt, &hidx, &hval, cache.max_abs())?;
+                if he.is_some_and(|e| e <= MID_SWEEP_STOP_FACTOR * opts.tol) {
+                    sweeps += 1;
+                    built = Some((tt, he));
+                    break 'outer Termination::Converged;
+                }
+            }
         }
         sweeps += 1;
         if cache.max_abs() == 0.0 {
@@ -398,6 +415,13 @@ where
         search_evals: 0,
     })
 }
+
+/// The hold-out error, as a fraction of `tol`, that stops a cross inside a half-sweep
+/// ([`CrossOptions::mid_sweep_stop`]). 1 (no margin) let one ackley10 seed of 32 end at
+/// 2.7e-6 on the test points for a tolerance of 1e-6; 0.5 and 0.3 kept the worst error
+/// without the stop (1.11e-6), 0.5 with slightly fewer evaluations (32 seeds: median
+/// 274k against 279k).
+pub const MID_SWEEP_STOP_FACTOR: f64 = 0.5;
 
 /// Most hold-out points inserted as global pivots per half-sweep.
 const GLOBAL_PIVOTS: usize = 2;
