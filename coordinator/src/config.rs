@@ -140,6 +140,15 @@ pub struct TtpiConfig {
     /// Training never rounds. Not written when 0.
     #[serde(default, skip_serializing_if = "is_zero_f64")]
     pub advantage_round: f64,
+    /// Every cross stops inside a half-sweep once its hold-out agrees
+    /// ([`tt::cross::CrossOptions::mid_sweep_stop`], the library's default since session
+    /// 21); off in TTPI, whose policies were validated without it. Not written when off.
+    #[serde(default, skip_serializing_if = "is_false")]
+    pub cross_mid_sweep_stop: bool,
+}
+
+fn is_false(x: &bool) -> bool {
+    !*x
 }
 
 fn is_zero(x: &usize) -> bool {
@@ -224,6 +233,7 @@ impl Default for TtpiConfig {
             cross_pivot_margin: unit(),
             advantage_round: 0.0,
             value_max_rank: 0,
+            cross_mid_sweep_stop: false,
         }
     }
 }
@@ -324,6 +334,10 @@ pub const CONFIG_KEYS: &[(&str, &str)] = &[
         "advantage_round",
         "acting: round A to this relative accuracy before TTGO, in (0, 1); 0 = off (faster queries, some loss of quality)",
     ),
+    (
+        "cross_mid_sweep_stop",
+        "true: every cross stops inside a half-sweep once its hold-out agrees (library default: true)",
+    ),
 ];
 
 impl TtpiConfig {
@@ -348,6 +362,9 @@ impl TtpiConfig {
         ] {
             table.entry(k).or_insert(toml::Value::Float(v));
         }
+        table
+            .entry("cross_mid_sweep_stop")
+            .or_insert(toml::Value::Boolean(self.cross_mid_sweep_stop));
         for (k, v) in pairs {
             let Some(old) = table.get(k) else {
                 rest.insert(k.clone(), v.clone());
@@ -607,13 +624,27 @@ mod tests {
     fn cross_keys_are_absent_from_files_at_their_defaults() {
         let mut c = TtpiConfig::default();
         let text = serde_json::to_string(&c).unwrap();
-        for k in ["value_rook_passes", "advantage_rook_passes", "cross_pivot_margin"] {
+        for k in [
+            "value_rook_passes",
+            "advantage_rook_passes",
+            "cross_pivot_margin",
+            "cross_mid_sweep_stop",
+        ] {
             assert!(!text.contains(k), "{k} written at its default");
         }
+        assert!(
+            !crate::ttpi::cross_opts(&c, true, None, 0).mid_sweep_stop,
+            "TTPI's default"
+        );
         let mut p = BTreeMap::new();
         p.insert("advantage_rook_passes".to_string(), "1".to_string());
         p.insert("cross_pivot_margin".to_string(), "0.5".to_string());
+        p.insert("cross_mid_sweep_stop".to_string(), "true".to_string());
         assert!(c.apply(&p).unwrap().is_empty());
+        assert!(c.cross_mid_sweep_stop && crate::ttpi::cross_opts(&c, false, None, 0).mid_sweep_stop);
+        assert!(serde_json::to_string(&c)
+            .unwrap()
+            .contains("\"cross_mid_sweep_stop\":true"));
         assert_eq!(
             (c.value_rook_passes, c.advantage_rook_passes, c.cross_pivot_margin),
             (3, 1, 0.5)

@@ -106,9 +106,9 @@ pub(crate) fn cross_opts(cfg: &TtpiConfig, value: bool, warm: Option<&Pivots>, s
         // No stall rule: TTPI's crosses run few half-sweeps, and their policies were
         // validated without it.
         min_pivot_margin: cfg.cross_pivot_margin,
-        // Nor the mid-sweep stop (session 21): not yet validated on TTPI's trainings,
-        // and off it keeps every policy file as it was.
-        mid_sweep_stop: false,
+        // Nor the mid-sweep stop unless asked (session 21): off keeps every policy file
+        // as it was.
+        mid_sweep_stop: cfg.cross_mid_sweep_stop,
         ..CrossOptions::default()
     }
 }
