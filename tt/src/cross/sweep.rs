@@ -63,7 +63,9 @@ where
             BondOrder::EvenOdd if sweeps >= EVEN_ODD_HALF_SWEEPS => BondOrder::Sequential,
             o => o,
         };
-        for group in bond_groups(bonds, forward, order) {
+        let groups = bond_groups(bonds, forward, order);
+        let n_groups = groups.len();
+        for (g, group) in groups.into_iter().enumerate() {
             if cache.evals() >= opts.max_evals {
                 break 'outer Termination::MaxEvals;
             }
@@ -92,8 +94,10 @@ where
             // The last half-sweep only missed the hold-out: each bond update of this one
             // may be the one that settles it (ackley10's seed 1 paid a whole fourth
             // half-sweep for it). `CrossOptions::mid_sweep_stop`; not with the error
-            // search, whose check comes at a half-sweep's end.
+            // search, whose check comes at a half-sweep's end; nor after the last group,
+            // where that end's check (with `tol`, above this one's) builds the same TT.
             if opts.mid_sweep_stop
+                && g + 1 < n_groups
                 && missed_streak >= 1
                 && opts.error_search == 0
                 && pivot_error(&bond_err, cache.max_abs()) <= opts.tol
