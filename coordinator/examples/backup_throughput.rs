@@ -14,6 +14,8 @@ use std::path::Path;
 use std::time::Instant;
 
 use coordinator::policy_file::PolicyFile;
+
+mod common;
 use worker::held::Held;
 
 fn main() {
@@ -30,21 +32,7 @@ fn main() {
     let table = worker::kernels::action_table(&sys, f.config.backup_actions, usize::MAX)
         .unwrap_or_else(|e| panic!("{e}"));
     let ds = worker::system::System::state_dim(&sys);
-    // Random grid states, fixed seed (xorshift).
-    let mut x = 0x9E37_79B9_7F4A_7C15u64;
-    let mut next = || {
-        x ^= x << 13;
-        x ^= x >> 7;
-        x ^= x << 17;
-        x
-    };
-    let states: Vec<f64> = (0..n)
-        .flat_map(|_| {
-            (0..ds)
-                .map(|k| value.grids[k].node((next() % value.grids[k].len() as u64) as usize))
-                .collect::<Vec<_>>()
-        })
-        .collect();
+    let states = common::random_grid_states(&value.grids, ds, n);
     let mut out = vec![0.0; n];
     let mut runs = Vec::new();
     for _ in 0..repeats {

@@ -13,6 +13,8 @@ use std::path::Path;
 use std::time::Instant;
 
 use coordinator::policy_file::PolicyFile;
+
+mod common;
 use worker::policy::GreedyPolicy;
 
 fn main() {
@@ -26,21 +28,7 @@ fn main() {
     let sys = worker::systems::build_system(&f.system, &f.params).unwrap_or_else(|e| panic!("{e}"));
     let adv = &f.state.advantage;
     let ds = sys.state_dim();
-    // Random grid states, fixed seed (xorshift).
-    let mut x = 0x9E37_79B9_7F4A_7C15u64;
-    let mut next = || {
-        x ^= x << 13;
-        x ^= x >> 7;
-        x ^= x << 17;
-        x
-    };
-    let states: Vec<f64> = (0..n)
-        .flat_map(|_| {
-            (0..ds)
-                .map(|k| adv.grids[k].node((next() % adv.grids[k].len() as u64) as usize))
-                .collect::<Vec<_>>()
-        })
-        .collect();
+    let states = common::random_grid_states(&adv.grids, ds, n);
     let t = Instant::now();
     let policy = GreedyPolicy::new(adv, sys.as_ref(), &f.config.training_policy_options()).unwrap();
     let setup = t.elapsed().as_secs_f64();
