@@ -14,7 +14,11 @@
 //! blocking and kernels chosen by shape) does not promise.
 //!
 //! Cost: `lda * ncols * kdim` multiply-adds; on AVX2 an 8 x 6 register tile (12
-//! accumulators) keeps both FMA units busy.
+//! accumulators) keeps both FMA units busy. Where the CPU has AVX-512 (e.g. AMD Zen 5,
+//! whose FMA units are 512 bits wide), tiles of up to 24 x 8 (24 accumulators of 8 lanes)
+//! do twice the multiply-adds per instruction; each lane is the same fused multiply-add,
+//! so the bits are those of the other paths (checked by the tests on every path the test
+//! machine has).
 
 /// See the module docs. Panics if a slice is too short for the shapes (a bug of the
 /// caller, which sizes every buffer).
@@ -39,16 +43,66 @@ pub(crate) fn gemm(
         return;
     }
     assert!(b.len() >= first + stride * (ncols - 1) + kdim);
+    gemm_on(Isa::best(), a, lda, kdim, b, first, stride, ncols, out, ldo);
+}
+
+/// The instruction sets [`gemm`] has a path for; every path gives the same bits.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Isa {
+    Portable,
     #[cfg(target_arch = "x86_64")]
-    {
-        if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
-            // SAFETY: the features are present; every access is within the bounds
-            // asserted above.
-            unsafe { avx::gemm(a, lda, kdim, b, first, stride, ncols, out, ldo) };
-            return;
-        }
+    Avx2,
+    #[cfg(target_arch = "x86_64")]
+    Avx512,
+}
+
+impl Isa {
+    /// The widest path this CPU runs (the detection is cached by `std`).
+    fn best() -> Isa {
+        Isa::available().pop().unwrap_or(Isa::Portable)
     }
-    portable(a, lda, kdim, b, first, stride, ncols, out, ldo);
+
+    /// Every path this CPU runs, narrowest first.
+    fn available() -> Vec<Isa> {
+        #[allow(unused_mut)]
+        let mut v = vec![Isa::Portable];
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
+                v.push(Isa::Avx2);
+                if std::is_x86_feature_detected!("avx512f") {
+                    v.push(Isa::Avx512);
+                }
+            }
+        }
+        v
+    }
+}
+
+/// [`gemm`] on the path `isa`, which the caller checked this CPU has, with the bounds
+/// [`gemm`] asserts.
+#[allow(clippy::too_many_arguments)]
+fn gemm_on(
+    isa: Isa,
+    a: &[f64],
+    lda: usize,
+    kdim: usize,
+    b: &[f64],
+    first: usize,
+    stride: usize,
+    ncols: usize,
+    out: &mut [f64],
+    ldo: usize,
+) {
+    match isa {
+        Isa::Portable => portable(a, lda, kdim, b, first, stride, ncols, out, ldo),
+        // SAFETY (both): the features are present ([`Isa::available`]); every access is
+        // within the bounds [`gemm`] asserted.
+        #[cfg(target_arch = "x86_64")]
+        Isa::Avx2 => unsafe { avx::gemm(a, lda, kdim, b, first, stride, ncols, out, ldo) },
+        #[cfg(target_arch = "x86_64")]
+        Isa::Avx512 => unsafe { avx512::gemm(a, lda, kdim, b, first, stride, ncols, out, ldo) },
+    }
 }
 
 #[allow(clippy::too_many_arguments)]
@@ -256,6 +310,134 @@ mod avx {
     }
 }
 
+/// The AVX-512 path of [`gemm`]: the AVX2 path's blocking with 8-lane registers. Row
+/// tiles of 24, 16 and 8 rows, then a masked tile for a last 4 (rows are padded to 4);
+/// column tiles of [`avx512::NR`].
+#[cfg(target_arch = "x86_64")]
+mod avx512 {
+    use std::arch::x86_64::*;
+
+    /// Columns per register tile: 3 x 8 accumulators at the widest, plus 3 row loads and
+    /// a broadcast, within the 32 registers.
+    pub(super) const NR: usize = 8;
+    /// Length of a block along `k` (as the AVX2 path).
+    const KC: usize = 256;
+
+    #[target_feature(enable = "avx512f")]
+    #[allow(clippy::too_many_arguments)]
+    pub(super) unsafe fn gemm(
+        a: &[f64],
+        lda: usize,
+        kdim: usize,
+        b: &[f64],
+        first: usize,
+        stride: usize,
+        ncols: usize,
+        out: &mut [f64],
+        ldo: usize,
+    ) {
+        let (pa, pb, po) = (a.as_ptr(), b.as_ptr(), out.as_mut_ptr());
+        let mut k0 = 0;
+        while k0 < kdim {
+            let kc = KC.min(kdim - k0);
+            let resume = k0 > 0;
+            let mut c = 0;
+            while c < ncols {
+                let nc = NR.min(ncols - c);
+                let pbc = pb.add(first + stride * c + k0);
+                let mut r = 0;
+                while r + 24 <= lda {
+                    let t = (pa.add(r + lda * k0), po.add(r + ldo * c));
+                    tile::<3>(t.0, lda, kc, pbc, stride, nc, t.1, ldo, resume, 0xff);
+                    r += 24;
+                }
+                let t = (pa.add(r + lda * k0), po.add(r + ldo * c));
+                match lda - r {
+                    0 => {}
+                    4 => tile::<1>(t.0, lda, kc, pbc, stride, nc, t.1, ldo, resume, 0x0f),
+                    8 => tile::<1>(t.0, lda, kc, pbc, stride, nc, t.1, ldo, resume, 0xff),
+                    12 => tile::<2>(t.0, lda, kc, pbc, stride, nc, t.1, ldo, resume, 0x0f),
+                    16 => tile::<2>(t.0, lda, kc, pbc, stride, nc, t.1, ldo, resume, 0xff),
+                    _ => tile::<3>(t.0, lda, kc, pbc, stride, nc, t.1, ldo, resume, 0x0f),
+                }
+                c += nc;
+            }
+            k0 += kc;
+        }
+    }
+
+    /// `8 MV` rows (the last register's lanes masked by `last`) times `nc <= NR` columns.
+    #[target_feature(enable = "avx512f")]
+    #[allow(clippy::too_many_arguments)]
+    #[inline]
+    unsafe fn tile<const MV: usize>(
+        pa: *const f64,
+        lda: usize,
+        kdim: usize,
+        pb: *const f64,
+        stride: usize,
+        nc: usize,
+        po: *mut f64,
+        ldo: usize,
+        resume: bool,
+        last: __mmask8,
+    ) {
+        if nc == NR {
+            tile_n::<MV, NR>(pa, lda, kdim, pb, stride, po, ldo, resume, last);
+        } else {
+            for j in 0..nc {
+                let (pbj, poj) = (pb.add(stride * j), po.add(ldo * j));
+                tile_n::<MV, 1>(pa, lda, kdim, pbj, stride, poj, ldo, resume, last);
+            }
+        }
+    }
+
+    #[target_feature(enable = "avx512f")]
+    #[allow(clippy::too_many_arguments)]
+    #[inline]
+    unsafe fn tile_n<const MV: usize, const N: usize>(
+        pa: *const f64,
+        lda: usize,
+        kdim: usize,
+        pb: *const f64,
+        stride: usize,
+        po: *mut f64,
+        ldo: usize,
+        resume: bool,
+        last: __mmask8,
+    ) {
+        // Lanes past `last` read and write nothing (masked); they hold zeros.
+        let mask = |v: usize| if v + 1 == MV { last } else { 0xff };
+        let mut acc = [[_mm512_setzero_pd(); N]; MV];
+        if resume {
+            for (v, row) in acc.iter_mut().enumerate() {
+                for (j, x) in row.iter_mut().enumerate() {
+                    *x = _mm512_maskz_loadu_pd(mask(v), po.add(8 * v + ldo * j));
+                }
+            }
+        }
+        for k in 0..kdim {
+            let mut av = [_mm512_setzero_pd(); MV];
+            for (v, x) in av.iter_mut().enumerate() {
+                *x = _mm512_maskz_loadu_pd(mask(v), pa.add(8 * v + lda * k));
+            }
+            // Register-tile loops over constant bounds: indices, not iterators, unroll.
+            #[allow(clippy::needless_range_loop)]
+            for j in 0..N {
+                let bj = _mm512_set1_pd(*pb.add(stride * j + k));
+                for v in 0..MV {
+                    acc[v][j] = _mm512_fmadd_pd(av[v], bj, acc[v][j]);
+                }
+            }
+        }
+        for (v, row) in acc.iter().enumerate() {
+            for (j, x) in row.iter().enumerate() {
+                _mm512_mask_storeu_pd(po.add(8 * v + ldo * j), mask(v), *x);
+            }
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -266,8 +448,9 @@ mod tests {
     #[test]
     fn all_paths_match_the_fma_chain_bit_for_bit() {
         let mut rng = Rng::new(5);
-        for case in 0..40 {
-            let lda = 4 * (1 + rng.below(5));
+        for case in 0..60 {
+            // Up to 64 rows: every AVX-512 row tile (24, 16, 8, masked 4) and its tails.
+            let lda = 4 * (1 + rng.below(16));
             let kdim = 1 + rng.below(600);
             let ncols = 1 + rng.below(40);
             let stride = kdim + rng.below(3);
@@ -277,8 +460,17 @@ mod tests {
             let ldo = lda + rng.below(3);
             let mut fast = vec![f64::NAN; ldo * ncols];
             let mut slow = vec![f64::NAN; ldo * ncols];
-            gemm(&a, lda, kdim, &b, first, stride, ncols, &mut fast, ldo);
             portable(&a, lda, kdim, &b, first, stride, ncols, &mut slow, ldo);
+            // Each path this machine has, not only the one `gemm` picks.
+            for isa in Isa::available() {
+                let mut out = vec![f64::NAN; ldo * ncols];
+                gemm_on(isa, &a, lda, kdim, &b, first, stride, ncols, &mut out, ldo);
+                for (q, (x, y)) in out.iter().zip(&slow).enumerate() {
+                    // Padding between rows (ldo > lda) stays untouched (NaN).
+                    assert_eq!(x.to_bits(), y.to_bits(), "case {case} {isa:?} at {q}");
+                }
+            }
+            gemm(&a, lda, kdim, &b, first, stride, ncols, &mut fast, ldo);
             for c in 0..ncols {
                 for r in 0..lda {
                     let (x, y) = (fast[r + ldo * c], slow[r + ldo * c]);
