@@ -195,14 +195,33 @@ impl Dynamics for CartPole {
     }
 }
 
-/// [`held_blocks`] on 4 lanes where the CPU has AVX2 (the same IEEE operations, so the
-/// same bits): the plain step (`m = 1`) and the held model's.
+/// [`held_blocks`] on 8 lanes where the CPU has AVX-512, on 4 where it has AVX2 (the
+/// same IEEE operations, so the same bits): the plain step (`m = 1`) and the held model's.
 fn held_lanes(states: &[f64], actions: &[f64], m: usize, gamma: f64, next: &mut [f64], reward: &mut [f64]) {
     #[cfg(target_arch = "x86_64")]
-    if std::is_x86_feature_detected!("avx2") {
-        // SAFETY: the CPU has AVX2 (checked just above).
-        return unsafe { held_avx2(states, actions, m, gamma, next, reward) };
+    {
+        if super::has_avx512() {
+            // SAFETY: the CPU has the features (checked just above).
+            return unsafe { held_avx512(states, actions, m, gamma, next, reward) };
+        }
+        if std::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU has AVX2 (checked just above).
+            return unsafe { held_avx2(states, actions, m, gamma, next, reward) };
+        }
     }
+    held_blocks(states, actions, m, gamma, next, reward)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512dq,avx512vl")]
+unsafe fn held_avx512(
+    states: &[f64],
+    actions: &[f64],
+    m: usize,
+    gamma: f64,
+    next: &mut [f64],
+    reward: &mut [f64],
+) {
     held_blocks(states, actions, m, gamma, next, reward)
 }
 

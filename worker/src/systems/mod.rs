@@ -11,18 +11,30 @@ use std::sync::RwLock;
 use crate::system::{EpisodeMonitor, EpisodeOutcome, ParamSpec, Params, System, SystemError};
 
 /// Defines `fn step_lanes(states, actions, next, reward)`: the module's
-/// `#[inline(always)] fn step_blocks` of the same signature, compiled for AVX2 where the
-/// CPU has it and portable elsewhere. With plain IEEE operations (Rust never fuses a
+/// `#[inline(always)] fn step_blocks` of the same signature, compiled for AVX-512 or AVX2
+/// where the CPU has them and portable elsewhere. With plain IEEE operations (Rust never fuses a
 /// multiply-add) both builds give the same bits, which each user tests with
 /// `assert_lanes_agree`; the macro keeps the one `unsafe` dispatch in one place.
 macro_rules! step_with_lanes {
     () => {
         fn step_lanes(states: &[f64], actions: &[f64], next: &mut [f64], reward: &mut [f64]) {
             #[cfg(target_arch = "x86_64")]
-            if std::is_x86_feature_detected!("avx2") {
-                // SAFETY: the CPU has AVX2 (checked just above).
-                return unsafe { step_avx2(states, actions, next, reward) };
+            {
+                if $crate::systems::has_avx512() {
+                    // SAFETY: the CPU has the features (checked just above).
+                    return unsafe { step_avx512(states, actions, next, reward) };
+                }
+                if std::is_x86_feature_detected!("avx2") {
+                    // SAFETY: the CPU has AVX2 (checked just above).
+                    return unsafe { step_avx2(states, actions, next, reward) };
+                }
             }
+            step_blocks(states, actions, next, reward)
+        }
+
+        #[cfg(target_arch = "x86_64")]
+        #[target_feature(enable = "avx512f,avx512dq,avx512vl")]
+        unsafe fn step_avx512(states: &[f64], actions: &[f64], next: &mut [f64], reward: &mut [f64]) {
             step_blocks(states, actions, next, reward)
         }
 
@@ -32,6 +44,15 @@ macro_rules! step_with_lanes {
             step_blocks(states, actions, next, reward)
         }
     };
+}
+
+/// Whether the CPU has the AVX-512 subsets the 8-lane builds of the steps enable
+/// (`avx512f,avx512dq,avx512vl`: e.g. AMD Zen 4 and 5, Intel since Skylake-SP).
+#[cfg(target_arch = "x86_64")]
+pub(crate) fn has_avx512() -> bool {
+    std::is_x86_feature_detected!("avx512f")
+        && std::is_x86_feature_detected!("avx512dq")
+        && std::is_x86_feature_detected!("avx512vl")
 }
 
 /// A step function's signature (`states`, `actions`, `next`, `reward`).

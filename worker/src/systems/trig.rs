@@ -57,14 +57,26 @@ pub fn sin_cos(x: f64) -> (f64, f64) {
 
 /// [`sin_cos`] of every `x[j]` into `sin[j]`, `cos[j]` (equal lengths): the same bits,
 /// in a loop without branches (so the compiler vectorises it) when every `|x| <= 1e5`;
-/// 4 lanes wide where the CPU has AVX2 (plain IEEE adds and multiplies there too, so the
-/// same bits). O(n).
+/// 8 lanes wide where the CPU has AVX-512, 4 where it has AVX2 (plain IEEE adds and
+/// multiplies there too, so the same bits). O(n).
 pub fn sin_cos_slice(x: &[f64], sin: &mut [f64], cos: &mut [f64]) {
     #[cfg(target_arch = "x86_64")]
-    if std::is_x86_feature_detected!("avx2") {
-        // SAFETY: the CPU has AVX2 (checked just above).
-        return unsafe { sin_cos_slice_avx2(x, sin, cos) };
+    {
+        if super::has_avx512() {
+            // SAFETY: the CPU has the features (checked just above).
+            return unsafe { sin_cos_slice_avx512(x, sin, cos) };
+        }
+        if std::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU has AVX2 (checked just above).
+            return unsafe { sin_cos_slice_avx2(x, sin, cos) };
+        }
     }
+    sin_cos_slice_portable(x, sin, cos)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512dq,avx512vl")]
+unsafe fn sin_cos_slice_avx512(x: &[f64], sin: &mut [f64], cos: &mut [f64]) {
     sin_cos_slice_portable(x, sin, cos)
 }
 
