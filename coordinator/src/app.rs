@@ -595,6 +595,7 @@ fn run_bench(systems: Option<&[String]>, runs: usize, json: bool, set: &[String]
     }
     bench_threads(set)?;
     if !json {
+        println!("machine: {}", bench::machine());
         println!("{}", bench::header());
     }
     for c in &cases {

@@ -108,6 +108,39 @@ pub struct BenchRow {
     /// Largest TT rank of the final V and A.
     pub value_rank: usize,
     pub advantage_rank: usize,
+    /// The machine the times were measured on ([`machine`]).
+    pub machine: String,
+}
+
+/// The machine times are measured on, in one line: the CPU's model name (with its family
+/// and model numbers, which tell CPU generations apart where the name does not, e.g. "AMD
+/// EPYC" in a VM), the rayon threads, and the widest SIMD paths the kernels take
+/// (`avx512`, `avx2` or `portable`). Sessions on different machines differ 2-6x in the
+/// same binary's times, so a timing means little without it.
+pub fn machine() -> String {
+    let info = std::fs::read_to_string("/proc/cpuinfo").unwrap_or_default();
+    let field = |key: &str| {
+        info.lines()
+            .find(|l| l.split(':').next().is_some_and(|k| k.trim() == key))
+            .and_then(|l| l.split_once(':'))
+            .map(|(_, v)| v.trim().to_string())
+    };
+    let cpu = match (field("model name"), field("cpu family"), field("model")) {
+        (Some(name), Some(fam), Some(model)) => format!("{name} (family {fam}, model {model})"),
+        (Some(name), _, _) => name,
+        _ => std::env::consts::ARCH.to_string(),
+    };
+    #[allow(unused_mut)]
+    let mut simd = "portable";
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::is_x86_feature_detected!("avx512f") {
+            simd = "avx512";
+        } else if std::is_x86_feature_detected!("avx2") {
+            simd = "avx2";
+        }
+    }
+    format!("{cpu}, {} threads, {simd}", rayon::current_num_threads())
 }
 
 /// The cases whose system is in `systems` (all when None); unknown names are an error.
@@ -198,6 +231,7 @@ pub fn run_case(case: &BenchCase, runs: usize, extra: &[String]) -> Result<Bench
         seconds_dynamics: median.1 .3,
         value_rank: first.value.tt.max_rank(),
         advantage_rank: first.advantage.tt.max_rank(),
+        machine: machine(),
     })
 }
 
@@ -267,5 +301,18 @@ mod tests {
         assert_eq!(pushing.episodes(), 1000);
         assert!(select(Some(&["nope".to_string()])).unwrap_err().contains("nope"));
         assert_eq!(select(None).unwrap().len(), CASES.len());
+    }
+
+    /// The machine line names the CPU, the threads and a SIMD path.
+    #[test]
+    fn the_machine_line_names_cpu_threads_and_simd() {
+        let m = machine();
+        let threads = format!(", {} threads, ", rayon::current_num_threads());
+        assert!(m.contains(&threads), "{m}");
+        assert!(["avx512", "avx2", "portable"].iter().any(|s| m.ends_with(s)), "{m}");
+        let cpuinfo = std::fs::read_to_string("/proc/cpuinfo").unwrap_or_default();
+        if cpuinfo.contains("model name") && cpuinfo.contains("cpu family") {
+            assert!(m.contains("(family "), "{m}");
+        }
     }
 }
