@@ -309,7 +309,10 @@ mod tests {
         let m = machine();
         let threads = format!(", {} threads, ", rayon::current_num_threads());
         assert!(m.contains(&threads), "{m}");
-        assert!(["avx512", "avx2", "portable"].iter().any(|s| m.ends_with(s)), "{m}");
+        assert!(
+            ["avx512", "avx2", "portable"].iter().any(|s| m.ends_with(s)),
+            "{m}"
+        );
         let cpuinfo = std::fs::read_to_string("/proc/cpuinfo").unwrap_or_default();
         if cpuinfo.contains("model name") && cpuinfo.contains("cpu family") {
             assert!(m.contains("(family "), "{m}");
