@@ -385,6 +385,10 @@ impl System for HardMove {
             // variables), the same with 12 M; with value_max_rank=10 it trains in 1366 s
             // (policy queries 1281 s, ~170k an iteration from iteration 8) and reaches 1
             // of 10 episodes (mu 0.457).
+            // Session 22 (n = 24, 100 episodes): advantage_tol 3e-4 gave 100 % on training
+            // seeds 0 and 1 (mu 0.744, 0.868), but seed 2's value crosses then ran to
+            // 2-4 M evaluations an iteration from iteration 7 (787 s for 9 iterations);
+            // 1e-3 trains seed 2 in about a minute to 90 % (mu 0.763). It stays 1e-3.
             d.extend([("max_evals", "6000000"), ("advantage_round", "1e-3")]);
         }
         d
