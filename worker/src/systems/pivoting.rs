@@ -252,6 +252,18 @@ mod tests {
                 ]);
             }
             crate::systems::assert_lanes_agree(step_blocks, step_lanes, &states, &actions, 4);
+            // The dispatch takes the widest path; the 4-lane build is checked on its own.
+            #[cfg(target_arch = "x86_64")]
+            if std::is_x86_feature_detected!("avx2") {
+                crate::systems::assert_lanes_agree(step_blocks, avx2_step, &states, &actions, 4);
+            }
         }
+    }
+
+    /// The step's AVX2 build (the caller checked the CPU has AVX2).
+    #[cfg(target_arch = "x86_64")]
+    fn avx2_step(states: &[f64], actions: &[f64], next: &mut [f64], reward: &mut [f64]) {
+        // SAFETY: called only where the CPU has AVX2.
+        unsafe { step_avx2(states, actions, next, reward) }
     }
 }

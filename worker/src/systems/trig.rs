@@ -162,14 +162,24 @@ mod tests {
             if big {
                 xs[7] = 3e6;
             }
-            sin_cos_slice(&xs, &mut s, &mut c);
-            for (j, &t) in xs.iter().enumerate() {
-                let (ws, wc) = sin_cos(t);
-                assert_eq!(
-                    (s[j].to_bits(), c[j].to_bits()),
-                    (ws.to_bits(), wc.to_bits()),
-                    "slice at {t}"
-                );
+            // The dispatched (widest) build, then the AVX2 one where the CPU has it.
+            type SliceFn = fn(&[f64], &mut [f64], &mut [f64]);
+            let mut builds: Vec<(&str, SliceFn)> = vec![("dispatched", sin_cos_slice)];
+            #[cfg(target_arch = "x86_64")]
+            if std::is_x86_feature_detected!("avx2") {
+                // SAFETY: pushed only where the CPU has AVX2.
+                builds.push(("avx2", |x, s, c| unsafe { sin_cos_slice_avx2(x, s, c) }));
+            }
+            for (name, build) in builds {
+                build(&xs, &mut s, &mut c);
+                for (j, &t) in xs.iter().enumerate() {
+                    let (ws, wc) = sin_cos(t);
+                    assert_eq!(
+                        (s[j].to_bits(), c[j].to_bits()),
+                        (ws.to_bits(), wc.to_bits()),
+                        "{name} slice at {t}"
+                    );
+                }
             }
         }
         for t in [1e6, -3e7, f64::INFINITY, f64::NAN] {
