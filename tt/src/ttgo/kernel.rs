@@ -46,8 +46,9 @@ pub(crate) fn gemm(
     gemm_on(Isa::best(), a, lda, kdim, b, first, stride, ncols, out, ldo);
 }
 
-/// The instruction sets [`gemm`] has a path for; every path gives the same bits.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+/// The instruction sets [`gemm`] has a path for, narrowest first; every path gives the
+/// same bits.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord)]
 enum Isa {
     Portable,
     #[cfg(target_arch = "x86_64")]
@@ -57,25 +58,34 @@ enum Isa {
 }
 
 impl Isa {
-    /// The widest path this CPU runs (the detection is cached by `std`).
+    /// The widest path this CPU runs. Called on every [`gemm`], so it allocates nothing
+    /// (`std` caches the feature detection).
     fn best() -> Isa {
-        Isa::available().pop().unwrap_or(Isa::Portable)
-    }
-
-    /// Every path this CPU runs, narrowest first.
-    fn available() -> Vec<Isa> {
-        #[allow(unused_mut)]
-        let mut v = vec![Isa::Portable];
         #[cfg(target_arch = "x86_64")]
         {
             if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
-                v.push(Isa::Avx2);
                 if std::is_x86_feature_detected!("avx512f") {
-                    v.push(Isa::Avx512);
+                    return Isa::Avx512;
                 }
+                return Isa::Avx2;
             }
         }
-        v
+        Isa::Portable
+    }
+
+    /// Every path this CPU runs, narrowest first (each path needs the narrower ones'
+    /// features too).
+    #[cfg(test)]
+    fn available() -> Vec<Isa> {
+        let all = [
+            Isa::Portable,
+            #[cfg(target_arch = "x86_64")]
+            Isa::Avx2,
+            #[cfg(target_arch = "x86_64")]
+            Isa::Avx512,
+        ];
+        let best = Isa::best();
+        all.into_iter().filter(|&i| i <= best).collect()
     }
 }
 
@@ -96,8 +106,8 @@ fn gemm_on(
 ) {
     match isa {
         Isa::Portable => portable(a, lda, kdim, b, first, stride, ncols, out, ldo),
-        // SAFETY (both): the features are present ([`Isa::available`]); every access is
-        // within the bounds [`gemm`] asserted.
+        // SAFETY (both): the caller took `isa` from [`Isa::best`] (or a narrower one), so
+        // the features are present; every access is within the bounds [`gemm`] asserted.
         #[cfg(target_arch = "x86_64")]
         Isa::Avx2 => unsafe { avx::gemm(a, lda, kdim, b, first, stride, ncols, out, ldo) },
         #[cfg(target_arch = "x86_64")]
