@@ -31,12 +31,16 @@ pub(crate) struct Refine {
     left: Vec<f64>,
     next_left: Vec<f64>,
     tmp: Vec<f64>,
+    /// Sites whose candidates the last [`Self::maximize`] computed (each a scan of one
+    /// core), for tests of the early stop.
+    sites_scanned: usize,
 }
 
 impl Refine {
     /// Improves `idx` (indices of `cores`, starting from the row vector `v0`) to a point
     /// whose value `v0 G_1[i_1] ... G_L[i_L]` no single coordinate change increases, for at
-    /// most `passes` sweeps. Returns the final value. O(passes sum_k n_k r_{k-1} r_k).
+    /// most `passes` sweeps. Returns the final value. O(passes sum_k n_k r_{k-1} r_k) at
+    /// most; a pass that only confirms the previous one stops at that pass's last move.
     ///
     /// `first`, when given, is `v0 G_1` (`n_1 x r_1`, e.g. the beam's
     /// [`super::beam::Beam::first_product`]): the first site's left vector is always `v0`,
@@ -50,6 +54,20 @@ impl Refine {
         passes: usize,
         first: Option<FirstProduct>,
     ) -> f64 {
+        self.maximize_impl(cores, v0, idx, passes, first, true)
+    }
+
+    /// [`Self::maximize`], with the early stop of confirming passes on or off (off: every
+    /// pass scans every site, the reference the tests compare with).
+    fn maximize_impl(
+        &mut self,
+        cores: &[Core],
+        v0: &[f64],
+        idx: &mut [usize],
+        passes: usize,
+        first: Option<FirstProduct>,
+        early_stop: bool,
+    ) -> f64 {
         let len = cores.len();
         let rmax = cores.iter().map(|c| c.r0.max(c.r1)).max().unwrap_or(1);
         let stride = rmax;
@@ -62,6 +80,13 @@ impl Refine {
                 v.resize(rmax, 0.0);
             }
         }
+        // A pass stops where the previous one made its last move when it has moved
+        // nothing before it: every later site saw, in the previous pass, the same left
+        // and right vectors it would see now (no move came after it), so it would keep
+        // its index again, and so would the site of that last move. The result is the
+        // full passes' result, bit for bit; it saves most of the pass that only confirms.
+        let mut stop_at = len;
+        self.sites_scanned = 0;
         for _ in 0..passes {
             // right[k] = G_k[i_k] ... G_L[i_L] (length r_{k-1}); right[len] = 1.
             self.right[len * stride] = 1.0;
@@ -72,8 +97,12 @@ impl Refine {
             }
             let r0 = cores[0].r0;
             self.left[..r0].copy_from_slice(&v0[..r0]);
-            let mut changed = false;
+            let mut last_move = None;
             for (k, c) in cores.iter().enumerate() {
+                if k == stop_at && last_move.is_none() {
+                    break;
+                }
+                self.sites_scanned += 1;
                 let rc = &self.right[(k + 1) * stride..(k + 1) * stride + c.r1];
                 // All n candidate values at once, scanning the core once in storage order
                 // (left index fastest): vals[i] = sum_b rc[b] (left . G[:, i, b]).
@@ -109,13 +138,15 @@ impl Refine {
                 }
                 if best.0 != idx[k] {
                     idx[k] = best.0;
-                    changed = true;
+                    last_move = Some(k);
                 }
                 c.row_times_slice(&self.left[..c.r0], idx[k], &mut self.next_left[..c.r1]);
                 std::mem::swap(&mut self.left, &mut self.next_left);
             }
-            if !changed {
-                break;
+            match last_move {
+                Some(k) if early_stop => stop_at = k,
+                Some(_) => {}
+                None => break,
             }
         }
         self.value(cores, v0, idx)
@@ -136,6 +167,58 @@ impl Refine {
 mod tests {
     use super::*;
     use crate::rng::Rng;
+
+    /// A random TT of `len` sites (left rank `r0` first, right rank 1 last) and a start.
+    fn random_case(rng: &mut Rng) -> (Vec<Core>, Vec<f64>, Vec<usize>) {
+        let len = 2 + rng.below(6);
+        let mut ranks = vec![1 + rng.below(5)];
+        for _ in 1..len {
+            ranks.push(1 + rng.below(5));
+        }
+        ranks.push(1);
+        let cores: Vec<Core> = (0..len)
+            .map(|k| {
+                let n = 2 + rng.below(7);
+                Core::from_fn(ranks[k], n, ranks[k + 1], |_, _, _| rng.range(-1.0, 1.0))
+            })
+            .collect();
+        let v0: Vec<f64> = (0..ranks[0]).map(|_| rng.range(-1.0, 1.0)).collect();
+        let start = cores.iter().map(|c| rng.below(c.n)).collect();
+        (cores, v0, start)
+    }
+
+    /// The early stop of confirming passes returns what full passes return, bit for bit
+    /// (indices and value), for every pass limit; it scans fewer sites whenever a pass
+    /// moved something (and not when the start already is a coordinatewise maximum).
+    #[test]
+    fn stopping_a_confirming_pass_early_changes_nothing() {
+        let mut rng = Rng::new(5);
+        let mut saved = 0;
+        for case in 0..300 {
+            let (cores, v0, start) = random_case(&mut rng);
+            let len = cores.len();
+            for passes in 1..=5 {
+                let (mut a, mut b) = (start.clone(), start.clone());
+                let mut full = Refine::default();
+                let va = full.maximize_impl(&cores, &v0, &mut a, passes, None, false);
+                let mut early = Refine::default();
+                let vb = early.maximize(&cores, &v0, &mut b, passes, None);
+                assert_eq!(a, b, "case {case}, {passes} passes");
+                assert_eq!(va.to_bits(), vb.to_bits(), "case {case}, {passes} passes");
+                assert!(early.sites_scanned <= full.sites_scanned);
+                if full.sites_scanned > len && full.sites_scanned < passes * len {
+                    // Full passes ended on a pass that moved nothing after a pass that
+                    // moved something: that confirming pass stops early.
+                    assert!(early.sites_scanned < full.sites_scanned, "case {case}");
+                    saved += full.sites_scanned - early.sites_scanned;
+                }
+                if full.sites_scanned == len {
+                    assert_eq!(early.sites_scanned, len, "case {case}: nothing moved");
+                }
+            }
+        }
+        assert!(saved > 0, "no confirming pass was shortened");
+    }
 
     /// The first site's candidates from a precomputed `v0 G_1` give the same refinement as
     /// contracting the core each pass, and the result is a coordinatewise maximum of the
