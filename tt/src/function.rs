@@ -39,6 +39,14 @@ pub struct PrefixCache {
     stride: usize,
 }
 
+impl PrefixCache {
+    /// Forgets the last point, so that the next lookup computes every row (before a
+    /// cache moves to another function). O(1).
+    pub fn forget(&mut self) {
+        self.x.clear();
+    }
+}
+
 impl TtFunction {
     /// Pairs a TT with one grid and one interpolation per variable; errors unless the
     /// counts agree and each grid has as many nodes as its core.

@@ -436,6 +436,48 @@ fn batched_queries_equal_single_queries_bit_for_bit() {
     }
 }
 
+/// `argmax_batch` keeps its buffers per thread between calls; alternating one-state calls
+/// of two TTs of the same shape on the same state (where a kept prefix row of the other
+/// TT would be reused if the cache were not reset) give each TT its own result.
+#[test]
+fn per_thread_buffers_do_not_leak_between_two_tts() {
+    let mut rng = Rng::new(33);
+    let sizes = [9, 7, 20, 2, 20];
+    let grids: Vec<Grid> = sizes
+        .iter()
+        .map(|&n| {
+            if n == 2 {
+                Grid::discrete(vec![0.0, 1.0]).unwrap()
+            } else {
+                Grid::uniform(-1.0, 1.0, n).unwrap()
+            }
+        })
+        .collect();
+    let opts = TtgoOptions {
+        beam: 4,
+        ..Default::default()
+    };
+    let ttgos: Vec<Ttgo> = (0..2)
+        .map(|_| {
+            let tt = random_tt(&sizes, &[3, 6, 6, 4], &mut rng);
+            let f = TtFunction::new(tt, grids.clone(), vec![Interp::Linear; 5]).unwrap();
+            Ttgo::new(&f, 2, &opts).unwrap()
+        })
+        .collect();
+    for _ in 0..20 {
+        let state = [rng.range(-1.0, 1.0), rng.range(-1.0, 1.0)];
+        for g in ttgos.iter().chain(ttgos.iter().rev()) {
+            let (mut idx, mut val) = ([0u32; 3], [0.0]);
+            g.argmax_batch(&state, &mut idx, &mut val).unwrap();
+            let mut fresh = Default::default();
+            let mut want = [0u32; 3];
+            let v = g.argmax_with(&state, &mut fresh, &mut want).unwrap();
+            assert_eq!(idx, want);
+            assert_eq!(val[0].to_bits(), v.to_bits());
+        }
+    }
+}
+
 /// Rosenbrock's function on `[-2.048, 2.048]^d`, `n` nodes per variable, built by the
 /// cross (exact: rank 4).
 fn rosenbrock_tt(d: usize, n: usize) -> TensorTrain {

@@ -39,6 +39,11 @@ pub struct Ttgo {
 /// cache.
 pub const BATCH_ROWS: usize = 64;
 
+thread_local! {
+    /// [`Ttgo::argmax_batch`]'s buffers on this thread (a scratch and the batch's rows).
+    static SCRATCH: std::cell::RefCell<(TtgoScratch, Vec<f64>)> = Default::default();
+}
+
 /// Per-thread buffers for [`Ttgo`] queries; after the first query nothing is allocated.
 #[derive(Clone, Debug, Default)]
 pub struct TtgoScratch {
@@ -210,8 +215,37 @@ impl Ttgo {
         );
         let r = self.shifted.tt.cores()[m].r0;
         let per = (BATCH_ROWS / self.opts.beam.max(1)).max(1);
-        let mut scratch = TtgoScratch::default();
-        let mut rows = Vec::with_capacity(per * r);
+        // One scratch per thread, kept between calls: a one-state query (acting) would
+        // otherwise allocate and fault in every buffer of the beam each time.
+        SCRATCH.with(|cell| match cell.try_borrow_mut() {
+            Ok(mut guard) => {
+                let (scratch, rows) = &mut *guard;
+                self.argmax_batch_with(states, out_idx, out_val, per, r, scratch, rows)
+            }
+            // Re-entered on this thread (not done today): fresh buffers.
+            Err(_) => {
+                let (mut scratch, mut rows) = (TtgoScratch::default(), Vec::new());
+                self.argmax_batch_with(states, out_idx, out_val, per, r, &mut scratch, &mut rows)
+            }
+        })
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn argmax_batch_with(
+        &self,
+        states: &[f64],
+        out_idx: &mut [u32],
+        out_val: &mut [f64],
+        per: usize,
+        r: usize,
+        scratch: &mut TtgoScratch,
+        rows: &mut Vec<f64>,
+    ) -> Result<()> {
+        let (m, f) = (self.n_prefix, self.n_free());
+        let n = out_val.len();
+        // The thread's cache may hold a row of another TT.
+        scratch.prefix.forget();
+        rows.reserve(per * r);
         let mut start = 0;
         while start < n {
             let nb = per.min(n - start);
@@ -223,9 +257,9 @@ impl Ttgo {
                 rows.extend_from_slice(row);
             }
             self.argmax_rows_with(
-                &rows,
+                rows,
                 nb,
-                &mut scratch,
+                scratch,
                 &mut out_idx[start * f..(start + nb) * f],
                 &mut out_val[start..start + nb],
             )?;

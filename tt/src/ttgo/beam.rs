@@ -225,8 +225,16 @@ impl Beam {
                         let xk = &self.phi[lda * k..lda * (k + 1)];
                         for l in k..r0 {
                             let xl = &self.phi[lda * l..lda * (l + 1)];
-                            for ((z, &a), &b) in self.z[lda * q..lda * (q + 1)].iter_mut().zip(xk).zip(xl) {
-                                *z = a * b;
+                            // lda is a multiple of 4: fixed-width chunks vectorise.
+                            let z = &mut self.z[lda * q..lda * (q + 1)];
+                            for ((z, a), b) in z
+                                .chunks_exact_mut(4)
+                                .zip(xk.chunks_exact(4))
+                                .zip(xl.chunks_exact(4))
+                            {
+                                for j in 0..4 {
+                                    z[j] = a[j] * b[j];
+                                }
                             }
                             q += 1;
                         }
@@ -321,12 +329,28 @@ impl Beam {
         // lies in {w >= t}: filtering first shrinks the selection without changing it.
         let weight = &self.weight[..ks * n];
         let t = if keep == ks {
+            // `larger` is one `maxpd` (NaN never wins, so a parent whose children are
+            // all NaN keeps -inf and filters nothing out); `f64::max`'s NaN rule cost
+            // four instructions per child and was 18 % of `Beam::run` in one-state
+            // queries. Exact either way, so the kept set is the same.
+            // Parents four at a time (one vector per column), the rest one by one.
             let pm = &mut self.parent_max;
             pm.clear();
-            pm.extend_from_slice(&weight[..ks]);
-            for col in weight.chunks_exact(ks).skip(1) {
-                for (m, &w) in pm.iter_mut().zip(col) {
-                    *m = m.max(w);
+            pm.resize(ks, f64::NEG_INFINITY);
+            let quads = ks / 4 * 4;
+            for g in (0..quads).step_by(4) {
+                let mut acc = [f64::NEG_INFINITY; 4];
+                for col in weight.chunks_exact(ks) {
+                    let w = &col[g..g + 4];
+                    for j in 0..4 {
+                        acc[j] = larger(acc[j], w[j]);
+                    }
+                }
+                pm[g..g + 4].copy_from_slice(&acc);
+            }
+            for col in weight.chunks_exact(ks) {
+                for (m, &w) in pm[quads..].iter_mut().zip(&col[quads..]) {
+                    *m = larger(*m, w);
                 }
             }
             pm.iter().copied().fold(f64::INFINITY, f64::min)
@@ -477,18 +501,31 @@ fn peak_weights(score: &Strided, ks: usize, n: usize, kind: VarKind, eps: f64, o
     // training); `|` on both compares lets the loop vectorise.
     let weigh = |v: f64, a: f64, b: f64| if (v < a) | (v < b) { eps * v } else { v };
     if ks == 1 {
-        // One parent (a beam's first site): the columns are single numbers.
+        // One parent (a beam's first site): the columns are single numbers. The interior
+        // in blocks of 8 children, each from 10 scores gathered into an array, so that
+        // the weighing vectorises (the carried scalar loop was 11 % of `Beam::run` in
+        // one-state queries).
         let at = |i: usize| score.data[score.offset + score.stride * i];
         let (first_prev, last_next) = match kind {
             VarKind::Periodic => (at(n - 1), at(0)),
             // At an end the missing neighbour is the point itself (never higher).
             _ => (at(0), at(n - 1)),
         };
-        let (mut prev, mut v) = (first_prev, at(0));
-        for (i, o) in out[..n].iter_mut().enumerate() {
-            let next = if i + 1 == n { last_next } else { at(i + 1) };
-            *o = weigh(v, prev, next);
-            (prev, v) = (v, next);
+        out[0] = weigh(at(0), first_prev, at(1));
+        out[n - 1] = weigh(at(n - 1), at(n - 2), last_next);
+        let mut i = 1;
+        while i + 8 < n {
+            let mut c = [0.0; 10];
+            for (j, c) in c.iter_mut().enumerate() {
+                *c = at(i - 1 + j);
+            }
+            for j in 0..8 {
+                out[i + j] = weigh(c[j + 1], c[j], c[j + 2]);
+            }
+            i += 8;
+        }
+        for (j, o) in out[..n - 1].iter_mut().enumerate().skip(i) {
+            *o = weigh(at(j), at(j - 1), at(j + 1));
         }
         return;
     }
@@ -619,5 +656,65 @@ mod tests {
         }
         peak_weights(&both, 2, 5, VarKind::Discrete, 0.5, &mut w);
         assert_eq!(w, score);
+    }
+
+    /// A full beam's selection (threshold from each parent's heaviest child, four parents
+    /// at a time and the rest one by one) keeps exactly the heaviest children a full
+    /// sort keeps, ties by child id.
+    #[test]
+    fn the_selection_threshold_keeps_the_heaviest_children() {
+        let mut rng = Rng::new(21);
+        for case in 0..400 {
+            let (ks, n) = (1 + rng.below(11), 1 + rng.below(20));
+            let mut beam = Beam {
+                weight: (0..ks * n).map(|_| rng.below(7) as f64 * 0.5).collect(),
+                ..Default::default()
+            };
+            beam.select(ks, n, ks);
+            let mut got: Vec<u32> = beam.cand[..ks.min(beam.cand.len())].iter().map(|c| c.1).collect();
+            got.sort_unstable();
+            let mut all: Vec<(f64, u32)> = beam
+                .weight
+                .iter()
+                .enumerate()
+                .map(|(i, &w)| (w, i as u32))
+                .collect();
+            all.sort_by(|x, y| y.0.total_cmp(&x.0).then(x.1.cmp(&y.1)));
+            let mut want: Vec<u32> = all[..ks.min(ks * n)].iter().map(|c| c.1).collect();
+            want.sort_unstable();
+            assert_eq!(got, want, "case {case}: ks {ks}, n {n}");
+        }
+    }
+
+    /// The one-parent path (blocks of 8 and a tail) weighs every child as the general
+    /// path does, for every length from 2 to 40 and with ties (plateaus).
+    #[test]
+    fn one_parent_weights_match_the_general_path_at_every_length() {
+        let mut rng = Rng::new(9);
+        for n in 2..=40 {
+            let lda = 4;
+            // Values on a coarse lattice, so that neighbours tie now and then.
+            let table: Vec<f64> = (0..lda * n).map(|_| rng.below(5) as f64).collect();
+            for kind in [VarKind::Continuous, VarKind::Periodic] {
+                let both = Strided {
+                    data: &table,
+                    offset: 1,
+                    stride: lda,
+                };
+                let mut w = vec![0.0; 2 * n];
+                peak_weights(&both, 2, n, kind, 0.25, &mut w);
+                for b in 0..2 {
+                    let one = Strided {
+                        data: &table,
+                        offset: 1 + b,
+                        stride: lda,
+                    };
+                    let mut w1 = vec![0.0; n];
+                    peak_weights(&one, 1, n, kind, 0.25, &mut w1);
+                    let col: Vec<f64> = (0..n).map(|i| w[b + 2 * i]).collect();
+                    assert_eq!(w1, col, "n {n}, {kind:?}, parent {b}");
+                }
+            }
+        }
     }
 }
