@@ -140,6 +140,13 @@ pub struct TtpiConfig {
     /// Training never rounds. Not written when 0.
     #[serde(default, skip_serializing_if = "is_zero_f64")]
     pub advantage_round: f64,
+    /// Acting: the TTGO refinement tries only the `2 w + 1` nodes nearest each continuous
+    /// action variable's current index (`tt::ttgo::TtgoOptions::refine_window`), 0 = every
+    /// node. With `advantage_round=1e-3 beam=4 ttgo_refine=1` on hard-move(16), w = 2 keeps
+    /// the full pass's mu (0.920 / 0.921) at about half its query time (README, Speed).
+    /// Not written when 0.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub ttgo_refine_window: usize,
     /// Every cross stops inside a half-sweep once its hold-out agrees
     /// ([`tt::cross::CrossOptions::mid_sweep_stop`], the library's default since session
     /// 21); off in TTPI, whose policies were validated without it. Not written when off.
@@ -232,11 +239,16 @@ impl Default for TtpiConfig {
             advantage_rook_passes: three(),
             cross_pivot_margin: unit(),
             advantage_round: 0.0,
+            ttgo_refine_window: 0,
             value_max_rank: 0,
             cross_mid_sweep_stop: false,
         }
     }
 }
+
+/// Largest `ttgo_refine_window` (a window of `2 w + 1` nodes; wider than any grid is
+/// every node anyway).
+pub const MAX_REFINE_WINDOW: usize = 1 << 16;
 
 /// The keys of [`TtpiConfig`] with their meaning, for `ttpi systems` and error messages.
 pub const CONFIG_KEYS: &[(&str, &str)] = &[
@@ -338,6 +350,10 @@ pub const CONFIG_KEYS: &[(&str, &str)] = &[
         "cross_mid_sweep_stop",
         "true: every cross stops inside a half-sweep once its hold-out agrees (library default: true)",
     ),
+    (
+        "ttgo_refine_window",
+        "acting: TTGO refinement tries the 2w+1 nodes nearest each continuous action's index; 0 = every node",
+    ),
 ];
 
 impl TtpiConfig {
@@ -347,9 +363,12 @@ impl TtpiConfig {
         let mut rest = BTreeMap::new();
         let mut table = toml::Table::try_from(&*self).map_err(|e| e.to_string())?;
         // Keys left out of the serialised form at their default.
-        table
-            .entry("value_max_rank")
-            .or_insert(toml::Value::Integer(self.value_max_rank as i64));
+        for (k, v) in [
+            ("value_max_rank", self.value_max_rank),
+            ("ttgo_refine_window", self.ttgo_refine_window),
+        ] {
+            table.entry(k).or_insert(toml::Value::Integer(v as i64));
+        }
         for (k, v) in [
             ("value_rook_passes", self.value_rook_passes),
             ("advantage_rook_passes", self.advantage_rook_passes),
@@ -509,6 +528,12 @@ impl TtpiConfig {
                 return Err(format!("config key '{k}' = {v} must be at least {lo}"));
             }
         }
+        if self.ttgo_refine_window > MAX_REFINE_WINDOW {
+            return Err(format!(
+                "config key 'ttgo_refine_window' = {} must be at most {MAX_REFINE_WINDOW}",
+                self.ttgo_refine_window
+            ));
+        }
         if self.lookahead_table > 0 && self.lookahead == 0 {
             return Err(format!(
                 "config key 'lookahead_table' = {} needs lookahead >= 1 (or set lookahead_table=0)",
@@ -541,6 +566,7 @@ impl TtpiConfig {
             box_guard: false,
             refine_passes: self.train_ttgo_refine,
             round_tol: 0.0,
+            refine_window: 0,
         }
     }
 
@@ -551,6 +577,7 @@ impl TtpiConfig {
             box_guard: self.box_guard,
             refine_passes: self.ttgo_refine,
             round_tol: self.advantage_round,
+            refine_window: self.ttgo_refine_window,
         }
     }
 
@@ -615,6 +642,26 @@ mod tests {
             p.insert("advantage_round".to_string(), bad.to_string());
             let e = c.apply(&p).unwrap_err();
             assert!(e.contains("advantage_round"), "{bad}: {e}");
+        }
+    }
+
+    /// `ttgo_refine_window` is absent from files at 0, reaches only the acting policy, and
+    /// is refused above its bound or when not a count.
+    #[test]
+    fn the_refinement_window_is_an_acting_option_absent_at_its_default() {
+        let mut c = TtpiConfig::default();
+        assert!(!serde_json::to_string(&c).unwrap().contains("ttgo_refine_window"));
+        let mut p = BTreeMap::new();
+        p.insert("ttgo_refine_window".to_string(), "2".to_string());
+        assert!(c.apply(&p).unwrap().is_empty());
+        assert_eq!(c.policy_options().refine_window, 2);
+        assert_eq!(c.training_policy_options().refine_window, 0);
+        let text = serde_json::to_string(&c).unwrap();
+        assert_eq!(serde_json::from_str::<TtpiConfig>(&text).unwrap(), c);
+        for bad in ["-1", "x", "1e9"] {
+            p.insert("ttgo_refine_window".to_string(), bad.to_string());
+            let e = c.apply(&p).unwrap_err();
+            assert!(e.contains("ttgo_refine_window"), "{bad}: {e}");
         }
     }
 

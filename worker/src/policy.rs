@@ -22,6 +22,9 @@ pub struct PolicyOptions {
     /// Round the advantage to this relative Frobenius accuracy before TTGO
     /// (`tt::round::round`, no rank cap); 0 = use it as it is.
     pub round_tol: f64,
+    /// The refinement's window half-width along continuous action variables
+    /// ([`tt::ttgo::TtgoOptions::refine_window`]); 0 = every node.
+    pub refine_window: usize,
 }
 
 /// Options are cache keys (the worker's policy cache): equal when every field has the
@@ -41,12 +44,13 @@ impl std::hash::Hash for PolicyOptions {
 }
 
 impl PolicyOptions {
-    fn key(&self) -> (usize, bool, usize, u64) {
+    fn key(&self) -> (usize, bool, usize, u64, usize) {
         (
             self.beam,
             self.box_guard,
             self.refine_passes,
             self.round_tol.to_bits(),
+            self.refine_window,
         )
     }
 }
@@ -80,6 +84,7 @@ impl GreedyPolicy {
         let ttgo_opts = TtgoOptions {
             beam: opts.beam,
             refine_passes: opts.refine_passes,
+            refine_window: opts.refine_window,
             ..TtgoOptions::default()
         };
         // `contains` is false for NaN and infinities as well.

@@ -523,6 +523,7 @@ fn build_job(j: &JobSpec) -> Result<Job, (ErrorCode, String)> {
         box_guard: false,
         refine_passes: 3,
         round_tol: 0.0,
+        refine_window: 0,
     };
     let mut hold = 1;
     let mut backup_actions = None;
@@ -668,6 +669,7 @@ mod tests {
             box_guard: false,
             refine_passes: 3,
             round_tol: 0.0,
+            refine_window: 0,
         };
         GreedyPolicy::new(&adv, sys.as_ref(), &opts)
             .unwrap()

@@ -39,6 +39,7 @@ fn actions(sys: &dyn worker::System, a: &TtFunction, round_tol: f64, states: &[f
         box_guard: false,
         refine_passes: 1,
         round_tol,
+        refine_window: 0,
     };
     let p = GreedyPolicy::new(a, sys, &opts).unwrap();
     let mut out = vec![0.0; states.len()];
@@ -72,6 +73,7 @@ fn a_rounded_advantage_gives_the_same_actions_when_rounding_loses_nothing() {
         box_guard: false,
         refine_passes: 1,
         round_tol: f64::NAN,
+        refine_window: 0,
     };
     assert!(GreedyPolicy::new(&a, sys.as_ref(), &bad).is_err());
 }

@@ -32,6 +32,8 @@ pub struct Ttgo {
     opts: TtgoOptions,
     /// Gram tables of the free cores where they pay ([`gram_tables`]).
     grams: Vec<Option<Gram>>,
+    /// The refinement's window half-width per free site (0: every node).
+    windows: Vec<usize>,
 }
 
 /// Beam rows per batch of states (`states = max(1, BATCH_ROWS / K)`): enough that each
@@ -75,7 +77,18 @@ impl Ttgo {
         right_orthogonalize(&mut s);
         let grams = gram_tables(&s.cores()[n_prefix..]);
         let shifted = TtFunction::new(s, f.grids.clone(), f.interp.clone())?;
+        let windows = kinds[n_prefix..]
+            .iter()
+            .map(|&k| {
+                if k == VarKind::Discrete {
+                    0
+                } else {
+                    opts.refine_window
+                }
+            })
+            .collect();
         Ok(Ttgo {
+            windows,
             shifted,
             shift,
             n_prefix,
@@ -190,6 +203,7 @@ impl Ttgo {
                     idx,
                     self.opts.refine_passes,
                     first,
+                    &self.windows,
                 );
             }
             for (o, &i) in out_idx[p * f..(p + 1) * f].iter_mut().zip(idx.iter()) {

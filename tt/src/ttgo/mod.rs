@@ -81,6 +81,12 @@ pub struct TtgoOptions {
     pub peak_eps: f64,
     /// Maximum number of coordinate-refinement passes on the best point (0: none).
     pub refine_passes: usize,
+    /// Half-width of the refinement's candidate window along continuous (and periodic)
+    /// variables in [`Ttgo`]'s queries: the `2 w + 1` nodes nearest the current index
+    /// (clamped at the ends, not wrapped) instead of all of them; 0: every node.
+    /// Discrete variables always try every value. A window reads `(2 w + 1) / n` of each
+    /// core, so one-state queries refine at a fraction of a pass's memory traffic.
+    pub refine_window: usize,
     /// Shift margin as a fraction of the estimated range: the beam runs on
     /// `T - (p_min - margin (p_max - p_min))`. A positive margin keeps the shifted values
     /// positive even where the minimum estimate is slightly too high (or, in [`Ttgo`],
@@ -106,6 +112,7 @@ impl Default for TtgoOptions {
             beam: 20,
             peak_eps: 1e-3,
             refine_passes: 3,
+            refine_window: 0,
             shift_margin: 0.05,
             kinds: Vec::new(),
             anchored_width: 1,
@@ -244,7 +251,7 @@ pub fn maximize(tt: &TensorTrain, opts: &TtgoOptions) -> Result<Optimum> {
     let mut best = ext.max;
     if opts.refine_passes > 0 {
         let mut r = Refine::default();
-        best.value = r.maximize(tt.cores(), &[1.0], &mut best.index, opts.refine_passes, None);
+        best.value = r.maximize(tt.cores(), &[1.0], &mut best.index, opts.refine_passes, None, &[]);
     }
     Ok(anchored_best(tt, opts, vec![best]))
 }
@@ -304,7 +311,7 @@ pub fn maximize_from(tt: &TensorTrain, opts: &TtgoOptions, starts: &[Vec<usize>]
         );
         let mut idx = s.clone();
         let value = if opts.refine_passes > 0 {
-            r.maximize(tt.cores(), &[1.0], &mut idx, opts.refine_passes, None)
+            r.maximize(tt.cores(), &[1.0], &mut idx, opts.refine_passes, None, &[])
         } else {
             tt.eval(&idx)?
         };

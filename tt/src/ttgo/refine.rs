@@ -46,6 +46,11 @@ impl Refine {
     /// [`super::beam::Beam::first_product`]): the first site's left vector is always `v0`,
     /// so its candidates cost O(n_1 r_1) instead of O(n_1 r_0 r_1), the largest term when
     /// the first free core carries the state's full rank (policy queries).
+    ///
+    /// `windows[k] = w > 0` restricts site `k`'s candidates to the `2 w + 1` nodes
+    /// nearest its current index (clamped inside `0..n_k`), so a site costs
+    /// O((2 w + 1) r_{k-1} r_k); a missing or zero entry tries every node. The result is
+    /// then a maximum over single moves inside the windows only.
     pub fn maximize(
         &mut self,
         cores: &[Core],
@@ -53,12 +58,14 @@ impl Refine {
         idx: &mut [usize],
         passes: usize,
         first: Option<FirstProduct>,
+        windows: &[usize],
     ) -> f64 {
-        self.maximize_impl(cores, v0, idx, passes, first, true)
+        self.maximize_impl(cores, v0, idx, passes, first, windows, true)
     }
 
     /// [`Self::maximize`], with the early stop of confirming passes on or off (off: every
     /// pass scans every site, the reference the tests compare with).
+    #[allow(clippy::too_many_arguments)]
     fn maximize_impl(
         &mut self,
         cores: &[Core],
@@ -66,6 +73,7 @@ impl Refine {
         idx: &mut [usize],
         passes: usize,
         first: Option<FirstProduct>,
+        windows: &[usize],
         early_stop: bool,
     ) -> f64 {
         let len = cores.len();
@@ -85,6 +93,7 @@ impl Refine {
         // and right vectors it would see now (no move came after it), so it would keep
         // its index again, and so would the site of that last move. The result is the
         // full passes' result, bit for bit; it saves most of the pass that only confirms.
+        // With windows the site of the last move is scanned again: its window moved.
         let mut stop_at = len;
         self.sites_scanned = 0;
         for _ in 0..passes {
@@ -106,15 +115,23 @@ impl Refine {
                 let rc = &self.right[(k + 1) * stride..(k + 1) * stride + c.r1];
                 // All n candidate values at once, scanning the core once in storage order
                 // (left index fastest): vals[i] = sum_b rc[b] (left . G[:, i, b]).
-                if self.tmp.len() < c.n {
-                    self.tmp.resize(c.n, 0.0);
+                // Candidates lo..lo + m: every node, or the window around the index.
+                let (lo, m) = match windows.get(k) {
+                    Some(&w) if w > 0 && 2 * w + 1 < c.n => {
+                        let lo = idx[k].saturating_sub(w).min(c.n - (2 * w + 1));
+                        (lo, 2 * w + 1)
+                    }
+                    _ => (0, c.n),
+                };
+                if self.tmp.len() < m {
+                    self.tmp.resize(m, 0.0);
                 }
-                let vals = &mut self.tmp[..c.n];
+                let vals = &mut self.tmp[..m];
                 vals.fill(0.0);
                 match first {
                     Some(p) if k == 0 && p.holds(c.n * c.r1) => {
                         for (b, &w) in rc.iter().enumerate() {
-                            let at = p.offset + p.stride * c.n * b;
+                            let at = p.offset + p.stride * (c.n * b + lo);
                             for (i, v) in vals.iter_mut().enumerate() {
                                 *v += w * p.data[at + p.stride * i];
                             }
@@ -123,22 +140,22 @@ impl Refine {
                     _ => {
                         let left = &self.left[..c.r0];
                         for (b, &w) in rc.iter().enumerate() {
-                            let block = &c.data[c.r0 * c.n * b..c.r0 * c.n * (b + 1)];
+                            let block = &c.data[c.r0 * (c.n * b + lo)..c.r0 * (c.n * b + lo + m)];
                             let col = |i: usize| &block[c.r0 * i..c.r0 * (i + 1)];
-                            for_each_dot(left, c.n, col, |i, d| vals[i] += w * d);
+                            for_each_dot(left, m, col, |i, d| vals[i] += w * d);
                         }
                     }
                 }
                 // Move only on a strict gain over the current index, so passes terminate.
-                let mut best = (idx[k], vals[idx[k]]);
+                let mut best = (idx[k], vals[idx[k] - lo]);
                 for (i, &v) in vals.iter().enumerate() {
                     if v > best.1 {
-                        best = (i, v);
+                        best = (lo + i, v);
                     }
                 }
                 if best.0 != idx[k] {
                     idx[k] = best.0;
-                    last_move = Some(k);
+                    last_move = Some(if m < c.n { k + 1 } else { k });
                 }
                 c.row_times_slice(&self.left[..c.r0], idx[k], &mut self.next_left[..c.r1]);
                 std::mem::swap(&mut self.left, &mut self.next_left);
@@ -200,9 +217,9 @@ mod tests {
             for passes in 1..=5 {
                 let (mut a, mut b) = (start.clone(), start.clone());
                 let mut full = Refine::default();
-                let va = full.maximize_impl(&cores, &v0, &mut a, passes, None, false);
+                let va = full.maximize_impl(&cores, &v0, &mut a, passes, None, &[], false);
                 let mut early = Refine::default();
-                let vb = early.maximize(&cores, &v0, &mut b, passes, None);
+                let vb = early.maximize(&cores, &v0, &mut b, passes, None, &[]);
                 assert_eq!(a, b, "case {case}, {passes} passes");
                 assert_eq!(va.to_bits(), vb.to_bits(), "case {case}, {passes} passes");
                 assert!(early.sites_scanned <= full.sites_scanned);
@@ -218,6 +235,44 @@ mod tests {
             }
         }
         assert!(saved > 0, "no confirming pass was shortened");
+    }
+
+    /// With windows, the early stop still gives the full passes' result bit for bit, and
+    /// when the passes end before their limit no node inside a site's window around the
+    /// final index is better (brute force on the full product); windows leave the value
+    /// no better than every node would.
+    #[test]
+    fn windowed_refinement_is_a_maximum_inside_its_windows() {
+        let mut rng = Rng::new(17);
+        for case in 0..300 {
+            let (cores, v0, start) = random_case(&mut rng);
+            let windows: Vec<usize> = cores.iter().map(|_| rng.below(3)).collect();
+            let passes = 1 + rng.below(12);
+            let (mut a, mut b) = (start.clone(), start.clone());
+            let mut full = Refine::default();
+            let va = full.maximize_impl(&cores, &v0, &mut a, passes, None, &windows, false);
+            let mut early = Refine::default();
+            let vb = early.maximize(&cores, &v0, &mut b, passes, None, &windows);
+            assert_eq!(a, b, "case {case}");
+            assert_eq!(va.to_bits(), vb.to_bits(), "case {case}");
+            if full.sites_scanned < passes * cores.len() {
+                let value = |idx: &[usize]| early.clone().value(&cores, &v0, idx);
+                for (k, c) in cores.iter().enumerate() {
+                    let w = windows[k];
+                    let (lo, hi) = if w > 0 && 2 * w + 1 < c.n {
+                        let lo = b[k].saturating_sub(w).min(c.n - (2 * w + 1));
+                        (lo, lo + 2 * w)
+                    } else {
+                        (0, c.n - 1)
+                    };
+                    for i in lo..=hi {
+                        let mut x = b.clone();
+                        x[k] = i;
+                        assert!(value(&x) <= vb + 1e-12, "case {case}: site {k} node {i}");
+                    }
+                }
+            }
+        }
     }
 
     /// The first site's candidates from a precomputed `v0 G_1` give the same refinement as
@@ -243,13 +298,13 @@ mod tests {
             let start = vec![case % n1, 0, n3 - 1];
             let (mut a, mut b) = (start.clone(), start.clone());
             let mut r = Refine::default();
-            let va = r.maximize(&cores, &v0, &mut a, 5, None);
+            let va = r.maximize(&cores, &v0, &mut a, 5, None, &[]);
             let first = FirstProduct {
                 data: &first,
                 offset: 0,
                 stride: 1,
             };
-            let vb = r.maximize(&cores, &v0, &mut b, 5, Some(first));
+            let vb = r.maximize(&cores, &v0, &mut b, 5, Some(first), &[]);
             assert_eq!(a, b, "case {case}");
             assert!(
                 (va - vb).abs() <= 1e-12 * va.abs().max(1.0),
