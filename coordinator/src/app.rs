@@ -650,8 +650,9 @@ fn systems() {
         }
     }
     println!("hyperparameters (--set key=value), defaults:");
-    let d = serde_json::to_value(TtpiConfig::default()).expect("serializable");
+    let d = TtpiConfig::default().value_table().expect("serializable");
     for (k, help) in CONFIG_KEYS {
-        println!("    {:<16} default {:<12} {}", k, d[k].to_string(), help);
+        let v = d.get(*k).map_or_else(|| "?".to_string(), |v| v.to_string());
+        println!("    {:<16} default {:<12} {}", k, v, help);
     }
 }

@@ -357,19 +357,13 @@ pub const CONFIG_KEYS: &[(&str, &str)] = &[
 ];
 
 impl TtpiConfig {
-    /// Applies `key=value` overrides for config keys; returns the pairs that are not
-    /// config keys (system parameters) untouched.
-    pub fn apply(&mut self, pairs: &BTreeMap<String, String>) -> Result<BTreeMap<String, String>, String> {
-        let mut rest = BTreeMap::new();
-        let mut table = toml::Table::try_from(&*self).map_err(|e| e.to_string())?;
+    /// Every key with its value, those a file leaves out at their defaults included.
+    pub fn value_table(&self) -> Result<toml::Table, String> {
+        let mut table = toml::Table::try_from(self).map_err(|e| e.to_string())?;
         // Keys left out of the serialised form at their default.
         for (k, v) in [
             ("value_max_rank", self.value_max_rank),
             ("ttgo_refine_window", self.ttgo_refine_window),
-        ] {
-            table.entry(k).or_insert(toml::Value::Integer(v as i64));
-        }
-        for (k, v) in [
             ("value_rook_passes", self.value_rook_passes),
             ("advantage_rook_passes", self.advantage_rook_passes),
         ] {
@@ -384,6 +378,14 @@ impl TtpiConfig {
         table
             .entry("cross_mid_sweep_stop")
             .or_insert(toml::Value::Boolean(self.cross_mid_sweep_stop));
+        Ok(table)
+    }
+
+    /// Applies `key=value` overrides for config keys; returns the pairs that are not
+    /// config keys (system parameters) untouched.
+    pub fn apply(&mut self, pairs: &BTreeMap<String, String>) -> Result<BTreeMap<String, String>, String> {
+        let mut rest = BTreeMap::new();
+        let mut table = self.value_table()?;
         for (k, v) in pairs {
             let Some(old) = table.get(k) else {
                 rest.insert(k.clone(), v.clone());
@@ -642,6 +644,19 @@ mod tests {
             p.insert("advantage_round".to_string(), bad.to_string());
             let e = c.apply(&p).unwrap_err();
             assert!(e.contains("advantage_round"), "{bad}: {e}");
+        }
+    }
+
+    /// Every documented key has a default value to show (`ttpi systems`) and to override,
+    /// including those a file leaves out; every key of the table is documented.
+    #[test]
+    fn every_config_key_has_a_default_in_the_value_table() {
+        let t = TtpiConfig::default().value_table().unwrap();
+        for (k, _) in CONFIG_KEYS {
+            assert!(t.contains_key(*k), "{k} has no default in the value table");
+        }
+        for k in t.keys() {
+            assert!(CONFIG_KEYS.iter().any(|(d, _)| d == k), "{k} is not documented");
         }
     }
 
