@@ -187,7 +187,11 @@ fn decode_everything(bytes: &[u8]) {
     for limits in [Limits::default(), loose] {
         if let Ok(m) = decode_with(bytes, &limits) {
             let again = encode_with(&m, &limits).expect("a decoded message re-encodes");
-            assert_eq!(decode_with(&again, &limits).expect("and decodes again"), m);
+            let m2 = decode_with(&again, &limits).expect("and decodes again");
+            // Compared as canonical bytes, not as messages: under the loose limits a NaN
+            // coordinate decodes fine and never equals itself (a random proptest seed
+            // found such a frame in CI).
+            assert_eq!(encode_with(&m2, &limits).expect("re-encodes again"), again);
         }
         let _ = decode_model_with(bytes, &limits);
         let _ = decode_policy_request(bytes, &limits);
@@ -195,8 +199,19 @@ fn decode_everything(bytes: &[u8]) {
     }
 }
 
+/// `cases` cases from a fixed seed (the same cases on every run, as CI needs), with no
+/// failure file (the tests have no `lib.rs` beside them to put one next to).
+fn fixed_config(cases: u32) -> ProptestConfig {
+    ProptestConfig {
+        cases,
+        rng_seed: proptest::test_runner::RngSeed::Fixed(0x7712_5eed),
+        failure_persistence: None,
+        ..ProptestConfig::default()
+    }
+}
+
 proptest! {
-    #![proptest_config(ProptestConfig::with_cases(256))]
+    #![proptest_config(fixed_config(256))]
 
     #[test]
     fn valid_messages_round_trip(m in message()) {

@@ -63,8 +63,18 @@ fn ranks_le(a: &TensorTrain, b: &TensorTrain) -> bool {
     a.ranks().iter().zip(b.ranks()).all(|(x, y)| *x <= y)
 }
 
+/// `cases` cases from a fixed seed (the same cases on every run), with no failure file.
+fn fixed_config(cases: u32) -> ProptestConfig {
+    ProptestConfig {
+        cases,
+        rng_seed: proptest::test_runner::RngSeed::Fixed(0x0b5_5eed),
+        failure_persistence: None,
+        ..ProptestConfig::default()
+    }
+}
+
 proptest! {
-    #![proptest_config(ProptestConfig::with_cases(32))]
+    #![proptest_config(fixed_config(32))]
 
     #[test]
     fn inner_products_are_symmetric_and_match_dense((a, b) in pair()) {
