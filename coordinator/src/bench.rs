@@ -1,5 +1,6 @@
 //! `ttpi bench`: trains each benchmark case in-process with its settings, evaluates it on
-//! the system's protocol and reports success, mu, training time and ranks.
+//! the system's protocol and reports success, mu, training time, the acting policy's
+//! one-state latency and ranks.
 //!
 //! The settings of each case are `--set` strings in [`CASES`] (tuned there, nowhere else).
 //! Training is deterministic, so repeated runs differ only in time: the figures of merit
@@ -105,11 +106,36 @@ pub struct BenchRow {
     pub seconds_advantage: f64,
     pub seconds_policy: f64,
     pub seconds_dynamics: f64,
+    /// One acting call on one state (the acting policy: TTGO and any lookahead or
+    /// guard), p50 over [`ACT_STATES`] initial states of the protocol, in microseconds, on
+    /// the calling thread.
+    pub act_us: f64,
     /// Largest TT rank of the final V and A.
     pub value_rank: usize,
     pub advantage_rank: usize,
     /// The machine the times were measured on ([`machine`]).
     pub machine: String,
+}
+
+/// States whose one-state acting calls [`BenchRow::act_us`] times.
+pub const ACT_STATES: usize = 200;
+
+/// The p50 of one-state `act` calls over [`ACT_STATES`] initial states (seed 7), in
+/// microseconds. Each call runs on this thread (a single state is one TTGO chunk).
+fn act_latency_us(sys: &dyn worker::System, policy: &worker::policy::GreedyPolicy) -> Result<f64, String> {
+    let mut rng = tt::rng::Rng::new(7);
+    let mut action = vec![0.0; sys.action_dim()];
+    let mut us = Vec::with_capacity(ACT_STATES);
+    for _ in 0..ACT_STATES {
+        let s = sys.initial_state(&mut rng);
+        let t = std::time::Instant::now();
+        policy
+            .act(sys, &s, &mut action)
+            .map_err(|e| format!("acting: {e}"))?;
+        us.push(t.elapsed().as_secs_f64() * 1e6);
+    }
+    us.sort_by(f64::total_cmp);
+    Ok(us[us.len() / 2])
 }
 
 /// The machine times are measured on, in one line: the CPU's model name (with its family
@@ -204,6 +230,7 @@ pub fn run_case(case: &BenchCase, runs: usize, extra: &[String]) -> Result<Bench
     let sys = run.sys.as_ref();
     let policy = acting_policy(&first, sys, &run.cfg)?;
     let rep = evaluate_policy(sys, Some(&policy), sys.episodes(), 0)?;
+    let act_us = act_latency_us(sys, &policy)?;
     let params: Vec<String> = run.params.iter().map(|(k, v)| format!("{k}={v}")).collect();
     let mut sorted = timed.clone();
     sorted.sort_by(|a, b| a.0.total_cmp(&b.0));
@@ -229,6 +256,7 @@ pub fn run_case(case: &BenchCase, runs: usize, extra: &[String]) -> Result<Bench
         seconds_advantage: median.1 .1,
         seconds_policy: median.1 .2,
         seconds_dynamics: median.1 .3,
+        act_us,
         value_rank: first.value.tt.max_rank(),
         advantage_rank: first.advantage.tt.max_rank(),
         machine: machine(),
@@ -238,7 +266,7 @@ pub fn run_case(case: &BenchCase, runs: usize, extra: &[String]) -> Result<Bench
 /// The table header line.
 pub fn header() -> String {
     format!(
-        "{:<14} {:>8} {:>7} {:>5} {:>9} {:>8} {:>8} {:>8} {:>6} {:>6} {:>6}  params",
+        "{:<14} {:>8} {:>7} {:>5} {:>9} {:>8} {:>8} {:>8} {:>6} {:>8} {:>6} {:>6}  params",
         "system",
         "success",
         "mu",
@@ -248,6 +276,7 @@ pub fn header() -> String {
         "adv_s",
         "policy_s",
         "dyn_s",
+        "act_us",
         "V_rank",
         "A_rank"
     )
@@ -256,7 +285,7 @@ pub fn header() -> String {
 /// One table line for a row (the parameters last: their width varies).
 pub fn table_line(r: &BenchRow) -> String {
     format!(
-        "{:<14} {:>7.1}% {:>7.3} {:>5} {:>9.2} {:>8.2} {:>8.2} {:>8.2} {:>6} {:>6} {:>6}  {}",
+        "{:<14} {:>7.1}% {:>7.3} {:>5} {:>9.2} {:>8.2} {:>8.2} {:>8.2} {:>6} {:>8.1} {:>6} {:>6}  {}",
         r.system,
         100.0 * r.success_rate,
         r.mu,
@@ -266,6 +295,7 @@ pub fn table_line(r: &BenchRow) -> String {
         r.seconds_advantage,
         r.seconds_policy,
         format!("{:.2}", r.seconds_dynamics),
+        r.act_us,
         r.value_rank,
         r.advantage_rank,
         if r.params.is_empty() { "-" } else { &r.params },

@@ -395,6 +395,8 @@ fn bench_reports_one_json_row_per_case() {
         let dynamics = r["seconds_dynamics"].as_f64().unwrap();
         assert!(dynamics > 0.0, "dynamics time {dynamics}");
         assert!(r["value_rank"].as_u64().unwrap() >= 1);
+        let act = r["act_us"].as_f64().unwrap();
+        assert!(act > 0.0 && act < 1e6, "one-state acting {act} us");
         let s = r["success_rate"].as_f64().unwrap();
         assert!((0.0..=1.0).contains(&s));
     }
