@@ -216,8 +216,8 @@ impl Ttgo {
 
     /// Best completions of `out_val.len()` states stored row-major in `states` (`m`
     /// values each): indices row-major in `out_idx` (`d - m` each), values of `T` in
-    /// `out_val`. The beams of `max(1, BATCH_ROWS / K)` states run together; one scratch
-    /// per call, nothing allocated per state.
+    /// `out_val`. The beams of `max(1, BATCH_ROWS / K)` states run together; the buffers
+    /// are the thread's, kept between calls, so nothing is allocated per state.
     pub fn argmax_batch(&self, states: &[f64], out_idx: &mut [u32], out_val: &mut [f64]) -> Result<()> {
         let (m, f) = (self.n_prefix, self.n_free());
         let n = out_val.len();
@@ -227,36 +227,33 @@ impl Ttgo {
             states.len(),
             out_idx.len()
         );
-        let r = self.shifted.tt.cores()[m].r0;
-        let per = (BATCH_ROWS / self.opts.beam.max(1)).max(1);
         // One scratch per thread, kept between calls: a one-state query (acting) would
         // otherwise allocate and fault in every buffer of the beam each time.
         SCRATCH.with(|cell| match cell.try_borrow_mut() {
             Ok(mut guard) => {
                 let (scratch, rows) = &mut *guard;
-                self.argmax_batch_with(states, out_idx, out_val, per, r, scratch, rows)
+                self.argmax_batch_with(states, out_idx, out_val, scratch, rows)
             }
             // Re-entered on this thread (not done today): fresh buffers.
             Err(_) => {
-                let (mut scratch, mut rows) = (TtgoScratch::default(), Vec::new());
-                self.argmax_batch_with(states, out_idx, out_val, per, r, &mut scratch, &mut rows)
+                self.argmax_batch_with(states, out_idx, out_val, &mut Default::default(), &mut Vec::new())
             }
         })
     }
 
-    #[allow(clippy::too_many_arguments)]
+    /// [`Self::argmax_batch`] on given buffers (shapes already checked).
     fn argmax_batch_with(
         &self,
         states: &[f64],
         out_idx: &mut [u32],
         out_val: &mut [f64],
-        per: usize,
-        r: usize,
         scratch: &mut TtgoScratch,
         rows: &mut Vec<f64>,
     ) -> Result<()> {
         let (m, f) = (self.n_prefix, self.n_free());
         let n = out_val.len();
+        let r = self.shifted.tt.cores()[m].r0;
+        let per = (BATCH_ROWS / self.opts.beam.max(1)).max(1);
         // The thread's cache may hold a row of another TT.
         scratch.prefix.forget();
         rows.reserve(per * r);

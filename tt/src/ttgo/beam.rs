@@ -329,11 +329,11 @@ impl Beam {
         // lies in {w >= t}: filtering first shrinks the selection without changing it.
         let weight = &self.weight[..ks * n];
         let t = if keep == ks {
-            // `larger` is one `maxpd` (NaN never wins, so a parent whose children are
-            // all NaN keeps -inf and filters nothing out); `f64::max`'s NaN rule cost
-            // four instructions per child and was 18 % of `Beam::run` in one-state
-            // queries. Exact either way, so the kept set is the same.
-            // Parents four at a time (one vector per column), the rest one by one.
+            // Parents four at a time (one vector per column), the rest one by one, by
+            // `larger`: one `maxpd` (NaN never wins, so a parent whose children are all
+            // NaN keeps -inf and filters nothing out); `f64::max`'s NaN rule cost four
+            // instructions per child and was 18 % of `Beam::run` in one-state queries.
+            // Exact either way, so the kept set is the same.
             let pm = &mut self.parent_max;
             pm.clear();
             pm.resize(ks, f64::NEG_INFINITY);
@@ -671,7 +671,8 @@ mod tests {
                 ..Default::default()
             };
             beam.select(ks, n, ks);
-            let mut got: Vec<u32> = beam.cand[..ks.min(beam.cand.len())].iter().map(|c| c.1).collect();
+            // At least ks candidates pass the threshold (each parent's heaviest child).
+            let mut got: Vec<u32> = beam.cand[..ks].iter().map(|c| c.1).collect();
             got.sort_unstable();
             let mut all: Vec<(f64, u32)> = beam
                 .weight
@@ -680,7 +681,7 @@ mod tests {
                 .map(|(i, &w)| (w, i as u32))
                 .collect();
             all.sort_by(|x, y| y.0.total_cmp(&x.0).then(x.1.cmp(&y.1)));
-            let mut want: Vec<u32> = all[..ks.min(ks * n)].iter().map(|c| c.1).collect();
+            let mut want: Vec<u32> = all[..ks].iter().map(|c| c.1).collect();
             want.sort_unstable();
             assert_eq!(got, want, "case {case}: ks {ks}, n {n}");
         }

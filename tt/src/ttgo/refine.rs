@@ -106,9 +106,11 @@ impl Refine {
             }
             let r0 = cores[0].r0;
             self.left[..r0].copy_from_slice(&v0[..r0]);
-            let mut last_move = None;
+            // Where the next pass may stop: the site of this pass's last move, or the one
+            // after it when that move also moved the site's window.
+            let mut next_stop = None;
             for (k, c) in cores.iter().enumerate() {
-                if k == stop_at && last_move.is_none() {
+                if k == stop_at && next_stop.is_none() {
                     break;
                 }
                 self.sites_scanned += 1;
@@ -155,12 +157,12 @@ impl Refine {
                 }
                 if best.0 != idx[k] {
                     idx[k] = best.0;
-                    last_move = Some(if m < c.n { k + 1 } else { k });
+                    next_stop = Some(if m < c.n { k + 1 } else { k });
                 }
                 c.row_times_slice(&self.left[..c.r0], idx[k], &mut self.next_left[..c.r1]);
                 std::mem::swap(&mut self.left, &mut self.next_left);
             }
-            match last_move {
+            match next_stop {
                 Some(k) if early_stop => stop_at = k,
                 Some(_) => {}
                 None => break,
