@@ -147,6 +147,16 @@ pub struct TtpiConfig {
     /// Not written when 0.
     #[serde(default, skip_serializing_if = "is_zero")]
     pub ttgo_refine_window: usize,
+    /// Training: each action of the policy queried inside training is polished by this
+    /// many passes of coordinate search on the exact one-step value `R + gamma V_{k-1}(f)`
+    /// (the acting `lookahead`'s search, [`worker::kernels::polish`]), 0 = TTGO's action
+    /// as it is. Where A is too coarse to rank actions (hard-move(24): ranks 40 over 52
+    /// variables) its argmax jumps between neighbouring states, and the value crosses of
+    /// that policy blew up; polished, the value kept rank 3 (README, Speed). Costs
+    /// `sum(n_i)` steps and V evaluations per pass and state. Not with `backup = max` or
+    /// stochastic training (validated). Not written when 0.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub train_lookahead: usize,
     /// Every cross stops inside a half-sweep once its hold-out agrees
     /// ([`tt::cross::CrossOptions::mid_sweep_stop`], the library's default since session
     /// 21); off in TTPI, whose policies were validated without it. Not written when off.
@@ -240,6 +250,7 @@ impl Default for TtpiConfig {
             cross_pivot_margin: unit(),
             advantage_round: 0.0,
             ttgo_refine_window: 0,
+            train_lookahead: 0,
             value_max_rank: 0,
             cross_mid_sweep_stop: false,
         }
@@ -354,6 +365,10 @@ pub const CONFIG_KEYS: &[(&str, &str)] = &[
         "ttgo_refine_window",
         "acting: TTGO refinement tries the 2w+1 nodes nearest each continuous action's index; 0 = every node",
     ),
+    (
+        "train_lookahead",
+        "training: polish each training policy action by this many coordinate passes on the exact one-step value (0 = off)",
+    ),
 ];
 
 impl TtpiConfig {
@@ -364,6 +379,7 @@ impl TtpiConfig {
         for (k, v) in [
             ("value_max_rank", self.value_max_rank),
             ("ttgo_refine_window", self.ttgo_refine_window),
+            ("train_lookahead", self.train_lookahead),
             ("value_rook_passes", self.value_rook_passes),
             ("advantage_rook_passes", self.advantage_rook_passes),
         ] {
@@ -536,6 +552,24 @@ impl TtpiConfig {
                 self.ttgo_refine_window
             ));
         }
+        if self.train_lookahead > worker::kernels::MAX_POLISH_PASSES {
+            return Err(format!(
+                "config key 'train_lookahead' = {} must be at most {}",
+                self.train_lookahead,
+                worker::kernels::MAX_POLISH_PASSES
+            ));
+        }
+        if self.train_lookahead > 0 && (self.stochastic || self.backup == "max") {
+            return Err(format!(
+                "config key 'train_lookahead' = {} polishes on the deterministic policy backup: not with {}",
+                self.train_lookahead,
+                if self.stochastic {
+                    "stochastic = true"
+                } else {
+                    "backup = max"
+                }
+            ));
+        }
         if self.lookahead_table > 0 && self.lookahead == 0 {
             return Err(format!(
                 "config key 'lookahead_table' = {} needs lookahead >= 1 (or set lookahead_table=0)",
@@ -644,6 +678,27 @@ mod tests {
             p.insert("advantage_round".to_string(), bad.to_string());
             let e = c.apply(&p).unwrap_err();
             assert!(e.contains("advantage_round"), "{bad}: {e}");
+        }
+    }
+
+    /// `train_lookahead` is absent from files at 0 and refused above 64 and where training
+    /// has no policy backup to polish (`backup = max`, stochastic).
+    #[test]
+    fn train_lookahead_is_bounded_and_refused_without_a_policy_backup() {
+        let mut c = TtpiConfig::default();
+        assert!(!serde_json::to_string(&c).unwrap().contains("train_lookahead"));
+        let set = |k: &str, v: &str| BTreeMap::from([(k.to_string(), v.to_string())]);
+        c.apply(&set("train_lookahead", "2")).unwrap();
+        assert_eq!(c.train_lookahead, 2);
+        let text = serde_json::to_string(&c).unwrap();
+        assert_eq!(serde_json::from_str::<TtpiConfig>(&text).unwrap(), c);
+        for (k, v) in [
+            ("train_lookahead", "65"),
+            ("backup", "max"),
+            ("stochastic", "true"),
+        ] {
+            let e = c.clone().apply(&set(k, v)).unwrap_err();
+            assert!(e.contains("train_lookahead"), "{k}={v}: {e}");
         }
     }
 

@@ -115,6 +115,10 @@ pub trait Evaluator: Sync {
         states: &[f64],
         actions: &mut [f64],
     ) -> Result<(), String>;
+    /// `actions` (in place) polished by `passes` coordinate passes on the exact one-step
+    /// value on `value` ([`kernels::polish`]; the `train_lookahead` key).
+    fn polish(&self, value: &Model, passes: usize, states: &[f64], actions: &mut [f64])
+        -> Result<(), String>;
 }
 
 /// The coordinates of `n` grid points given as node indices (`idx`, `n x grids.len()`),
@@ -263,4 +267,42 @@ impl Evaluator for InProcess<'_> {
             .map_err(|e| format!("policy: {e}"))?;
         self.sys.check_failure()
     }
+
+    fn polish(
+        &self,
+        value: &Model,
+        passes: usize,
+        states: &[f64],
+        actions: &mut [f64],
+    ) -> Result<(), String> {
+        check_polish(self.sys, passes, states, actions)?;
+        kernels::polish(self.sys, &value.function, passes, states, actions);
+        self.sys.check_failure()
+    }
+}
+
+/// The shapes and pass count of an [`Evaluator::polish`] request, checked before any
+/// kernel runs. O(1).
+pub(crate) fn check_polish(
+    sys: &dyn System,
+    passes: usize,
+    states: &[f64],
+    actions: &[f64],
+) -> Result<(), String> {
+    let (ds, da) = (sys.state_dim(), sys.action_dim());
+    let n = states.len() / ds.max(1);
+    if states.len() != n * ds || actions.len() != n * da {
+        return Err(format!(
+            "{} states for {} action values",
+            states.len(),
+            actions.len()
+        ));
+    }
+    if passes > kernels::MAX_POLISH_PASSES {
+        return Err(format!(
+            "{passes} polish passes: at most {} are allowed",
+            kernels::MAX_POLISH_PASSES
+        ));
+    }
+    Ok(())
 }

@@ -27,8 +27,10 @@ pub struct PolicyCache<'e> {
     actions: Vec<f64>,
     /// States sent to the policy so far.
     pub queries: usize,
-    /// Seconds spent in policy queries so far.
+    /// Seconds spent in policy queries (and their polish) so far.
     pub seconds: f64,
+    /// The value each new action is polished on and the passes (`train_lookahead`).
+    polish: Option<(Model, usize)>,
 }
 
 impl<'e> PolicyCache<'e> {
@@ -50,7 +52,15 @@ impl<'e> PolicyCache<'e> {
             actions: Vec::new(),
             queries: 0,
             seconds: 0.0,
+            polish: None,
         }
+    }
+
+    /// This cache with each new action polished by `passes` coordinate passes on the
+    /// exact one-step value on `value` ([`Evaluator::polish`]); 0 passes: unchanged.
+    pub fn with_polish(mut self, value: Model, passes: usize) -> Self {
+        self.polish = (passes > 0).then_some((value, passes));
+        self
     }
 
     /// The actions of the grid states `idx` (`N x state_dim` indices) whose values are
@@ -78,7 +88,14 @@ impl<'e> PolicyCache<'e> {
                 .flat_map(|&p| points[p * ds..(p + 1) * ds].iter().copied())
                 .collect();
             let mut a = vec![0.0; todo.len() * da];
-            if let Err(e) = self.eval.policy(&self.advantage, &self.opts, &s, &mut a) {
+            let got = self
+                .eval
+                .policy(&self.advantage, &self.opts, &s, &mut a)
+                .and_then(|()| match &self.polish {
+                    Some((value, passes)) => self.eval.polish(value, *passes, &s, &mut a),
+                    None => Ok(()),
+                });
+            if let Err(e) = got {
                 // Forget the states of the failed batch so the cache stays consistent.
                 self.slots
                     .retain(|_, slot| *slot < self.actions.len() / da.max(1));
@@ -114,4 +131,71 @@ fn state_key(idx: &[u32]) -> u128 {
             let x = (k ^ i as u128).wrapping_mul(0x2360_ED05_1FC6_5DA4_4385_DF64_9FCC_F645);
             x ^ (x >> 67)
         })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::dispatch::InProcess;
+    use std::collections::BTreeMap;
+    use tt::{Grid, TensorTrain, TtFunction};
+
+    /// A rank-1 TT on `grids` whose every core is a bowl centred per variable.
+    fn bowl(grids: Vec<Grid>) -> TtFunction {
+        let sizes: Vec<usize> = grids.iter().map(Grid::len).collect();
+        let mut tt = TensorTrain::constant(&sizes, 1.0).unwrap();
+        for (k, c) in tt.cores_mut().iter_mut().enumerate() {
+            let n = c.data.len() as f64;
+            for (i, x) in c.data.iter_mut().enumerate() {
+                let t = i as f64 / n - 0.3 - 0.07 * k as f64;
+                *x = 1.0 + 4.0 * t * t;
+            }
+        }
+        TtFunction::with_interp(tt, grids, tt::Interp::Linear).unwrap()
+    }
+
+    /// With a polish, each new grid state's action is TTGO's polished on V: never worse
+    /// in the exact backup, here better for some state, and cached like any other.
+    #[test]
+    fn polished_actions_are_no_worse_in_the_backup_and_cached() {
+        let params = BTreeMap::from([("actuators".to_string(), "3".to_string())]);
+        let sys = worker::systems::build_system("hard-move", &params).unwrap();
+        let (ds, da) = (sys.state_dim(), sys.action_dim());
+        let sg = sys.state_grids();
+        let all: Vec<Grid> = sg.iter().cloned().chain(sys.action_grids()).collect();
+        let (adv, value) = (bowl(all), bowl(sg.clone()));
+        let eval = InProcess::new(sys.as_ref());
+        let opts = PolicyOptions {
+            beam: 2,
+            box_guard: false,
+            refine_passes: 0,
+            round_tol: 0.0,
+            refine_window: 0,
+        };
+        let idx: Vec<u32> = (0..8u32 * ds as u32).map(|k| (k * 5 + k / 4) % 16).collect();
+        let mut pts = Vec::new();
+        crate::ttpi::index_to_points(&idx, &sg, &mut pts);
+        let (mut plain, mut polished) = (Vec::new(), Vec::new());
+        PolicyCache::new(&eval, Model::new(adv.clone()), opts, ds, da)
+            .actions(&idx, &pts, &mut plain)
+            .unwrap();
+        let mut cache =
+            PolicyCache::new(&eval, Model::new(adv), opts, ds, da).with_polish(Model::new(value.clone()), 1);
+        cache.actions(&idx, &pts, &mut polished).unwrap();
+        let queries = cache.queries;
+        let mut again = Vec::new();
+        cache.actions(&idx, &pts, &mut again).unwrap();
+        assert_eq!((cache.queries, &again), (queries, &polished), "not cached");
+        let q = |a: &[f64]| {
+            let mut out = vec![0.0; pts.len() / ds];
+            worker::kernels::backup(sys.as_ref(), &value, &pts, a, &mut out);
+            out
+        };
+        let (q0, q1) = (q(&plain), q(&polished));
+        assert!(q0.iter().zip(&q1).all(|(a, b)| b >= a), "{q0:?} vs {q1:?}");
+        assert!(
+            q0.iter().zip(&q1).any(|(a, b)| b > a),
+            "the polish changed nothing"
+        );
+    }
 }

@@ -509,7 +509,9 @@ fn every_training_mode_trains_on_workers() {
     ]);
     // The even-odd bond order (fewer, larger requests) on workers, as in process.
     let even_odd = hard_move_sets(&["actuators=3", "bond_order=even-odd"]);
-    let cases: [(&str, &[&str], &str); 4] = [
+    // The training policy polished on V (hard-move(24)'s recipe), on workers.
+    let polished = hard_move_sets(&["actuators=3", "train_lookahead=1"]);
+    let cases: [(&str, &[&str], &str); 5] = [
         (
             "pivoting",
             &["state_nodes=10", "action_nodes=5", "value_updates=3"],
@@ -522,6 +524,7 @@ fn every_training_mode_trains_on_workers() {
         ),
         ("hard-move", &stochastic, "AdvantageNoisy"),
         ("hard-move", &even_odd, "Advantage"),
+        ("hard-move", &polished, "Polish"),
     ];
     for (c, (system, sets, kernel)) in cases.into_iter().enumerate() {
         let d = dir(&format!("mode-{c}-{system}"));

@@ -44,9 +44,10 @@
 //! kernel, 1..=1024, default 10; `ttpi.ttgo_refine`, `ttpi.box_guard` likewise;
 //! `ttpi.action_hold`: every kernel steps the system with each action held that many
 //! steps, 1..=1000, default 1; `ttpi.backup_actions`: nodes per action variable of the
-//! BackupMax kernel's action table, which a job without it refuses); a Backup /
-//! Advantage / BackupMax / AdvantageNoisy batch names a role-1 (value) model, a Policy
-//! batch a role-2 (advantage) model.
+//! BackupMax kernel's action table, which a job without it refuses; `ttpi.polish_passes`:
+//! coordinate passes of the Polish kernel, 1..=64, which a job without it refuses); a
+//! Backup / Advantage / BackupMax / AdvantageNoisy / Polish batch names a role-1 (value)
+//! model, a Policy batch a role-2 (advantage) model.
 //!
 //! ## Identities
 //!
@@ -95,7 +96,8 @@
 //! Model references `ref` are `(u8 role, id hash)`; roles: 1 value function, 2
 //! normalised advantage (policy). Kernel codes: 1 Backup, 2 Advantage, 3 Dynamics,
 //! 4 Policy, 5 BackupMax (no actions: the max over the job's action table),
-//! 6 AdvantageNoisy (each action row is the action, then the noise outcome).
+//! 6 AdvantageNoisy (each action row is the action, then the noise outcome), 7 Polish
+//! (each action row is the starting action; the reply's rows are the polished actions).
 //!
 //! | kind | message | header fields, in order | bulk |
 //! | --- | --- | --- | --- |

@@ -243,6 +243,10 @@ pub enum KernelKind {
     /// TTPI); each point's "action" row is its action then its noise, `action_dim +
     /// noise_dim` values (6).
     AdvantageNoisy,
+    /// Each point's action polished by the job's `ttpi.polish_passes` passes of
+    /// coordinate search on `r(s, a) + gamma V(f(s, a))` over the action grids, starting
+    /// from the action sent; values have the action's dimension (7).
+    Polish,
 }
 
 impl KernelKind {
@@ -255,6 +259,7 @@ impl KernelKind {
             KernelKind::Policy => 4,
             KernelKind::BackupMax => 5,
             KernelKind::AdvantageNoisy => 6,
+            KernelKind::Polish => 7,
         }
     }
     /// The kernel of a wire byte.
@@ -266,6 +271,7 @@ impl KernelKind {
             4 => Ok(KernelKind::Policy),
             5 => Ok(KernelKind::BackupMax),
             6 => Ok(KernelKind::AdvantageNoisy),
+            7 => Ok(KernelKind::Polish),
             _ => Err(ProtoError::Malformed(format!("unknown kernel kind {c}"))),
         }
     }

@@ -48,7 +48,8 @@ fn kernel() -> impl Strategy<Value = KernelKind> {
         Just(KernelKind::Dynamics),
         Just(KernelKind::Policy),
         Just(KernelKind::BackupMax),
-        Just(KernelKind::AdvantageNoisy)
+        Just(KernelKind::AdvantageNoisy),
+        Just(KernelKind::Polish)
     ]
 }
 

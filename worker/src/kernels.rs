@@ -302,3 +302,26 @@ pub fn backup_max(
     });
     step_nanos.into_inner() as f64 * 1e-9
 }
+
+/// Most coordinate passes a [`polish`] may ask for (a job's `ttpi.polish_passes`, the
+/// trainer's `train_lookahead`).
+pub const MAX_POLISH_PASSES: usize = 64;
+
+/// The training policy's polish (`train_lookahead`): each action of `actions` (`N x da`,
+/// row-major, in place) improved by up to `passes` passes of coordinate search on the
+/// exact one-step value `R(s, a) + gamma V(f(s, a))` over `sys`'s action grids
+/// ([`crate::lookahead::Lookahead`]; ties keep the current action). Each state is polished
+/// on its own, so the result does not depend on the batch split. O(N passes sum(n_i)
+/// (step + d r^2)).
+pub fn polish(sys: &dyn System, value: &TtFunction, passes: usize, states: &[f64], actions: &mut [f64]) {
+    let (ds, da) = (sys.state_dim(), sys.action_dim());
+    assert_eq!(
+        states.len() * da,
+        actions.len() * ds,
+        "actions buffer does not match the states"
+    );
+    if passes == 0 || actions.is_empty() {
+        return;
+    }
+    crate::lookahead::Lookahead::new(value.clone(), &sys.action_grids(), passes).polish(sys, states, actions);
+}

@@ -42,6 +42,9 @@ pub const HOLD_PARAM: &str = "ttpi.action_hold";
 /// Job parameter: nodes per action variable of the BackupMax kernel's action table
 /// ([`kernels::action_table`]; 0: every node). A job without it refuses BackupMax.
 pub const BACKUP_ACTIONS_PARAM: &str = "ttpi.backup_actions";
+/// Job parameter: coordinate passes of the Polish kernel ([`kernels::polish`],
+/// 1..=[`kernels::MAX_POLISH_PASSES`]). A job without it refuses Polish.
+pub const POLISH_PARAM: &str = "ttpi.polish_passes";
 /// Longest hold a job may ask for.
 pub const MAX_HOLD: usize = 1000;
 /// Most refinement passes a job may ask for.
@@ -61,6 +64,8 @@ struct Job {
     hold: usize,
     /// The BackupMax action table, when the job has one.
     table: Option<Vec<f64>>,
+    /// Coordinate passes of the Polish kernel (0: the job refuses it).
+    polish: usize,
     /// The system's state and action grids: what node-encoded points and actions index.
     state_grids: Vec<tt::Grid>,
     action_grids: Vec<tt::Grid>,
@@ -316,7 +321,8 @@ impl Service {
             KernelKind::Backup
             | KernelKind::Advantage
             | KernelKind::BackupMax
-            | KernelKind::AdvantageNoisy => ModelRole::Value,
+            | KernelKind::AdvantageNoisy
+            | KernelKind::Polish => ModelRole::Value,
             KernelKind::Policy => ModelRole::Advantage,
             KernelKind::Dynamics => {
                 return Err(err(
@@ -440,6 +446,27 @@ impl Service {
                 .map_err(|_| "the kernel panicked".to_string())
                 .map(|_| 1)
             }
+            KernelKind::Polish => {
+                if job.polish == 0 {
+                    return Err(err(
+                        ErrorCode::BadParams,
+                        format!("a Polish batch needs a job with {POLISH_PARAM}"),
+                    ));
+                }
+                out = match &b.actions {
+                    Some(a) => a
+                        .coords("actions", &job.action_grids)
+                        .map_err(malformed)?
+                        .into_owned(),
+                    None => return Err(err(ErrorCode::Malformed, "a Polish batch needs actions".into())),
+                };
+                let pts = &pts[..];
+                catch_unwind(AssertUnwindSafe(|| {
+                    job.with_model(|sys| kernels::polish(sys, &f, job.polish, pts, &mut out))
+                }))
+                .map_err(|_| "the kernel panicked".to_string())
+                .map(|()| da)
+            }
             KernelKind::Policy => {
                 out = vec![0.0; n * da];
                 job.with_model(|sys| {
@@ -527,6 +554,7 @@ fn build_job(j: &JobSpec) -> Result<Job, (ErrorCode, String)> {
     };
     let mut hold = 1;
     let mut backup_actions = None;
+    let mut polish = 0;
     let bad = |k: &str, v: &str, what: &str| (ErrorCode::BadParams, format!("{k} = {v:?} is not {what}"));
     for (k, v) in &j.params {
         if k == BEAM_PARAM {
@@ -549,6 +577,13 @@ fn build_job(j: &JobSpec) -> Result<Job, (ErrorCode, String)> {
                 .ok()
                 .filter(|h| (1..=MAX_HOLD).contains(h))
                 .ok_or_else(|| bad(k, v, &format!("in 1..={MAX_HOLD}")))?;
+        } else if k == POLISH_PARAM {
+            let max = kernels::MAX_POLISH_PASSES;
+            polish = v
+                .parse::<usize>()
+                .ok()
+                .filter(|p| (1..=max).contains(p))
+                .ok_or_else(|| bad(k, v, &format!("in 1..={max}")))?;
         } else if k == BACKUP_ACTIONS_PARAM {
             backup_actions = Some(v.parse::<usize>().map_err(|_| bad(k, v, "a node count"))?);
         } else if k.starts_with(RESERVED_PREFIX) {
@@ -576,6 +611,7 @@ fn build_job(j: &JobSpec) -> Result<Job, (ErrorCode, String)> {
         policy,
         hold,
         table,
+        polish,
     })
 }
 

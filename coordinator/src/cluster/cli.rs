@@ -32,7 +32,8 @@ pub fn remote_evaluator(cluster: &ClusterArgs, run: &Run) -> Result<Option<Remot
 pub fn evaluator_on(pool: Arc<super::Pool>, run: &Run) -> Result<RemoteEvaluator, String> {
     let max = run.cfg.max_backup().map_err(|e| e.to_string())?;
     Ok(RemoteEvaluator::new(pool, &run.system, &run.params)?
-        .with_training_model(run.cfg.action_hold, max.then_some(run.cfg.backup_actions)))
+        .with_training_model(run.cfg.action_hold, max.then_some(run.cfg.backup_actions))
+        .with_polish(run.cfg.train_lookahead))
 }
 
 /// Per-iteration dispatch figures for the log, and the run's summary line.

@@ -21,7 +21,7 @@ use worker::held::Held;
 use worker::kernels;
 use worker::policy::PolicyOptions;
 use worker::service::{
-    BACKUP_ACTIONS_PARAM, BEAM_PARAM, DEFAULT_BEAM, GUARD_PARAM, HOLD_PARAM, REFINE_PARAM,
+    BACKUP_ACTIONS_PARAM, BEAM_PARAM, DEFAULT_BEAM, GUARD_PARAM, HOLD_PARAM, POLISH_PARAM, REFINE_PARAM,
 };
 use worker::systems::build_system;
 use worker::System;
@@ -46,6 +46,8 @@ pub struct RemoteEvaluator {
     /// action variable: job settings the workers apply too.
     hold: usize,
     backup_actions: Option<usize>,
+    /// Coordinate passes of the Polish kernel (`train_lookahead`; 0: none), a job setting.
+    polish_passes: usize,
     jobs: Mutex<BTreeMap<(usize, usize, bool), Arc<JobWire>>>,
     blobs: Mutex<Vec<(u64, Arc<ModelWire>)>>,
     policy: GreedyCache,
@@ -69,6 +71,7 @@ impl RemoteEvaluator {
             sys,
             hold: 1,
             backup_actions: None,
+            polish_passes: 0,
             jobs: Mutex::new(BTreeMap::new()),
             blobs: Mutex::new(Vec::new()),
             policy: GreedyCache::default(),
@@ -82,6 +85,13 @@ impl RemoteEvaluator {
     pub fn with_training_model(mut self, hold: usize, backup_actions: Option<usize>) -> Self {
         self.hold = hold.max(1);
         self.backup_actions = backup_actions;
+        self
+    }
+
+    /// The same evaluator whose jobs polish the training policy's actions by `passes`
+    /// coordinate passes (`train_lookahead`, the Polish kernel); 0: no polish.
+    pub fn with_polish(mut self, passes: usize) -> Self {
+        self.polish_passes = passes;
         self
     }
 
@@ -122,6 +132,9 @@ impl RemoteEvaluator {
         }
         if let Some(k) = self.backup_actions {
             params.insert(BACKUP_ACTIONS_PARAM.into(), k.to_string());
+        }
+        if self.polish_passes > 0 {
+            params.insert(POLISH_PARAM.into(), self.polish_passes.to_string());
         }
         let spec = JobSpec::new(&self.system, params, vec![]);
         let job_id = spec.job_id;
@@ -550,6 +563,57 @@ impl Evaluator for RemoteEvaluator {
                 states,
                 ds,
                 actions: None,
+            },
+            out: Mutex::new(actions),
+            cols: da,
+            local: &local,
+        };
+        self.pool.run(&job, &model, &src, &self.counters)?;
+        self.sys.check_failure()
+    }
+
+    fn polish(
+        &self,
+        value: &Model,
+        passes: usize,
+        states: &[f64],
+        actions: &mut [f64],
+    ) -> Result<(), String> {
+        crate::dispatch::check_polish(self.sys.as_ref(), passes, states, actions)?;
+        if passes != self.polish_passes {
+            return Err(format!(
+                "{passes} polish passes asked of an evaluator whose jobs polish with {}",
+                self.polish_passes
+            ));
+        }
+        let (ds, da) = (self.sys.state_dim(), self.sys.action_dim());
+        let n = states.len() / ds;
+        if n == 0 || passes == 0 {
+            return Ok(());
+        }
+        let job = self.job(None)?;
+        let model = self.blob(value)?;
+        // The starting actions go out; the polished ones come back into `actions`.
+        let start = actions.to_vec();
+        let local = |s: usize, m: usize, o: &mut [f64]| -> Result<(), String> {
+            o.copy_from_slice(&start[s * da..(s + m) * da]);
+            self.with_model(|sys| {
+                kernels::polish(sys, &value.function, passes, &states[s * ds..(s + m) * ds], o)
+            });
+            Ok(())
+        };
+        let src = Source {
+            job_id: job.job_id,
+            kernel: KernelKind::Polish,
+            model: ModelRef {
+                role: ModelRole::Value,
+                hash: model.hash,
+            },
+            n,
+            points: Points::Coords {
+                states,
+                ds,
+                actions: Some((&start, da)),
             },
             out: Mutex::new(actions),
             cols: da,
