@@ -49,9 +49,15 @@ pub const CASES: &[BenchCase] = &[
     },
     BenchCase {
         system: "hard-move",
-        // As n = 16; the training defaults of n >= 24 raise the cross budget to 6 M and
-        // act on A rounded to 1e-3 (`HardMove::training_defaults`).
+        // As n = 16; the training defaults of n >= 24 raise the cross budget to 6 M,
+        // polish the training policy's actions (`train_lookahead`), and act on A rounded
+        // to 1e-3 then one lookahead pass (`HardMove::training_defaults`).
         sets: &["actuators=24", "pos_nodes=135"],
+    },
+    BenchCase {
+        system: "hard-move",
+        // SYSTEMS.md's largest size, with the defaults of n >= 24.
+        sets: &["actuators=32", "pos_nodes=135"],
     },
     // The six systems of the systems issue, at SYSTEMS.md's grids; each is evaluated on
     // its protocol's episode count (`System::episodes`: 1000 for pushing, else 100).
@@ -315,7 +321,7 @@ mod tests {
             let rest = cfg.apply(&pairs).unwrap();
             worker::systems::build_system(c.system, &rest).unwrap();
         }
-        assert_eq!(select(Some(&["hard-move".to_string()])).unwrap().len(), 5);
+        assert_eq!(select(Some(&["hard-move".to_string()])).unwrap().len(), 6);
         for sys in [
             "point-mass",
             "point-mass-acc",

@@ -367,29 +367,28 @@ impl System for HardMove {
             ("advantage_rook_passes", "1"),
         ];
         if self.n >= 24 {
-            // Session 16, n = 24 with 135 position nodes: at the 2 M default budget the
-            // value crosses of iteration 7 ran to rank 40 (491k evaluations); with 6 M the
-            // training takes 110-190 s. Its advantage (ranks 40 over 52 variables, every
-            // cross ending on its budget) is noisy, and the best acting rounding
-            // (`advantage_round`) depends on the training seed. 100 episodes each:
-            // - seed 0: unrounded 40 % (10 episodes), 3e-4 46 %, 1e-3 76 % (mu 0.657),
-            //   3e-3 100 % (mu 0.755), 1e-2 100 % (mu 0.935; 0.953 / 0.942 on evaluation
-            //   seeds 1 / 2);
-            // - seed 1: unrounded 80 % (20 episodes), 1e-3 87 % (mu 0.623), 3e-3 16 %,
-            //   1e-2 9 %.
-            // 1e-3 has the best mean over both, and acting costs ~6x less than unrounded
-            // (7.5 ms a step). n = 16 is better unrounded (1e-2: 62 %): only n >= 24 rounds.
-            // n = 32 is not solved (session 19, 135 position nodes): with these settings
-            // iteration 8's value crosses ran to rank 40 (over 8 minutes, 81 % of the
-            // samples in TTGO's gemm: every evaluation is a policy query over 64 action
-            // variables), the same with 12 M; with value_max_rank=10 it trains in 1366 s
-            // (policy queries 1281 s, ~170k an iteration from iteration 8) and reaches 1
-            // of 10 episodes (mu 0.457).
-            // Session 22 (n = 24, 100 episodes): advantage_tol 3e-4 gave 100 % on training
-            // seeds 0 and 1 (mu 0.744, 0.868), but seed 2's value crosses then ran to
-            // 2-4 M evaluations an iteration from iteration 7 (787 s for 9 iterations);
-            // 1e-3 trains seed 2 in about a minute to 90 % (mu 0.763). It stays 1e-3.
-            d.extend([("max_evals", "6000000"), ("advantage_round", "1e-3")]);
+            // n >= 24 (135 position nodes), measured in sessions 16-24, 100 episodes each.
+            // - The 2 M default budget let iteration 7's value crosses run to rank 40; with
+            //   6 M every advantage cross (ranks 40 over 52 variables) still ends on it.
+            // - Before `train_lookahead` the value crosses blew up from iteration 7 or 8
+            //   (2-4 M evaluations an iteration at n = 24 under `advantage_tol=3e-4`, 3 M
+            //   at n = 32, every one a policy query): A's argmax jumps between neighbouring
+            //   states, and V^pi of that policy is not low rank. n = 24 reached 76 % (mu
+            //   0.657, seed 0), n = 32 trained to 1 of 10 episodes with value_max_rank=10.
+            // - Session 24: each training action polished by one coordinate pass on the
+            //   exact one-step value. V kept rank 3 through 15 iterations. n = 24, seeds
+            //   0 / 1 / 2, acting with one lookahead pass: 100 % mu 0.922, 100 % 0.900,
+            //   96 % 0.880 (rounded A alone: 100 % 0.908, 100 % 0.834, 83 % 0.758). Two
+            //   passes: 100 % 0.890, 100 % 0.889, 100 % 0.925, training ~2x the policy
+            //   phase. n = 32, seed 0, one pass: 100 %, mu 0.870.
+            // - Acting on A rounded to 1e-3 costs ~6x less than unrounded (7.5 ms a step
+            //   at n = 24); n = 16 is better unrounded (1e-2: 62 %): only n >= 24 rounds.
+            d.extend([
+                ("max_evals", "6000000"),
+                ("advantage_round", "1e-3"),
+                ("train_lookahead", "1"),
+                ("lookahead", "1"),
+            ]);
         }
         d
     }
@@ -461,8 +460,9 @@ impl EpisodeMonitor for HardMoveMonitor {
 mod tests {
     use super::*;
 
-    /// n >= 24 trains with a 6 M budget and acts on A rounded to 1e-3; smaller sizes
-    /// keep the library's budget and the unrounded A.
+    /// n >= 24 trains with a 6 M budget and a polished training policy, and acts on A
+    /// rounded to 1e-3 then one lookahead pass; smaller sizes keep the library's budget,
+    /// TTGO's training actions and the unrounded A.
     #[test]
     fn large_sizes_get_their_budget_and_acting_rounding() {
         let get = |n: usize, k: &str| {
@@ -474,15 +474,15 @@ mod tests {
                 .map(|(_, v)| v)
         };
         for n in [4, 16] {
-            assert_eq!(
-                (get(n, "max_evals"), get(n, "advantage_round")),
-                (None, None),
-                "n = {n}"
-            );
+            for k in ["max_evals", "advantage_round", "train_lookahead", "lookahead"] {
+                assert_eq!(get(n, k), None, "n = {n}: {k}");
+            }
         }
         for n in [24, 32] {
             assert_eq!(get(n, "max_evals"), Some("6000000"), "n = {n}");
             assert_eq!(get(n, "advantage_round"), Some("1e-3"), "n = {n}");
+            assert_eq!(get(n, "train_lookahead"), Some("1"), "n = {n}");
+            assert_eq!(get(n, "lookahead"), Some("1"), "n = {n}");
         }
         assert_eq!(get(24, "advantage_rook_passes"), Some("1"));
     }
