@@ -376,7 +376,7 @@ fn bench_reports_one_json_row_per_case() {
         .lines()
         .map(|l| serde_json::from_str(l).unwrap())
         .collect();
-    assert_eq!(rows.len(), 5, "five hard-move cases");
+    assert_eq!(rows.len(), 6, "six hard-move cases");
     for r in &rows {
         assert_eq!(r["system"], "hard-move");
         assert_eq!(r["runs"], 2);
