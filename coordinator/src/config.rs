@@ -559,7 +559,7 @@ impl TtpiConfig {
                 worker::kernels::MAX_POLISH_PASSES
             ));
         }
-        if self.train_lookahead > 0 && (self.stochastic || self.backup == "max") {
+        if self.train_lookahead > 0 && (self.stochastic || self.max_backup()?) {
             return Err(format!(
                 "config key 'train_lookahead' = {} polishes on the deterministic policy backup: not with {}",
                 self.train_lookahead,

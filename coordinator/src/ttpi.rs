@@ -367,8 +367,10 @@ impl<'a> Trainer<'a> {
         let policy_opts = self.cfg.training_policy_options();
         // With `train_lookahead`, each action is polished on V_{k-1}, the value A_{k-1}
         // was built from: the policy stays fixed within the iteration.
-        let mut cache = PolicyCache::new(self.eval.as_ref(), policy, policy_opts, ds, da)
-            .with_polish(Model::new(st.value.clone()), self.cfg.train_lookahead);
+        let mut cache = PolicyCache::new(self.eval.as_ref(), policy, policy_opts, ds, da);
+        if self.cfg.train_lookahead > 0 {
+            cache = cache.with_polish(Model::new(st.value.clone()), self.cfg.train_lookahead);
+        }
         let sizes: Vec<usize> = self.state_grids.iter().map(Grid::len).collect();
         let mut value = st.value.clone();
         let mut pivots = st.value_pivots.clone();
