@@ -370,6 +370,8 @@ fn tolerance(v: &Value) -> f64 {
 /// One cross run's figures.
 struct Run {
     evals: usize,
+    /// Evaluations the error search spent (included in `evals`).
+    search_evals: usize,
     calls: usize,
     secs: f64,
     rank: usize,
@@ -434,6 +436,7 @@ fn run_one(
     let (tmax, tmin, tms) = ttgo_extrema(&res.tt, bench, &res.pivots.points())?;
     Ok(Run {
         evals: res.evals,
+        search_evals: res.search_evals,
         calls: res.calls,
         secs,
         rank: res.tt.max_rank(),
@@ -516,7 +519,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 name, seed, r.evals, r.calls, r.secs, r.rank, r.term, r.rel, near, r.tmax, r.tmin, r.tms
             );
             json_lines.push(serde_json::json!({
-                "name": name, "seed": seed, "evals": r.evals, "calls": r.calls, "seconds": r.secs, "max_rank": r.rank,
+                "name": name, "seed": seed, "evals": r.evals, "search_evals": r.search_evals, "calls": r.calls, "seconds": r.secs, "max_rank": r.rank,
                 "termination": r.term, "rel_error": r.rel, "near_centre_error": r.near,
                 "ttgo_max": r.tmax, "ttgo_min": r.tmin, "ttgo_ms": r.tms,
                 "ref_max": ref_max, "ref_min": ref_min,
@@ -527,10 +530,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     }
     println!("\nworst case over seeds 0..{seeds} (evals: median / max; errors and TTGO: the worst seed)");
     println!(
-        "{:<10} {:>9} {:>9} {:>9} {:>10} {:>10} {:>12} {:>12} {:>12} {:>12} {:>10}",
+        "{:<10} {:>9} {:>9} {:>10} {:>9} {:>10} {:>10} {:>12} {:>12} {:>12} {:>12} {:>10}",
         "function",
         "evals_med",
         "evals_max",
+        "search_med",
         "calls_med",
         "rel_error",
         "near_err",
@@ -543,6 +547,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     for (name, ref_max, ref_min, runs) in summary {
         let mut ev: Vec<usize> = runs.iter().map(|r| r.evals).collect();
         ev.sort_unstable();
+        let mut search: Vec<usize> = runs.iter().map(|r| r.search_evals).collect();
+        search.sort_unstable();
         let mut calls: Vec<usize> = runs.iter().map(|r| r.calls).collect();
         calls.sort_unstable();
         let worst = |f: &dyn Fn(&Run) -> f64| runs.iter().map(f).fold(f64::NEG_INFINITY, f64::max);
@@ -551,10 +557,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             .filter_map(|r| r.near)
             .fold(None, |a: Option<f64>, e| Some(a.map_or(e, |a| a.max(e))));
         println!(
-            "{:<10} {:>9} {:>9} {:>9} {:>10.2e} {:>10} {:>12.6} {:>12.6} {:>12.6} {:>12.6} {:>10}",
+            "{:<10} {:>9} {:>9} {:>10} {:>9} {:>10.2e} {:>10} {:>12.6} {:>12.6} {:>12.6} {:>12.6} {:>10}",
             name,
             ev[ev.len() / 2],
             ev[ev.len() - 1],
+            search[search.len() / 2],
             calls[calls.len() / 2],
             worst(&|r| r.rel),
             near.map_or("-".to_string(), |e| format!("{e:.2e}")),

@@ -47,11 +47,7 @@ where
     let mut prev: Option<(f64, Vec<usize>)> = None;
     let mut missed_streak = 0usize;
     let mut margin = opts.pivot_margin;
-    let (mut search_error, mut search_evals) = (None, 0usize);
-    let mut climbed: Vec<Vec<u32>> = Vec::new();
-    // The error search's pool of start candidates: the hold-out set and the random probes
-    // (`CrossOptions::error_search_probes`), drawn and assembled once, at the first search.
-    let mut pool: Option<(Vec<u32>, Vec<f64>)> = None;
+    let mut searcher = search::ErrorSearch::default();
     let mut t_blocks: Vec<Option<TBlock>> = vec![None; d];
     let termination = 'outer: loop {
         let forward = sweeps % 2 == 0;
@@ -93,9 +89,13 @@ where
             }
             // The last half-sweep only missed the hold-out: each bond update of this one
             // may be the one that settles it (ackley10's seed 1 paid a whole fourth
-            // half-sweep for it). `CrossOptions::mid_sweep_stop`; not with the error
-            // search, whose check comes at a half-sweep's end; nor after the last group,
-            // where that end's check (with `tol`, above this one's) builds the same TT.
+            // half-sweep for it). `CrossOptions::mid_sweep_stop`; not after the last group,
+            // where that end's check (with `tol`, above this one's) builds the same TT;
+            // nor with the error search. Tried in session 25, a search at this stop:
+            // ackley10 (K = 2, 5,000 probes, 32 seeds) median 509k -> 429k evaluations but
+            // max 565k -> 610k, and needles6 missed a bump on 2 of 32 seeds (none without):
+            // its outliers stand out of a finished half-sweep's TT, whose error elsewhere
+            // is smaller, not out of a mid-sweep one.
             if opts.mid_sweep_stop
                 && g + 1 < n_groups
                 && missed_streak >= 1
@@ -131,41 +131,15 @@ where
                 Some(e) => e <= opts.tol,
                 None => prev.as_ref().is_some_and(|(p, r)| *p <= opts.tol && *r == ranks),
             };
-        if converged && opts.error_search > 0 {
-            let before = cache.evals();
-            if pool.is_none() {
-                let mut stream = Rng::new(opts.seed ^ PROBE_STREAM);
-                let (pidx, pval) = sample(&mut cache, &mut stream, sizes, opts.error_search_probes)?;
-                pool = Some((
-                    [hidx.as_slice(), &pidx].concat(),
-                    [hval.as_slice(), &pval].concat(),
-                ));
+        if converged
+            && opts.error_search > 0
+            && searcher.run(&tt, &mut piv, &mut cache, (&hidx, &hval), opts)?
+        {
+            if sweeps >= opts.max_sweeps {
+                break Termination::MaxSweeps;
             }
-            let pool = pool.as_ref().expect("assembled above");
-            let starts = search_starts(&tt, &piv, &climbed, opts.error_search, pool, cache.max_abs())?;
-            climbed.extend(starts.iter().cloned());
-            let abstol = opts.error_search_gate * opts.tol * cache.max_abs();
-            let found = search::error_search(&tt, &mut cache, &starts, opts.error_search_cycles, abstol)?;
-            search_evals += cache.evals() - before;
-            search_error = Some(found.max_error / cache.max_abs());
-            if !found.val.is_empty() {
-                // Every end point (one per start at most): two climbs may end on two features.
-                let limit = found.val.len();
-                insert_global_pivots(
-                    &mut piv,
-                    &tt,
-                    &found.idx,
-                    &found.val,
-                    opts.tol * cache.max_abs(),
-                    opts.max_rank,
-                    limit,
-                )?;
-                if sweeps >= opts.max_sweeps {
-                    break Termination::MaxSweeps;
-                }
-                prev = None;
-                continue;
-            }
+            prev = None;
+            continue;
         }
         if converged {
             built = Some((tt, he));
@@ -243,50 +217,10 @@ where
         pivot_error: pivot_error(&bond_err, cache.max_abs()),
         holdout_error,
         pivots: piv,
-        search_error,
-        search_evals,
+        search_error: searcher.error,
+        search_evals: searcher.evals,
     })
 }
-
-/// The error search's starts: the current TT's TTGO maximum and minimum (where a TT that
-/// is wrong near its extremum, e.g. at ackley's cusp, is wrong most), then pivot points,
-/// `count` in all, none climbed from before. O(TTGO) plus O(count r d) per candidate.
-fn search_starts(
-    tt: &TensorTrain,
-    piv: &Pivots,
-    climbed: &[Vec<u32>],
-    count: usize,
-    pool: &(Vec<u32>, Vec<f64>),
-    max_abs: f64,
-) -> Result<Vec<Vec<u32>>> {
-    let opts = crate::ttgo::TtgoOptions::default();
-    let extrema = [
-        crate::ttgo::maximize(tt, &opts)?,
-        crate::ttgo::minimize(tt, &opts)?,
-    ];
-    let as_u32 = |x: Vec<usize>| x.into_iter().map(|i| i as u32).collect::<Vec<u32>>();
-    let mut starts: Vec<Vec<u32>> = Vec::with_capacity(count);
-    let mut outliers = search::outliers(tt, &pool.0, &pool.1, max_abs)?.into_iter();
-    let mut firsts = Vec::new();
-    for o in extrema {
-        firsts.extend(outliers.next());
-        firsts.push(as_u32(o.index));
-    }
-    let candidates = firsts.into_iter().chain(piv.points().into_iter().map(as_u32));
-    for x in candidates {
-        if starts.len() == count {
-            break;
-        }
-        if !climbed.contains(&x) && !starts.contains(&x) {
-            starts.push(x);
-        }
-    }
-    Ok(starts)
-}
-
-/// Seeds the error search's probes (`seed ^ PROBE_STREAM`), apart from the hold-out
-/// set's stream, so that the probes do not shift the cross's other random choices.
-const PROBE_STREAM: u64 = 0x9e37_79b9_7f4a_7c15;
 
 /// Half-sweeps in a row with the pivots satisfied and the hold-out error above the
 /// tolerance after which the pivot margin is halved ([`CrossOptions::pivot_margin`]).
@@ -432,7 +366,7 @@ const GLOBAL_PIVOTS: usize = 2;
 
 /// Adds the (at most `limit`, [`GLOBAL_PIVOTS`] for the hold-out set) hold-out points whose error exceeds `abstol` most
 /// to the pivot sets of every bond that is below `max_rank` and lacks them. O(N d r^2).
-fn insert_global_pivots(
+pub(crate) fn insert_global_pivots(
     piv: &mut Pivots,
     tt: &TensorTrain,
     hidx: &[u32],
