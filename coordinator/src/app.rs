@@ -61,7 +61,7 @@ enum Cmd {
         #[arg(long)]
         baseline: bool,
         /// Override a system parameter or an acting key (beam, ttgo_refine, box_guard,
-        /// lookahead, lookahead_table, advantage_round, ttgo_refine_window) for the evaluation only, key=value (repeatable),
+        /// lookahead, lookahead_table, lookahead_hold, advantage_round, ttgo_refine_window) for the evaluation only, key=value (repeatable),
         /// e.g. `fail_prob=0.2` to evaluate under noise the policy was not trained for, or
         /// `lookahead=1`.
         /// Training hyperparameters and parameters that change the grids are refused.
@@ -396,6 +396,7 @@ pub(crate) const ACTING_KEYS: &[&str] = &[
     "lookahead_table",
     "advantage_round",
     "ttgo_refine_window",
+    "lookahead_hold",
 ];
 
 /// The policy's system with `set` over the policy's parameters, and its configuration

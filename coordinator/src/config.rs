@@ -157,6 +157,15 @@ pub struct TtpiConfig {
     /// stochastic training (validated). Not written when 0.
     #[serde(default, skip_serializing_if = "is_zero")]
     pub train_lookahead: usize,
+    /// Acting: the lookahead's trial actions are each held for this many steps, `Q(s, a)
+    /// = R_m(s, a) + gamma^m V(f^m(s, a))` with `m = lookahead_hold` (a constant-action
+    /// horizon before V takes over); 0 = the training model's `action_hold`. Why: one
+    /// step moves hard-move's state by `dt^2 acc`, and the actions' one-step Q differ by
+    /// less than V's own error, so the one-step polish follows V's error (curved paths:
+    /// hard-move(32) mu 0.870); over 10 steps the exact rewards count 10x and the state
+    /// moves ~50x further (mu 0.979). Costs `m` steps per trial. Not written when 0.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub lookahead_hold: usize,
     /// Every cross stops inside a half-sweep once its hold-out agrees
     /// ([`tt::cross::CrossOptions::mid_sweep_stop`], the library's default since session
     /// 21); off in TTPI, whose policies were validated without it. Not written when off.
@@ -251,11 +260,16 @@ impl Default for TtpiConfig {
             advantage_round: 0.0,
             ttgo_refine_window: 0,
             train_lookahead: 0,
+            lookahead_hold: 0,
             value_max_rank: 0,
             cross_mid_sweep_stop: false,
         }
     }
 }
+
+/// Largest `lookahead_hold`: each trial of the lookahead costs that many steps, and a
+/// query must stay a query (hard-move's whole episode is 1000 steps).
+pub const MAX_LOOKAHEAD_HOLD: usize = 1000;
 
 /// Largest `ttgo_refine_window` (a window of `2 w + 1` nodes; wider than any grid is
 /// every node anyway).
@@ -369,6 +383,10 @@ pub const CONFIG_KEYS: &[(&str, &str)] = &[
         "train_lookahead",
         "training: polish each training policy action by this many coordinate passes on the exact one-step value (0 = off)",
     ),
+    (
+        "lookahead_hold",
+        "acting: the lookahead holds each trial action this many steps before V (0 = action_hold)",
+    ),
 ];
 
 impl TtpiConfig {
@@ -380,6 +398,7 @@ impl TtpiConfig {
             ("value_max_rank", self.value_max_rank),
             ("ttgo_refine_window", self.ttgo_refine_window),
             ("train_lookahead", self.train_lookahead),
+            ("lookahead_hold", self.lookahead_hold),
             ("value_rook_passes", self.value_rook_passes),
             ("advantage_rook_passes", self.advantage_rook_passes),
         ] {
@@ -435,6 +454,16 @@ impl TtpiConfig {
         c.validate()?;
         *self = c;
         Ok(rest)
+    }
+
+    /// Steps the acting lookahead holds each trial action for (`lookahead_hold`, or the
+    /// training model's `action_hold` when it is 0).
+    pub fn acting_hold(&self) -> usize {
+        if self.lookahead_hold == 0 {
+            self.action_hold
+        } else {
+            self.lookahead_hold
+        }
     }
 
     /// The rank cap of the value crosses and of V's rounding.
@@ -570,6 +599,12 @@ impl TtpiConfig {
                 }
             ));
         }
+        if self.lookahead_hold > MAX_LOOKAHEAD_HOLD {
+            return Err(format!(
+                "config key 'lookahead_hold' = {} must be at most {MAX_LOOKAHEAD_HOLD}",
+                self.lookahead_hold
+            ));
+        }
         if self.lookahead_table > 0 && self.lookahead == 0 {
             return Err(format!(
                 "config key 'lookahead_table' = {} needs lookahead >= 1 (or set lookahead_table=0)",
@@ -700,6 +735,23 @@ mod tests {
             let e = c.clone().apply(&set(k, v)).unwrap_err();
             assert!(e.contains("train_lookahead"), "{k}={v}: {e}");
         }
+    }
+
+    /// `lookahead_hold` is absent from files at 0, where the lookahead holds for the
+    /// training model's `action_hold`, and is refused above its bound.
+    #[test]
+    fn the_lookahead_hold_defaults_to_the_training_hold() {
+        let mut c = TtpiConfig::default();
+        assert!(!serde_json::to_string(&c).unwrap().contains("lookahead_hold"));
+        let set = |k: &str, v: &str| BTreeMap::from([(k.to_string(), v.to_string())]);
+        c.apply(&set("action_hold", "4")).unwrap();
+        assert_eq!(c.acting_hold(), 4);
+        c.apply(&set("lookahead_hold", "10")).unwrap();
+        assert_eq!((c.acting_hold(), c.action_hold), (10, 4));
+        let text = serde_json::to_string(&c).unwrap();
+        assert_eq!(serde_json::from_str::<TtpiConfig>(&text).unwrap(), c);
+        let e = c.clone().apply(&set("lookahead_hold", "1001")).unwrap_err();
+        assert_eq!(e, "config key 'lookahead_hold' = 1001 must be at most 1000");
     }
 
     /// Every documented key has a default value to show (`ttpi systems`) and to override,

@@ -191,8 +191,8 @@ pub(crate) fn next_state(
 }
 
 /// The acting policy of a trained state (eval, act, plot, serve, bench): TTGO on A with
-/// the acting options, then `lookahead` passes of exact polish on V with the training
-/// model (actions held `action_hold` steps). O(that of
+/// the acting options, then `lookahead` passes of exact polish on V, each trial action
+/// held [`TtpiConfig::acting_hold`] steps. O(that of
 /// [`worker::policy::GreedyPolicy::new`]).
 pub fn acting_policy(
     st: &TrainState,
@@ -201,7 +201,7 @@ pub fn acting_policy(
 ) -> Result<worker::policy::GreedyPolicy, String> {
     let p = worker::policy::GreedyPolicy::new(&st.advantage, sys, &cfg.policy_options())
         .map_err(|e| format!("policy: {e}"))?;
-    let p = p.with_lookahead(&st.value, cfg.lookahead, cfg.action_hold);
+    let p = p.with_lookahead(&st.value, cfg.lookahead, cfg.acting_hold());
     if cfg.lookahead_table == 0 {
         return Ok(p);
     }

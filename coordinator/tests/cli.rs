@@ -200,6 +200,52 @@ fn act_and_eval_agree_with_the_library() {
     assert_eq!(e["extras"]["return"].as_f64().unwrap(), rep.extras["return"]);
 }
 
+/// `eval --set lookahead_hold=M` acts with the lookahead's trial actions held M steps:
+/// the library's policy with that hold, and not the one-step one; out of bounds it is a
+/// one-line error naming the key.
+#[test]
+fn the_lookahead_hold_reaches_the_acting_policy() {
+    let path = hard_move_policy();
+    let f = PolicyFile::load(path).unwrap();
+    let sys = build_system(&f.system, &f.params).unwrap();
+    let eval = |hold: &str| -> serde_json::Value {
+        let p = path.to_str().unwrap();
+        let args = [
+            "eval",
+            p,
+            "--episodes",
+            "10",
+            "--json",
+            "--set",
+            "lookahead=1",
+            "--set",
+            hold,
+        ];
+        serde_json::from_str(stdout(&ok(ttpi(&args, None))).trim()).expect("one JSON object")
+    };
+    let library = |hold: usize| {
+        let policy = GreedyPolicy::new(&f.state.advantage, sys.as_ref(), &f.config.policy_options())
+            .unwrap()
+            .with_lookahead(&f.state.value, 1, hold);
+        evaluate_policy(sys.as_ref(), Some(&policy), 10, 0).unwrap()
+    };
+    let (held, one) = (eval("lookahead_hold=10"), eval("lookahead_hold=1"));
+    for (e, rep) in [(&held, library(10)), (&one, library(1))] {
+        assert_eq!(e["success_rate"].as_f64().unwrap(), rep.success_rate);
+        assert_eq!(e["mu"].as_f64().unwrap(), rep.mu);
+        assert_eq!(e["extras"]["return"].as_f64().unwrap(), rep.extras["return"]);
+    }
+    assert_ne!(
+        held["extras"]["return"], one["extras"]["return"],
+        "the hold changed nothing"
+    );
+    let o = ttpi(
+        &["eval", path.to_str().unwrap(), "--set", "lookahead_hold=1001"],
+        None,
+    );
+    assert_one_line_error(&o, "'lookahead_hold' = 1001 must be at most 1000");
+}
+
 #[test]
 fn training_is_deterministic_across_runs_and_thread_counts() {
     let d = dir("determinism");

@@ -258,7 +258,7 @@ pub struct ServeCmd {
     #[arg(long, default_value_t = super::serve::MAX_LARGE)]
     pub max_large: usize,
     /// Acting key over the policy file's (beam, ttgo_refine, box_guard, lookahead,
-    /// lookahead_table, advantage_round, ttgo_refine_window), key=value (repeatable).
+    /// lookahead_table, lookahead_hold, advantage_round, ttgo_refine_window), key=value (repeatable).
     #[arg(long = "set", value_name = "KEY=VALUE")]
     pub set: Vec<String>,
 }

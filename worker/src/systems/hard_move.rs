@@ -383,11 +383,20 @@ impl System for HardMove {
             //   phase. n = 32, seed 0, one pass: 100 %, mu 0.870.
             // - Acting on A rounded to 1e-3 costs ~6x less than unrounded (7.5 ms a step
             //   at n = 24); n = 16 is better unrounded (1e-2: 62 %): only n >= 24 rounds.
+            // - Session 25: the acting lookahead holds each trial action 10 steps. One
+            //   step moves the state by dt^2 acc, and the actions' one-step values differ
+            //   by less than V's error, so the one-step polish followed V's error (curved
+            //   paths). Same policies, 100 episodes: n = 24 seeds 0 / 1 / 2: 100 % mu
+            //   0.997, 100 % 0.999, 63 % 0.984 (hold 1: 100 % 0.922, 100 % 0.900, 96 %
+            //   0.880; seed 2 parks 0.02-0.03 from the goal, where V is off); n = 32 seed
+            //   0: 100 %, 0.979 (hold 1: 0.870). Holds 5 / 20 / 30 on n = 24 seed 2: 86 %
+            //   / 81 % / 66 %; on n = 32 seed 0: mu 0.964 / - / 0.961.
             d.extend([
                 ("max_evals", "6000000"),
                 ("advantage_round", "1e-3"),
                 ("train_lookahead", "1"),
                 ("lookahead", "1"),
+                ("lookahead_hold", "10"),
             ]);
         }
         d
@@ -474,7 +483,13 @@ mod tests {
                 .map(|(_, v)| v)
         };
         for n in [4, 16] {
-            for k in ["max_evals", "advantage_round", "train_lookahead", "lookahead"] {
+            for k in [
+                "max_evals",
+                "advantage_round",
+                "train_lookahead",
+                "lookahead",
+                "lookahead_hold",
+            ] {
                 assert_eq!(get(n, k), None, "n = {n}: {k}");
             }
         }
@@ -483,6 +498,7 @@ mod tests {
             assert_eq!(get(n, "advantage_round"), Some("1e-3"), "n = {n}");
             assert_eq!(get(n, "train_lookahead"), Some("1"), "n = {n}");
             assert_eq!(get(n, "lookahead"), Some("1"), "n = {n}");
+            assert_eq!(get(n, "lookahead_hold"), Some("10"), "n = {n}");
         }
         assert_eq!(get(24, "advantage_rook_passes"), Some("1"));
     }
