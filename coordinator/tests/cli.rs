@@ -13,6 +13,7 @@ use std::sync::OnceLock;
 use coordinator::policy::GreedyPolicy;
 use coordinator::policy_file::PolicyFile;
 use coordinator::run::{evaluate_policy, RunReport};
+use coordinator::ttpi::acting_policy;
 use tt::rng::Rng;
 use worker::systems::build_system;
 
@@ -145,7 +146,8 @@ fn act_and_eval_agree_with_the_library() {
     let path = hard_move_policy();
     let f = PolicyFile::load(path).unwrap();
     let sys = build_system(&f.system, &f.params).unwrap();
-    let policy = GreedyPolicy::new(&f.state.advantage, sys.as_ref(), &f.config.policy_options()).unwrap();
+    // The acting policy (TTGO, then hard-move's lookahead default) as the library builds it.
+    let policy = acting_policy(&f.state, sys.as_ref(), &f.config).unwrap();
     // States inside the box and beyond it (the value function clamps).
     let mut rng = Rng::new(7);
     let states: Vec<Vec<f64>> = (0..25)

@@ -365,6 +365,19 @@ impl System for HardMove {
             // evaluation budget inside a half-sweep either way; n = 16 needed the cross to
             // drop a blown-up TT there (`tt::cross::MIXED_PIVOTS_BLOWUP`).
             ("advantage_rook_passes", "1"),
+            // Acting: one pass of lookahead polish on the exact value, each trial action
+            // held 10 steps (`Q = R_10 + gamma^10 V(f^10)`). One step moves the state by
+            // dt^2 acc, and the actions' one-step values differ by less than V's error, so
+            // a one-step polish follows V's error (n = 16: mu 0.945 -> 0.938); over 10
+            // steps the exact rewards count 10x and the state moves ~50x further. Session
+            // 25, the same trained policies, 100 episodes, TTGO alone -> with this polish:
+            // n = 4 seeds 0 / 1: 100 % mu 0.799 / 0.809 -> 100 % 0.932 / 0.933; n = 8
+            // seeds 0 / 1 / 2: 0.936 / 0.941 / 0.939 -> 0.999 / 1.000 / 0.999 (100 %);
+            // n = 12 seed 0: 100 % 0.950 -> 100 % 1.000, seed 1: 61 % 0.930 -> 93 % 0.988;
+            // n = 16 (135 position nodes): 100 % 0.945 -> 100 % 0.997. Holds tried on
+            // n = 24 / 32 below.
+            ("lookahead", "1"),
+            ("lookahead_hold", "10"),
         ];
         if self.n >= 24 {
             // n >= 24 (135 position nodes), measured in sessions 16-24, 100 episodes each.
@@ -383,20 +396,16 @@ impl System for HardMove {
             //   phase. n = 32, seed 0, one pass: 100 %, mu 0.870.
             // - Acting on A rounded to 1e-3 costs ~6x less than unrounded (7.5 ms a step
             //   at n = 24); n = 16 is better unrounded (1e-2: 62 %): only n >= 24 rounds.
-            // - Session 25: the acting lookahead holds each trial action 10 steps. One
-            //   step moves the state by dt^2 acc, and the actions' one-step values differ
-            //   by less than V's error, so the one-step polish followed V's error (curved
-            //   paths). Same policies, 100 episodes: n = 24 seeds 0 / 1 / 2: 100 % mu
-            //   0.997, 100 % 0.999, 63 % 0.984 (hold 1: 100 % 0.922, 100 % 0.900, 96 %
-            //   0.880; seed 2 parks 0.02-0.03 from the goal, where V is off); n = 32 seed
-            //   0: 100 %, 0.979 (hold 1: 0.870). Holds 5 / 20 / 30 on n = 24 seed 2: 86 %
-            //   / 81 % / 66 %; on n = 32 seed 0: mu 0.964 / - / 0.961.
+            // - Session 25, the lookahead's 10-step hold (above): n = 24 seeds 0 / 1 / 2:
+            //   100 % mu 0.997, 100 % 0.999, 63 % 0.984 (one-step lookahead: 100 % 0.922,
+            //   100 % 0.900, 96 % 0.880; seed 2 now parks 0.02-0.03 from the goal, where V
+            //   is off); n = 32 seed 0: 100 %, 0.979 (one step: 0.870). Holds 5 / 20 / 30
+            //   on n = 24 seed 2: 86 % / 81 % / 66 %; on n = 32 seed 0: mu 0.964 / - /
+            //   0.961.
             d.extend([
                 ("max_evals", "6000000"),
                 ("advantage_round", "1e-3"),
                 ("train_lookahead", "1"),
-                ("lookahead", "1"),
-                ("lookahead_hold", "10"),
             ]);
         }
         d
@@ -470,8 +479,8 @@ mod tests {
     use super::*;
 
     /// n >= 24 trains with a 6 M budget and a polished training policy, and acts on A
-    /// rounded to 1e-3 then one lookahead pass; smaller sizes keep the library's budget,
-    /// TTGO's training actions and the unrounded A.
+    /// rounded to 1e-3; smaller sizes keep the library's budget, TTGO's training actions
+    /// and the unrounded A. Every size acts with one lookahead pass holding 10 steps.
     #[test]
     fn large_sizes_get_their_budget_and_acting_rounding() {
         let get = |n: usize, k: &str| {
@@ -483,13 +492,7 @@ mod tests {
                 .map(|(_, v)| v)
         };
         for n in [4, 16] {
-            for k in [
-                "max_evals",
-                "advantage_round",
-                "train_lookahead",
-                "lookahead",
-                "lookahead_hold",
-            ] {
+            for k in ["max_evals", "advantage_round", "train_lookahead"] {
                 assert_eq!(get(n, k), None, "n = {n}: {k}");
             }
         }
@@ -497,6 +500,8 @@ mod tests {
             assert_eq!(get(n, "max_evals"), Some("6000000"), "n = {n}");
             assert_eq!(get(n, "advantage_round"), Some("1e-3"), "n = {n}");
             assert_eq!(get(n, "train_lookahead"), Some("1"), "n = {n}");
+        }
+        for n in [4, 16, 24, 32] {
             assert_eq!(get(n, "lookahead"), Some("1"), "n = {n}");
             assert_eq!(get(n, "lookahead_hold"), Some("10"), "n = {n}");
         }
