@@ -353,8 +353,9 @@ impl System for HardMove {
             // TTGO over 2n action variables of 100 nodes at rank 40 costs ~1 ms a state
             // per beam item, and the policy queried inside training took most of the
             // training time; at n = 12, beam 4 without refinement made it 3x faster for
-            // the same success (100 %) and mu (0.927). Acting keeps beam 10 with 3
-            // refinement passes: at n = 16 (135 position nodes) mu 0.896 -> 0.912.
+            // the same success (100 %) and mu (0.927). Acting kept beam 10 with 3
+            // refinement passes until session 25 (at n = 16, 135 position nodes, mu 0.896
+            // -> 0.912 then); it now has the held lookahead after TTGO (below).
             ("train_beam", "4"),
             ("train_ttgo_refine", "0"),
             // One rook pass per bond in the advantage cross (the library's default; TTPI's
@@ -378,6 +379,19 @@ impl System for HardMove {
             // n = 24 / 32 below.
             ("lookahead", "1"),
             ("lookahead_hold", "10"),
+            // With the held polish after it, TTGO can be the fast one of session 23 (A
+            // rounded to 1e-3, beam 4, one refinement pass over 5 nodes per continuous
+            // action). Session 25, the same policies, 100 episodes, beam 10 with 3 full
+            // passes on the unrounded A (rounded for n >= 24) -> these: n = 4 seeds 0 / 1
+            // mu 0.932 / 0.933 -> 0.933 / 0.934; n = 8 seeds 0 / 1 / 2 0.999 / 1.000 /
+            // 0.999 -> 0.999 / 0.999 / 0.998; n = 12 seed 0 1.000 -> 0.999, seed 1 93 %
+            // 0.988 -> 98 % 0.981; n = 16 0.997 -> 0.999; n = 24 seeds 0 / 1 / 2 0.997 /
+            // 0.999 / 63 % 0.984 -> 0.998 / 0.999 / 76 % 0.982; n = 32 0.979 -> 0.981 (100 %
+            // unless named), in 2-4x less evaluation time.
+            ("advantage_round", "1e-3"),
+            ("beam", "4"),
+            ("ttgo_refine", "1"),
+            ("ttgo_refine_window", "2"),
         ];
         if self.n >= 24 {
             // n >= 24 (135 position nodes), measured in sessions 16-24, 100 episodes each.
@@ -395,18 +409,15 @@ impl System for HardMove {
             //   passes: 100 % 0.890, 100 % 0.889, 100 % 0.925, training ~2x the policy
             //   phase. n = 32, seed 0, one pass: 100 %, mu 0.870.
             // - Acting on A rounded to 1e-3 costs ~6x less than unrounded (7.5 ms a step
-            //   at n = 24); n = 16 is better unrounded (1e-2: 62 %): only n >= 24 rounds.
+            //   at n = 24); n = 16 was better unrounded with TTGO alone (1e-2: 62 %), so
+            //   until session 25 only n >= 24 rounded.
             // - Session 25, the lookahead's 10-step hold (above): n = 24 seeds 0 / 1 / 2:
             //   100 % mu 0.997, 100 % 0.999, 63 % 0.984 (one-step lookahead: 100 % 0.922,
             //   100 % 0.900, 96 % 0.880; seed 2 now parks 0.02-0.03 from the goal, where V
             //   is off); n = 32 seed 0: 100 %, 0.979 (one step: 0.870). Holds 5 / 20 / 30
             //   on n = 24 seed 2: 86 % / 81 % / 66 %; on n = 32 seed 0: mu 0.964 / - /
             //   0.961.
-            d.extend([
-                ("max_evals", "6000000"),
-                ("advantage_round", "1e-3"),
-                ("train_lookahead", "1"),
-            ]);
+            d.extend([("max_evals", "6000000"), ("train_lookahead", "1")]);
         }
         d
     }
@@ -478,9 +489,9 @@ impl EpisodeMonitor for HardMoveMonitor {
 mod tests {
     use super::*;
 
-    /// n >= 24 trains with a 6 M budget and a polished training policy, and acts on A
-    /// rounded to 1e-3; smaller sizes keep the library's budget, TTGO's training actions
-    /// and the unrounded A. Every size acts with one lookahead pass holding 10 steps.
+    /// n >= 24 trains with a 6 M budget and a polished training policy; smaller sizes keep
+    /// the library's budget and TTGO's training actions. Every size acts with the fast
+    /// TTGO on A rounded to 1e-3, then one lookahead pass holding 10 steps.
     #[test]
     fn large_sizes_get_their_budget_and_acting_rounding() {
         let get = |n: usize, k: &str| {
@@ -492,18 +503,21 @@ mod tests {
                 .map(|(_, v)| v)
         };
         for n in [4, 16] {
-            for k in ["max_evals", "advantage_round", "train_lookahead"] {
+            for k in ["max_evals", "train_lookahead"] {
                 assert_eq!(get(n, k), None, "n = {n}: {k}");
             }
         }
         for n in [24, 32] {
             assert_eq!(get(n, "max_evals"), Some("6000000"), "n = {n}");
-            assert_eq!(get(n, "advantage_round"), Some("1e-3"), "n = {n}");
             assert_eq!(get(n, "train_lookahead"), Some("1"), "n = {n}");
         }
         for n in [4, 16, 24, 32] {
             assert_eq!(get(n, "lookahead"), Some("1"), "n = {n}");
             assert_eq!(get(n, "lookahead_hold"), Some("10"), "n = {n}");
+            assert_eq!(get(n, "advantage_round"), Some("1e-3"), "n = {n}");
+            assert_eq!(get(n, "beam"), Some("4"), "n = {n}");
+            assert_eq!(get(n, "ttgo_refine"), Some("1"), "n = {n}");
+            assert_eq!(get(n, "ttgo_refine_window"), Some("2"), "n = {n}");
         }
         assert_eq!(get(24, "advantage_rook_passes"), Some("1"));
     }
