@@ -677,6 +677,11 @@ fn parse_interp(key: &str, v: &str) -> Result<Interp, String> {
 mod tests {
     use super::*;
 
+    /// One `key=value` override, as `--set` gives it.
+    fn set(k: &str, v: &str) -> BTreeMap<String, String> {
+        BTreeMap::from([(k.to_string(), v.to_string())])
+    }
+
     /// value_max_rank caps the value crosses only when set, and is left out of the
     /// serialised config at 0 (so policy files of runs without it do not change).
     #[test]
@@ -722,7 +727,6 @@ mod tests {
     fn train_lookahead_is_bounded_and_refused_without_a_policy_backup() {
         let mut c = TtpiConfig::default();
         assert!(!serde_json::to_string(&c).unwrap().contains("train_lookahead"));
-        let set = |k: &str, v: &str| BTreeMap::from([(k.to_string(), v.to_string())]);
         c.apply(&set("train_lookahead", "2")).unwrap();
         assert_eq!(c.train_lookahead, 2);
         let text = serde_json::to_string(&c).unwrap();
@@ -743,7 +747,6 @@ mod tests {
     fn the_lookahead_hold_defaults_to_the_training_hold() {
         let mut c = TtpiConfig::default();
         assert!(!serde_json::to_string(&c).unwrap().contains("lookahead_hold"));
-        let set = |k: &str, v: &str| BTreeMap::from([(k.to_string(), v.to_string())]);
         c.apply(&set("action_hold", "4")).unwrap();
         assert_eq!(c.acting_hold(), 4);
         c.apply(&set("lookahead_hold", "10")).unwrap();
@@ -895,7 +898,6 @@ mod tests {
     fn training_model_keys_are_checked() {
         let mut c = TtpiConfig::default();
         assert!(!c.max_backup().unwrap());
-        let set = |k: &str, v: &str| BTreeMap::from([(k.to_string(), v.to_string())]);
         c.apply(&set("backup", "max")).unwrap();
         assert!(c.max_backup().unwrap());
         let e = c.apply(&set("backup", "greedy")).unwrap_err();

@@ -36,8 +36,7 @@ use crate::rng::Rng;
 use crate::tensor_train::TensorTrain;
 
 /// The error search's state over one cross: what it has drawn, climbed and spent. Each
-/// [`ErrorSearch::run`] is one search, at a convergence (a half-sweep's end or a mid-sweep
-/// stop).
+/// [`ErrorSearch::run`] is one search, at the end of a half-sweep that converged.
 #[derive(Debug, Default)]
 pub(crate) struct ErrorSearch {
     /// Start candidates: the hold-out set and the random probes
@@ -148,8 +147,8 @@ struct ScanBuffers {
 }
 
 /// Evaluates `f` and `tt` on the fiber through `p` along variable `k` (its `n` nodes, one
-/// batch) and moves `best` (node, `|f - tt|`, `f`) to the first node whose error exceeds
-/// it. O(n) evaluations.
+/// batch) and moves `best` (node, `|f - tt|`, `f`) to the node of the largest error above
+/// it (the first of equal ones). O(n) evaluations.
 fn scan<F>(
     tt: &TensorTrain,
     cache: &mut Cache<F>,
