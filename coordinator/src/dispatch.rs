@@ -10,6 +10,7 @@
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, OnceLock};
 
+use tt::cross::{CrossOptions, CrossResult};
 use tt::TtFunction;
 use worker::kernels;
 use worker::policy::{GreedyPolicy, PolicyOptions};
@@ -105,6 +106,19 @@ pub trait Evaluator: Sync {
     /// that model itself (a remote evaluator: its workers' `ttpi.action_hold`); `None`
     /// when it steps the model it was given (in process).
     fn hold(&self) -> Option<usize> {
+        None
+    }
+    /// The whole advantage cross of `value` on the state then action grids (`sizes`,
+    /// [`Evaluator::advantage_on_grid`]'s function) with `opts`, run where the kernels
+    /// run, when this evaluator does that (a remote one with `--cross-on workers`): the
+    /// same result as `tt::cross::cross` here. `None`: the caller runs the cross and asks
+    /// for its batches.
+    fn advantage_cross(
+        &self,
+        _value: &Model,
+        _sizes: &[usize],
+        _opts: &CrossOptions,
+    ) -> Option<Result<CrossResult, String>> {
         None
     }
     /// Greedy actions `argmax_a A(s, a)` by TTGO, as `opts` say.

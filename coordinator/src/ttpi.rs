@@ -302,15 +302,15 @@ impl<'a> Trainer<'a> {
             Ok(())
         };
         let seed = self.cfg.seed.wrapping_add(1_000_003 * (rec.iteration as u64 + 1));
-        let res = cross(
-            &sizes,
-            f,
-            &CrossOptions {
-                expected_evals,
-                ..cross_opts(self.cfg, false, warm, seed)
-            },
-        )
-        .map_err(|e| format!("advantage cross: {e}"))?;
+        let opts = CrossOptions {
+            expected_evals,
+            ..cross_opts(self.cfg, false, warm, seed)
+        };
+        // A cross job on a worker gives the same result; its kernel seconds stay there.
+        let res = match self.eval.advantage_cross(&value, &sizes, &opts) {
+            Some(res) => res?,
+            None => cross(&sizes, f, &opts).map_err(|e| format!("advantage cross: {e}"))?,
+        };
         tracing::debug!(
             ranks = ?res.tt.ranks(), evals = res.evals, calls = res.calls, termination = ?res.termination,
             sweeps = res.sweeps, holdout = ?res.holdout_error, "advantage cross"

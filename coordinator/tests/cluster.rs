@@ -228,6 +228,46 @@ fn two_workers_give_the_in_process_policy() {
     assert!(a.log().contains("coordinator connected"), "{}", a.log());
 }
 
+/// `--cross-on workers`: each advantage cross runs on one worker as a cross job; the
+/// policy is the in-process one byte for byte, and the report counts the jobs.
+#[test]
+fn cross_jobs_on_workers_give_the_in_process_policy() {
+    let want = reference(3);
+    let d = dir("crossjobs");
+    let ep = free_endpoint();
+    let out = d.join("p.json");
+    let coord = remote_train(&out, &ep, "64", &["--min-workers", "2", "--cross-on", "workers"]);
+    let a = worker(&d, "ca", &ep);
+    let b = worker(&d, "cb", &ep);
+    let o = ok(finish(coord, Duration::from_secs(120)));
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(stdout.contains("cross jobs, each on one worker"), "{stdout}");
+    assert_eq!(
+        std::fs::read(&out).unwrap(),
+        want,
+        "the policy with cross jobs differs from in-process"
+    );
+    let jobs = |log: &str| {
+        log.lines()
+            .filter(|l| l.contains("cross ") && l.contains(" evaluations in "))
+            .count()
+    };
+    let (ja, jb) = (jobs(&a.log()), jobs(&b.log()));
+    // hard-move's 4 iterations and the initial advantage: 5 crosses.
+    assert_eq!(ja + jb, 5, "cross jobs on the workers: {ja} + {jb}");
+    // Asked for without workers: refused, not ignored.
+    let o = ttpi()
+        .args(train_args(&["--set", "actuators=3"], &d.join("q.json")))
+        .args(["--cross-on", "workers"])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success() && err.contains("--cross-on workers needs --workers zenoh"),
+        "{err}"
+    );
+}
+
 #[test]
 fn client_workers_through_the_coordinator_as_router() {
     let want = reference(3);

@@ -33,7 +33,8 @@
 //! A typical exchange on `ttpi/work/<worker>`: `Batch` -> `Missing { job, models }`;
 //! the coordinator sends `JobPut` and `ModelPut`s (each answered by `Ack`) and resends the
 //! `Batch` -> `Values` (or `Error`). Models are cached by hash, so each is sent once per
-//! worker per version.
+//! worker per version. A `CrossQuery` is answered the same way (`Missing` first if need
+//! be), with a `CrossReply`.
 //!
 //! Conventions of `ttpi-worker` on top of the frames: every reply, errors included, is
 //! an ordinary zenoh reply whose payload is one frame (an `Error` frame, never a zenoh
@@ -116,6 +117,24 @@
 //! | 13 | `StepReply` | `u64 batch` (the query's), `u64 rows, u32 state_dim` | next states `f64[rows x state_dim]`, rewards `f64[rows x 1]` (`R = r dt`) |
 //! | 14 | `EpisodeQuery` | `u64 steps, u32 state_dim, u32 action_dim` | states `f64[(steps + 1) x state_dim]` (initial state first), actions `f64[steps x action_dim]` |
 //! | 15 | `EpisodeReply` | `bool success, opt<f64> mu` (only for a success) | none |
+//! | 16 | `CrossQuery` (a cross job, [`cross_job`]) | `id job_id, u64 batch_id, u8 kernel` (2, Advantage), `list<ref> models` (the role-1 value model), `spec, pivots warm` | warm-start pivots `bits[R x d]` unless `warm` is empty |
+//! | 17 | `CrossReply` | `id job_id, u64 batch_id, u64 busy_nanos` (as in `Values`), `u64 evals, u64 calls, u8 termination` (1 converged, 2 evaluation budget, 3 rank cap, 4 sweep budget), `u64 sweeps, f64 pivot_error, opt<f64> holdout_error, opt<f64> search_error, u64 search_evals, pivots pivots, u64 model_len` | the pivots `bits[R x d]`, then `model_len` bytes: the TT as a model blob on the cross's grids (linear interpolation) |
+//!
+//! A cross job's `spec` is the cross's options, in this order: `f64 tol, f64
+//! pivot_margin, f64 min_pivot_margin, u64 max_rank, u64 max_evals, u64 max_sweeps, u64
+//! holdout, u64 seed, u64 rook_passes, u64 expected_evals, u64 error_search, f64
+//! error_search_gate, u64 error_search_cycles, u64 error_search_probes, u8 bond_order` (0
+//! sequential, 1 even-odd), `u64 growth_divisor, bool mid_sweep_stop` (the fields of
+//! `tt::cross::CrossOptions`; a worker refuses `max_evals` above 2^30, `max_rank` above
+//! 4096 and the other counts above 2^24). `pivots` is `list<u64> sizes, list<u32> ranks,
+//! list<u8> bits`: the grid sizes of the `d` variables (empty, with empty `ranks` and
+//! `bits`: no pivots), each bond's pivot count `r_b` (`d - 1` entries) and the bit width
+//! of each variable; the bulk holds `R = sum r_b` rows, bond 0's first, each a pivot's
+//! whole multi-index (its `b + 1` row-pivot nodes, then its `d - 1 - b` column-pivot
+//! nodes), bit-packed as a batch's node indices. The worker runs the cross on the job's
+//! state then action grids with the Advantage kernel and the job's training model, so its
+//! TT is the one the coordinator would have built from batches. A worker that predates
+//! kinds 16 and 17 answers a `CrossQuery` with an `Error` (code 1).
 //!
 //! An external dynamics process answers a `StepQuery` it cannot compute with an `Error`
 //! frame (job id all zero, `batch_id` = the query's batch, code 6, its exception's message
@@ -168,6 +187,7 @@
 //! Encoders check the same bounds, so what this crate sends it also accepts.
 
 pub mod codec;
+pub mod cross_job;
 pub mod error;
 pub mod external;
 pub mod hash;
@@ -181,6 +201,7 @@ pub use codec::{
     encode_policy_json_actions, encode_policy_json_error, encode_policy_json_query, encode_policy_json_reply,
     encode_with, model_hash, JsonStates, PolicyRequest, MAGIC, MODEL_MAGIC, MODEL_VERSION, PROTOCOL_VERSION,
 };
+pub use cross_job::{CrossQuery, CrossReply, CrossSpec};
 pub use error::{ProtoError, Result};
 pub use external::{EpisodeQuery, EpisodeReply, StepQuery, StepReply};
 pub use hash::{Digest, JobId, ModelHash};

@@ -6,6 +6,7 @@
 
 use std::collections::BTreeMap;
 
+use crate::cross_job::{check_pivots, CrossQuery, CrossReply};
 use crate::error::{check_limit, ProtoError, Result};
 pub use crate::external::{EpisodeQuery, EpisodeReply, StepQuery, StepReply};
 use crate::hash::{Digest, JobId, ModelHash};
@@ -518,6 +519,8 @@ pub enum Message {
     StepReply(StepReply),       // 13
     EpisodeQuery(EpisodeQuery), // 14
     EpisodeReply(EpisodeReply), // 15
+    CrossQuery(CrossQuery),     // 16
+    CrossReply(CrossReply),     // 17
 }
 
 fn check_string(what: &'static str, s: &str, limits: &Limits) -> Result<()> {
@@ -615,6 +618,12 @@ impl Message {
             Message::StepReply(r) => r.validate(limits),
             Message::EpisodeQuery(q) => q.validate(limits),
             Message::EpisodeReply(r) => r.validate(),
+            Message::CrossQuery(q) => {
+                check_models(&q.models, limits)?;
+                q.spec.validate()?;
+                q.warm.as_ref().map_or(Ok(()), |p| check_pivots(p, limits))
+            }
+            Message::CrossReply(c) => check_pivots(&c.pivots, limits),
         }
     }
 }

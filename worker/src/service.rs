@@ -10,7 +10,8 @@
 //! system, or it held `ttpi.action_hold` steps), so values are bit-identical. Every input is untrusted: a frame
 //! that is malformed, oversized, of another version or inconsistent with the job (shapes,
 //! model dimensions) gets an [`ErrorReply`], and a panic inside a kernel is caught and
-//! reported the same way.
+//! reported the same way. A cross job ([`proto::CrossQuery`], `cross_job.rs`) runs a whole
+//! advantage cross here on the Advantage kernel and answers its TT and pivots.
 
 use std::collections::BTreeMap;
 use std::panic::{catch_unwind, AssertUnwindSafe};
@@ -27,6 +28,8 @@ use crate::kernels;
 use crate::policy::{GreedyPolicy, PolicyOptions};
 use crate::systems::build_system;
 use crate::System;
+
+mod cross_job;
 
 /// Job parameter carrying the TTGO beam width of the Policy kernel. Keys with the
 /// `ttpi.` prefix are settings of the job, not of the system, and are not passed to
@@ -278,6 +281,7 @@ impl Service {
                 Ok((Message::Ack(Ack { id: m.hash }), summary))
             }
             Message::Batch(b) => self.batch(b),
+            Message::CrossQuery(q) => self.cross(q),
             Message::Cancel(c) => {
                 if c.batch_id.is_none() {
                     self.jobs.lock().map_err(poisoned(c.job_id))?.remove(c.job_id);

@@ -63,19 +63,30 @@ impl DispatchLog {
     /// One line: totals and bytes per iteration of this session (`iterations`: those it
     /// ran, not a resumed checkpoint's), then a second: this process's CPU seconds
     /// against the workers' (the CPU their processes report in each reply), the coordinator's share of the two and the
-    /// speed-up bound it implies (Amdahl: `(coordinator + workers) / coordinator`); a
-    /// third: the request rounds (each waits for its slowest batch, so each pays a round
-    /// trip) and the wall-time model they give, `T(N, rtt) = C + W / N + rounds * rtt`
-    /// (C, W: the coordinator's and the workers' CPU seconds, N workers of one core).
+    /// speed-up bound it implies (Amdahl: `(C + W) / (C + X)`, X the workers' seconds in
+    /// cross jobs, which run on one worker each); a third: the request rounds (each waits
+    /// for its slowest batch, so each pays a round trip) and the wall-time model they
+    /// give, `T(N, rtt) = C + X + (W - X) / N + rounds * rtt` (C, W: the coordinator's
+    /// and the workers' CPU seconds, N workers of one core).
     pub fn summary(&self, c: &Counters, iterations: usize) -> String {
         let s = c.snapshot();
         let per = s.bytes_sent / iterations.max(1) as u64;
         let coord = process_cpu_seconds();
         let work = s.worker_busy_nanos as f64 * 1e-9;
+        let cross = s.cross_busy_nanos as f64 * 1e-9;
+        let serial = coord + cross;
+        let jobs = if s.cross_jobs > 0 {
+            format!(
+                " ({cross:.1} of them in {} cross jobs, each on one worker)",
+                s.cross_jobs
+            )
+        } else {
+            String::new()
+        };
         let busy = format!(
-            "busy: coordinator {coord:.1} CPU-s, workers {work:.1} CPU-s; coordinator share {:.1} %, bound on the speed-up from more workers {:.1}x",
+            "busy: coordinator {coord:.1} CPU-s, workers {work:.1} CPU-s{jobs}; coordinator share {:.1} %, bound on the speed-up from more workers {:.1}x",
             100.0 * coord / (coord + work).max(1e-9),
-            (coord + work) / coord.max(1e-9)
+            (coord + work) / serial.max(1e-9)
         );
         let line = format!(
             "dispatch: {} batches, {} points remote; sent {} bytes ({} of models), received {} bytes; \
@@ -90,10 +101,11 @@ impl DispatchLog {
             s.local_batches
         );
         let rounds = format!(
-            "rounds: {} requests ({} per iteration), {:.1} s waited inside them; wall-time model T(N, rtt) = {coord:.1} s + {work:.1} s / N + {} rtt",
+            "rounds: {} requests ({} per iteration), {:.1} s waited inside them; wall-time model T(N, rtt) = {serial:.1} s + {:.1} s / N + {} rtt",
             s.rounds,
             s.rounds / iterations.max(1) as u64,
             s.round_nanos as f64 * 1e-9,
+            work - cross,
             s.rounds
         );
         format!("{line}\n{busy}\n{rounds}")

@@ -30,6 +30,11 @@ pub struct Counters {
     pub rounds: AtomicU64,
     /// Wall nanoseconds spent inside those requests.
     pub round_nanos: AtomicU64,
+    /// Cross jobs answered by a worker (`--cross-on workers`).
+    pub cross_jobs: AtomicU64,
+    /// Of `worker_busy_nanos`, the CPU reported with cross replies: work that ran on one
+    /// worker, serially, whatever the number of workers.
+    pub cross_busy_nanos: AtomicU64,
 }
 
 /// A plain copy of [`Counters`], for reports.
@@ -50,6 +55,10 @@ pub struct CounterSnapshot {
     pub rounds: u64,
     #[serde(default)]
     pub round_nanos: u64,
+    #[serde(default)]
+    pub cross_jobs: u64,
+    #[serde(default)]
+    pub cross_busy_nanos: u64,
 }
 
 impl Counters {
@@ -68,6 +77,8 @@ impl Counters {
             local_batches: l(&self.local_batches),
             rounds: l(&self.rounds),
             round_nanos: l(&self.round_nanos),
+            cross_jobs: l(&self.cross_jobs),
+            cross_busy_nanos: l(&self.cross_busy_nanos),
         }
     }
 }

@@ -49,16 +49,26 @@ pub struct ClusterArgs {
     /// Seconds before an unanswered batch is re-dispatched.
     #[arg(long, default_value_t = 60.0)]
     pub batch_timeout: f64,
+    /// Where each advantage cross runs: `coordinator` (here, its evaluations sent to the
+    /// workers in batches, one request round per rook pass) or `workers` (the whole
+    /// cross on one worker as a cross job: one round, and its bookkeeping off this
+    /// process). The policy is the same bit for bit.
+    #[arg(long, default_value = "coordinator", value_name = "WHERE")]
+    pub cross_on: String,
 }
 
 impl ClusterArgs {
     /// True when the kernels run on remote workers; errors on an unknown kind.
     pub fn remote(&self) -> Result<bool, String> {
-        match self.workers.as_str() {
-            "in-process" | "local" => Ok(false),
-            "zenoh" => Ok(true),
-            w => Err(format!("--workers {w:?}: expected in-process or zenoh")),
+        let remote = match self.workers.as_str() {
+            "in-process" | "local" => false,
+            "zenoh" => true,
+            w => return Err(format!("--workers {w:?}: expected in-process or zenoh")),
+        };
+        if !remote && self.cross_on != "coordinator" {
+            return Err(format!("--cross-on {} needs --workers zenoh", self.cross_on));
         }
+        Ok(remote)
     }
 
     /// The coordinator's session configuration: `--zenoh-config` and the endpoint flags,
@@ -75,6 +85,11 @@ impl ClusterArgs {
         if !self.remote()? {
             return Ok(None);
         }
+        let cross_jobs = match self.cross_on.as_str() {
+            "coordinator" => false,
+            "workers" => true,
+            w => return Err(format!("--cross-on {w:?}: expected coordinator or workers")),
+        };
         if !(self.batch_timeout > 0.0 && self.batch_timeout.is_finite()) {
             return Err(format!("--batch-timeout {} must be positive", self.batch_timeout));
         }
@@ -85,6 +100,7 @@ impl ClusterArgs {
                 max_in_flight: self.max_in_flight,
                 batch_timeout: Duration::from_secs_f64(self.batch_timeout),
                 min_workers: self.min_workers,
+                cross_jobs,
             },
         )?;
         if self.min_workers > 0 {

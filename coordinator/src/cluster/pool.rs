@@ -55,6 +55,9 @@ pub struct PoolOptions {
     /// With 0, requests are evaluated in process while no worker is alive; with N > 0,
     /// training waits for N workers before it starts, and for one whenever none is left.
     pub min_workers: usize,
+    /// Run each advantage cross on one worker as a cross job (`--cross-on workers`)
+    /// instead of here, asking for its batches.
+    pub cross_jobs: bool,
 }
 
 impl Default for PoolOptions {
@@ -64,6 +67,7 @@ impl Default for PoolOptions {
             max_in_flight: 4,
             batch_timeout: Duration::from_secs(60),
             min_workers: 0,
+            cross_jobs: false,
         }
     }
 }
@@ -256,6 +260,16 @@ pub trait BatchSource: Sync {
     fn accept(&self, reply: &Message, batch_id: u64, start: usize, n: usize) -> Result<(), String>;
     /// Evaluates points `start..start + n` in process (the fallback).
     fn local(&self, start: usize, n: usize) -> Result<(), String>;
+    /// How long one batch may be in flight before it is re-dispatched (default: the
+    /// pool's `batch_timeout`).
+    fn timeout(&self, batch_timeout: Duration) -> Duration {
+        batch_timeout
+    }
+    /// Whether a straggler may be hedged, its time counting towards the kernel's median
+    /// (default yes; a cross job, minutes of one worker's time, is not).
+    fn hedged(&self) -> bool {
+        true
+    }
 }
 
 impl Pool {

@@ -27,7 +27,10 @@ use worker::systems::build_system;
 use worker::System;
 
 use super::pool::{Counters, JobWire, ModelWire, Pool};
+
+mod cross_job;
 use crate::dispatch::{grid_points, Evaluator, GreedyCache, Model};
+pub use cross_job::CROSS_TIMEOUT;
 
 /// Models kept encoded for sending (the current V, its cubic copy, the policy).
 const BLOB_CACHE: usize = 4;
@@ -401,6 +404,15 @@ impl Evaluator for RemoteEvaluator {
 
     fn hold(&self) -> Option<usize> {
         Some(self.hold)
+    }
+
+    fn advantage_cross(
+        &self,
+        value: &Model,
+        sizes: &[usize],
+        opts: &tt::cross::CrossOptions,
+    ) -> Option<Result<tt::cross::CrossResult, String>> {
+        self.cross_job(value, sizes, opts)
     }
 
     fn advantage_noisy(

@@ -129,7 +129,11 @@ impl Pool {
                         }
                         (part, skip)
                     }
-                    None => match self.straggler(&flying, src.kernel()) {
+                    None => match src
+                        .hedged()
+                        .then(|| self.straggler(&flying, src.kernel()))
+                        .flatten()
+                    {
                         Some((part, on)) => {
                             let mut skip = refused.clone();
                             skip.extend(on);
@@ -197,7 +201,8 @@ impl Pool {
                         continue;
                     }
                 };
-                if !self.send(&worker, attempt, frame, &tx, counters) {
+                let timeout = src.timeout(self.opts.batch_timeout);
+                if !self.send(&worker, attempt, frame, timeout, &tx, counters) {
                     // Lost between the choice and now.
                     self.release(&worker, false);
                     if !hedge {
@@ -206,7 +211,7 @@ impl Pool {
                     continue;
                 }
                 let now = Instant::now();
-                let deadline = now + self.opts.batch_timeout + Duration::from_secs(2);
+                let deadline = now + timeout + Duration::from_secs(2);
                 flying.insert(
                     attempt,
                     Flight {
@@ -306,23 +311,32 @@ impl Pool {
                                 }
                                 Ok(msg) => match src.accept(&msg, attempt, part.start, part.n) {
                                     Ok(()) => {
-                                        if let Message::Values(v) = &msg {
-                                            add_both(
-                                                &self.counters,
-                                                counters,
-                                                |c| &c.worker_busy_nanos,
-                                                v.busy_nanos,
-                                            );
-                                        }
+                                        let busy = match &msg {
+                                            Message::Values(v) => v.busy_nanos,
+                                            Message::CrossReply(c) => {
+                                                add_both(&self.counters, counters, |c| &c.cross_jobs, 1);
+                                                add_both(
+                                                    &self.counters,
+                                                    counters,
+                                                    |c| &c.cross_busy_nanos,
+                                                    c.busy_nanos,
+                                                );
+                                                c.busy_nanos
+                                            }
+                                            _ => 0,
+                                        };
+                                        add_both(&self.counters, counters, |c| &c.worker_busy_nanos, busy);
                                         flying.remove(&attempt);
                                         self.release(&worker, true);
                                         add_both(&self.counters, counters, |c| &c.batches, 1);
                                         add_both(&self.counters, counters, |c| &c.points, part.n as u64);
                                         answered.insert(part.start);
-                                        self.record_batch_time(
-                                            src.kernel(),
-                                            sent.elapsed().as_secs_f64() / part.n.max(1) as f64,
-                                        );
+                                        if src.hedged() {
+                                            self.record_batch_time(
+                                                src.kernel(),
+                                                sent.elapsed().as_secs_f64() / part.n.max(1) as f64,
+                                            );
+                                        }
                                         done += part.n;
                                     }
                                     Err(why) => failed.push((attempt, why)),
@@ -451,6 +465,7 @@ impl Pool {
         worker: &str,
         attempt: u64,
         frame: Vec<u8>,
+        timeout: Duration,
         tx: &Sender<Event>,
         counters: &Counters,
     ) -> bool {
@@ -474,7 +489,7 @@ impl Pool {
             .get(&key)
             .payload(frame)
             .consolidation(ConsolidationMode::None)
-            .timeout(self.opts.batch_timeout)
+            .timeout(timeout)
             .callback(move |reply| {
                 let outcome = match reply.into_result() {
                     Ok(sample) => Outcome::Reply(sample.payload().to_bytes().into_owned()),

@@ -5,6 +5,7 @@ use std::collections::BTreeMap;
 use bincode::{Decode, Encode};
 
 use super::bytes::{bit_widths, packed_len, put_f64s, put_packed, start, Reader};
+use super::cross;
 use crate::error::{check_limit, ProtoError, Result};
 use crate::hash::Digest;
 use crate::limits::Limits;
@@ -146,6 +147,8 @@ mod kind {
     pub const STEP_REPLY: u8 = 13;
     pub const EPISODE_QUERY: u8 = 14;
     pub const EPISODE_REPLY: u8 = 15;
+    pub const CROSS_QUERY: u8 = 16;
+    pub const CROSS_REPLY: u8 = 17;
 }
 
 fn refs_to_wire(models: &[ModelRef]) -> Vec<(u8, [u8; 32])> {
@@ -321,6 +324,18 @@ pub fn encode_with(msg: &Message, limits: &Limits) -> Result<Vec<u8>> {
             0,
             limits,
         )?,
+        Message::CrossQuery(q) => {
+            let (h, nodes) = cross::encode_query(q, limits)?;
+            let mut out = f(kind::CROSS_QUERY, &h, cross::query_bulk_len(&h), limits)?;
+            cross::query_bulk(&h, &nodes, &mut out);
+            out
+        }
+        Message::CrossReply(c) => {
+            let (h, nodes, model) = cross::encode_reply(c, limits)?;
+            let mut out = f(kind::CROSS_REPLY, &h, cross::reply_bulk_len(&h), limits)?;
+            cross::reply_bulk(&h, &nodes, &model, &mut out);
+            out
+        }
     };
     Ok(out)
 }
@@ -531,6 +546,8 @@ pub fn decode_with(bytes: &[u8], limits: &Limits) -> Result<Message> {
                 mu: h.mu,
             })
         }
+        kind::CROSS_QUERY => Message::CrossQuery(cross::decode_query(&mut r, limits)?),
+        kind::CROSS_REPLY => Message::CrossReply(cross::decode_reply(&mut r, limits)?),
         k => return Err(ProtoError::Malformed(format!("unknown message kind {k}"))),
     };
     r.finish()?;

@@ -5,6 +5,7 @@
 //! byte by byte in the crate docs.
 
 mod bytes;
+mod cross;
 mod frame;
 mod json;
 mod model;
@@ -39,5 +40,7 @@ pub fn kind_name(msg: &Message) -> &'static str {
         Message::StepReply(_) => "step reply",
         Message::EpisodeQuery(_) => "episode query",
         Message::EpisodeReply(_) => "episode reply",
+        Message::CrossQuery(_) => "cross query",
+        Message::CrossReply(_) => "cross reply",
     }
 }
