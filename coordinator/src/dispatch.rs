@@ -121,6 +121,21 @@ pub trait Evaluator: Sync {
     ) -> Option<Result<CrossResult, String>> {
         None
     }
+    /// The whole value cross of one update: the Bellman backup of the greedy policy of
+    /// `policy` (TTGO with `policy_opts`) on `value`, over the state grids (`sizes`),
+    /// with `opts`, run where the kernels run when this evaluator does that (as
+    /// [`Evaluator::advantage_cross`]; never with a polish or a max backup), with the
+    /// TTGO queries it ran. `None`: the caller runs it.
+    fn value_cross(
+        &self,
+        _value: &Model,
+        _policy: &Model,
+        _policy_opts: &PolicyOptions,
+        _sizes: &[usize],
+        _opts: &CrossOptions,
+    ) -> Option<Result<(CrossResult, usize), String>> {
+        None
+    }
     /// Greedy actions `argmax_a A(s, a)` by TTGO, as `opts` say.
     fn policy(
         &self,

@@ -56,6 +56,12 @@ impl<'e> PolicyCache<'e> {
         }
     }
 
+    /// The policy (its advantage model) and its TTGO options, and whether new actions
+    /// are polished.
+    pub fn policy(&self) -> (&Model, &PolicyOptions, bool) {
+        (&self.advantage, &self.opts, self.polish.is_some())
+    }
+
     /// This cache with each new action polished by `passes` coordinate passes on the
     /// exact one-step value on `value` ([`Evaluator::polish`]); 0 passes: unchanged.
     pub fn with_polish(mut self, value: Model, passes: usize) -> Self {

@@ -34,12 +34,15 @@ pub struct PolicyFile {
 }
 
 impl PolicyFile {
-    /// This file without its run-dependent parts: iteration timings zeroed and `threads`
-    /// set to 0. O(iterations) plus a copy of the state.
+    /// This file without its run-dependent parts: iteration timings and policy query
+    /// counts zeroed (how many TTGO queries ran depends on where: a worker running value
+    /// crosses as cross jobs keeps a cache of its own) and `threads` set to 0; the run's
+    /// report keeps them. O(iterations) plus a copy of the state.
     pub fn canonical(&self) -> PolicyFile {
         let mut f = self.clone();
         f.config.threads = 0;
         for r in &mut f.state.history {
+            r.policy_queries = 0;
             r.seconds_value = 0.0;
             r.seconds_advantage = 0.0;
             r.seconds_policy = 0.0;

@@ -384,8 +384,23 @@ impl<'a> Trainer<'a> {
                     ..cross_opts(self.cfg, true, pivots.as_ref(), seed)
                 };
                 let mut dynamics = 0.0;
-                let res = cross(&sizes, self.backup_fn(&mut cache, &v_prev, &mut dynamics), &opts)
-                    .map_err(|e| format!("value cross (iteration {k}, update {}): {e}", j + 1))?;
+                let context = |e| format!("value cross (iteration {k}, update {}): {e}", j + 1);
+                // A cross job on a worker gives the same result (not with a polish, whose
+                // value is another model, nor the max backup).
+                let (advantage, popts, polished) = cache.policy();
+                let job = match (polished, &self.backup_table) {
+                    (false, None) => self.eval.value_cross(&v_prev, advantage, popts, &sizes, &opts),
+                    _ => None,
+                };
+                let res = match job {
+                    Some(res) => {
+                        let (res, queries) = res.map_err(context)?;
+                        rec.policy_queries += queries;
+                        res
+                    }
+                    None => cross(&sizes, self.backup_fn(&mut cache, &v_prev, &mut dynamics), &opts)
+                        .map_err(|e| context(e.to_string()))?,
+                };
                 rec.seconds_dynamics += dynamics;
                 res
             };
@@ -449,7 +464,7 @@ impl<'a> Trainer<'a> {
         rec.value_ranks = value.tt.ranks();
         rec.seconds_value = t_value.elapsed().as_secs_f64() - cache.seconds;
         rec.seconds_policy = cache.seconds;
-        rec.policy_queries = cache.queries;
+        rec.policy_queries += cache.queries;
         rec.residual = relative_change(&value.tt, &st.value.tt)?;
         let (advantage, apiv) = self.advantage_cross(
             &value,

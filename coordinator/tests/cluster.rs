@@ -228,8 +228,9 @@ fn two_workers_give_the_in_process_policy() {
     assert!(a.log().contains("coordinator connected"), "{}", a.log());
 }
 
-/// `--cross-on workers`: each advantage cross runs on one worker as a cross job; the
-/// policy is the in-process one byte for byte, and the report counts the jobs.
+/// `--cross-on workers`: each advantage cross and each value update's cross runs on one
+/// worker as a cross job; the policy is the in-process one byte for byte, and the report
+/// counts the jobs.
 #[test]
 fn cross_jobs_on_workers_give_the_in_process_policy() {
     let want = reference(3);
@@ -253,8 +254,10 @@ fn cross_jobs_on_workers_give_the_in_process_policy() {
             .count()
     };
     let (ja, jb) = (jobs(&a.log()), jobs(&b.log()));
-    // hard-move's 4 iterations and the initial advantage: 5 crosses.
-    assert_eq!(ja + jb, 5, "cross jobs on the workers: {ja} + {jb}");
+    // The initial advantage, then 4 iterations of 3 value updates and an advantage.
+    assert_eq!(ja + jb, 17, "cross jobs on the workers: {ja} + {jb}");
+    // Each policy's value crosses read the advantage model: sent once, to one worker.
+    assert!(stdout.contains(" 0 re-dispatched"), "{stdout}");
     // Asked for without workers: refused, not ignored.
     let o = ttpi()
         .args(train_args(&["--set", "actuators=3"], &d.join("q.json")))

@@ -164,6 +164,9 @@ pub struct CrossReply {
     pub holdout_error: Option<f64>,
     pub search_error: Option<f64>,
     pub search_evals: u64,
+    /// TTGO queries the worker ran for a Backup cross (states whose action it did not
+    /// hold yet); 0 for an Advantage cross.
+    pub policy_queries: u64,
 }
 
 /// The wire byte of a termination: 1 converged, 2 evaluation budget, 3 rank cap, 4 sweep

@@ -118,7 +118,7 @@
 //! | 14 | `EpisodeQuery` | `u64 steps, u32 state_dim, u32 action_dim` | states `f64[(steps + 1) x state_dim]` (initial state first), actions `f64[steps x action_dim]` |
 //! | 15 | `EpisodeReply` | `bool success, opt<f64> mu` (only for a success) | none |
 //! | 16 | `CrossQuery` (a cross job, [`cross_job`]) | `id job_id, u64 batch_id, u8 kernel` (2, Advantage), `list<ref> models` (the role-1 value model), `spec, pivots warm` | warm-start pivots `bits[R x d]` unless `warm` is empty |
-//! | 17 | `CrossReply` | `id job_id, u64 batch_id, u64 busy_nanos` (as in `Values`), `u64 evals, u64 calls, u8 termination` (1 converged, 2 evaluation budget, 3 rank cap, 4 sweep budget), `u64 sweeps, f64 pivot_error, opt<f64> holdout_error, opt<f64> search_error, u64 search_evals, pivots pivots, u64 model_len` | the pivots `bits[R x d]`, then `model_len` bytes: the TT as a model blob on the cross's grids (linear interpolation) |
+//! | 17 | `CrossReply` | `id job_id, u64 batch_id, u64 busy_nanos` (as in `Values`), `u64 evals, u64 calls, u8 termination` (1 converged, 2 evaluation budget, 3 rank cap, 4 sweep budget), `u64 sweeps, f64 pivot_error, opt<f64> holdout_error, opt<f64> search_error, u64 search_evals, u64 policy_queries` (TTGO queries a Backup cross ran), `pivots pivots, u64 model_len` | the pivots `bits[R x d]`, then `model_len` bytes: the TT as a model blob on the cross's grids (linear interpolation) |
 //!
 //! A cross job's `spec` is the cross's options, in this order: `f64 tol, f64
 //! pivot_margin, f64 min_pivot_margin, u64 max_rank, u64 max_evals, u64 max_sweeps, u64

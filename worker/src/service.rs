@@ -156,6 +156,8 @@ pub struct Service {
     models: Mutex<Lru<Digest, Arc<TtFunction>>>,
     /// TTGO set-ups by (advantage hash, beam): building one costs a pass over the TT.
     policies: Mutex<Lru<(Digest, PolicyOptions, usize), Arc<GreedyPolicy>>>,
+    /// Grid-state actions of the policies Backup cross jobs read, by (job, model).
+    actions: Mutex<Vec<cross_job::ActionCache>>,
     /// Public counters.
     pub stats: ServiceStats,
 }
@@ -191,6 +193,7 @@ impl Service {
             jobs: Mutex::new(Lru::new(64)),
             models: Mutex::new(Lru::new(16)),
             policies: Mutex::new(Lru::new(8)),
+            actions: Mutex::new(Vec::new()),
             stats: ServiceStats {
                 cpu_reported: AtomicU64::new(process_cpu_nanos()),
                 ..ServiceStats::default()

@@ -49,10 +49,11 @@ pub struct ClusterArgs {
     /// Seconds before an unanswered batch is re-dispatched.
     #[arg(long, default_value_t = 60.0)]
     pub batch_timeout: f64,
-    /// Where each advantage cross runs: `coordinator` (here, its evaluations sent to the
-    /// workers in batches, one request round per rook pass) or `workers` (the whole
-    /// cross on one worker as a cross job: one round, and its bookkeeping off this
-    /// process). The policy is the same bit for bit.
+    /// Where the crosses of training run: `coordinator` (here, their evaluations sent to
+    /// the workers in batches: one request round per rook pass and per policy query) or
+    /// `workers` (each advantage cross and each value update's cross whole on one worker,
+    /// as a cross job: one round each, the bookkeeping off this process, the job's
+    /// evaluations on that worker's threads only). The policy is the same bit for bit.
     #[arg(long, default_value = "coordinator", value_name = "WHERE")]
     pub cross_on: String,
 }

@@ -415,25 +415,26 @@ impl Pool {
         true
     }
 
-    /// What `worker` lacks of `job` and `model` (the job first), or None when it holds
-    /// both (as far as it acknowledged); `Err` when it refused one of them or is gone
-    /// (lost since its slot was taken: not a refusal, it may come back). O(1).
-    pub(super) fn lacks(
+    /// What `worker` lacks of `job` and `models` (the job first, then the first model it
+    /// lacks), or None when it holds them all (as far as it acknowledged); `Err` when it
+    /// refused one of them or is gone (lost since its slot was taken: not a refusal, it
+    /// may come back). O(models).
+    pub(super) fn lacks<'m>(
         &self,
         worker: &str,
         job: &JobWire,
-        model: &ModelWire,
-    ) -> Result<Option<Put>, Unusable> {
+        models: &[&'m ModelWire],
+    ) -> Result<Option<(Put, Option<&'m ModelWire>)>, Unusable> {
         let w = self.workers.lock().expect("pool lock");
         let Some(s) = w.get(worker) else {
             return Err(Unusable::Gone);
         };
-        if s.refused.contains(&job.job_id) || s.refused.contains(&model.hash) {
+        if s.refused.contains(&job.job_id) || models.iter().any(|m| s.refused.contains(&m.hash)) {
             Err(Unusable::Refused)
         } else if !s.jobs.contains(&job.job_id) {
-            Ok(Some(Put::Job))
-        } else if !s.models.contains(&model.hash) {
-            Ok(Some(Put::Model))
+            Ok(Some((Put::Job, None)))
+        } else if let Some(m) = models.iter().find(|m| !s.models.contains(&m.hash)) {
+            Ok(Some((Put::Model, Some(*m))))
         } else {
             Ok(None)
         }
@@ -448,13 +449,14 @@ impl Pool {
         worker: &str,
         put: Put,
         job: &JobWire,
-        model: &ModelWire,
+        model: Option<&ModelWire>,
         counters: &Counters,
     ) {
-        let (frame, id) = match put {
-            Put::Job => (job.frame.clone(), job.job_id),
-            Put::Model => (model.frame.clone(), model.hash),
+        let (frame, id) = match (put, model) {
+            (Put::Model, Some(m)) => (m.frame.clone(), m.hash),
+            _ => (job.frame.clone(), job.job_id),
         };
+        let put = if id == job.job_id { Put::Job } else { Put::Model };
         let key = {
             let mut w = self.workers.lock().expect("pool lock");
             let Some(s) = w.get_mut(worker) else { return };
@@ -520,10 +522,12 @@ impl Pool {
         release_slot(&self.workers, &self.changed, worker, answered);
     }
 
-    pub(super) fn forget(&self, worker: &str, job: Digest, model: Digest) {
+    pub(super) fn forget(&self, worker: &str, job: Digest, models: &[&ModelWire]) {
         if let Some(s) = self.workers.lock().expect("pool lock").get_mut(worker) {
             s.jobs.remove(&job);
-            s.models.remove(&model);
+            for m in models {
+                s.models.remove(&m.hash);
+            }
         }
     }
 }

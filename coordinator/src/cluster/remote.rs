@@ -412,7 +412,18 @@ impl Evaluator for RemoteEvaluator {
         sizes: &[usize],
         opts: &tt::cross::CrossOptions,
     ) -> Option<Result<tt::cross::CrossResult, String>> {
-        self.cross_job(value, sizes, opts)
+        self.advantage_job(value, sizes, opts)
+    }
+
+    fn value_cross(
+        &self,
+        value: &Model,
+        policy: &Model,
+        policy_opts: &PolicyOptions,
+        sizes: &[usize],
+        opts: &tt::cross::CrossOptions,
+    ) -> Option<Result<(tt::cross::CrossResult, usize), String>> {
+        self.value_job(value, policy, policy_opts, sizes, opts)
     }
 
     fn advantage_noisy(

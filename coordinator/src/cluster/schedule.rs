@@ -66,9 +66,21 @@ impl Pool {
         src: &dyn BatchSource,
         counters: &Counters,
     ) -> Result<(), String> {
+        self.run_with(job, &[model], src, counters)
+    }
+
+    /// [`Pool::run`] for a request that needs several models (a cross job of the
+    /// backup reads the value and the policy): each worker is given all of them first.
+    pub fn run_with(
+        &self,
+        job: &JobWire,
+        models: &[&ModelWire],
+        src: &dyn BatchSource,
+        counters: &Counters,
+    ) -> Result<(), String> {
         // One request is one sequential round of the caller (it waits for all of it).
         let t0 = Instant::now();
-        let res = self.run_request(job, model, src, counters);
+        let res = self.run_request(job, models, src, counters);
         add_both(&self.counters, counters, |c| &c.rounds, 1);
         let nanos = u64::try_from(t0.elapsed().as_nanos()).unwrap_or(u64::MAX);
         add_both(&self.counters, counters, |c| &c.round_nanos, nanos);
@@ -78,7 +90,7 @@ impl Pool {
     fn run_request(
         &self,
         job: &JobWire,
-        model: &ModelWire,
+        models: &[&ModelWire],
         src: &dyn BatchSource,
         counters: &Counters,
     ) -> Result<(), String> {
@@ -106,6 +118,10 @@ impl Pool {
         let mut refused: HashSet<String> = HashSet::new();
         // The worker a batch last failed on: avoided for it while another is alive.
         let mut avoid: HashMap<usize, String> = HashMap::new();
+        // The worker a request that is not hedged (a cross job: one part) is being
+        // provisioned on: the others wait, so that the models do not go to every worker
+        // while the first is given them.
+        let mut pinned: Option<String> = None;
         while done < total {
             // Fill free slots: queued batches first, then hedges of stragglers.
             loop {
@@ -125,6 +141,14 @@ impl Pool {
                         if let Some(w) = avoid.get(&part.start) {
                             if self.alive().iter().any(|a| a != w && !refused.contains(a)) {
                                 skip.insert(w.clone());
+                            }
+                        }
+                        if let Some(p) = pinned.clone() {
+                            let alive = self.alive();
+                            if alive.contains(&p) && !skip.contains(&p) {
+                                skip.extend(alive.into_iter().filter(|a| *a != p));
+                            } else {
+                                pinned = None;
                             }
                         }
                         (part, skip)
@@ -149,11 +173,14 @@ impl Pool {
                 if self.local_mode.swap(false, Ordering::Relaxed) {
                     tracing::info!(worker, "a worker is alive again: dispatching");
                 }
-                match self.lacks(&worker, job, model) {
+                match self.lacks(&worker, job, models) {
                     Ok(None) => {}
-                    Ok(Some(put)) => {
+                    Ok(Some((put, model))) => {
                         self.release(&worker, false);
                         self.start_put(&worker, put, job, model, counters);
+                        if !src.hedged() {
+                            pinned = Some(worker);
+                        }
                         continue;
                     }
                     Err(Unusable::Refused) => {
@@ -297,7 +324,7 @@ impl Pool {
                                 Ok(Message::Missing(m)) => {
                                     // Evicted (or never given): provision again; not a fault.
                                     tracing::debug!(worker, job = m.job, models = ?m.models, "worker misses");
-                                    self.forget(&worker, job.job_id, model.hash);
+                                    self.forget(&worker, job.job_id, models);
                                     flying.remove(&attempt);
                                     self.release(&worker, false);
                                     if !answered.contains(&part.start) && !running(&flying, part.start) {

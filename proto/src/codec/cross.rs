@@ -68,6 +68,7 @@ pub(super) struct CrossReplyH {
     holdout_error: Option<f64>,
     search_error: Option<f64>,
     search_evals: u64,
+    policy_queries: u64,
     pivots: PivotsW,
     model_len: u64,
 }
@@ -284,6 +285,7 @@ pub(super) fn encode_reply(c: &CrossReply, limits: &Limits) -> Result<(CrossRepl
             holdout_error: c.holdout_error,
             search_error: c.search_error,
             search_evals: c.search_evals,
+            policy_queries: c.policy_queries,
             pivots,
             model_len: model.len() as u64,
         },
@@ -333,6 +335,7 @@ pub(super) fn decode_reply(r: &mut Reader, limits: &Limits) -> Result<CrossReply
         holdout_error: h.holdout_error,
         search_error: h.search_error,
         search_evals: h.search_evals,
+        policy_queries: h.policy_queries,
     })
 }
 
@@ -420,6 +423,7 @@ mod tests {
             holdout_error: res.holdout_error,
             search_error: None,
             search_evals: 0,
+            policy_queries: 11,
         });
         let bytes = encode(&reply).unwrap();
         assert_eq!(decode(&bytes).unwrap(), reply);

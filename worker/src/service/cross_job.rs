@@ -1,44 +1,91 @@
-//! A [`CrossQuery`]: the whole advantage cross run here, on the job's training model,
-//! with the kernel an Advantage batch runs ([`kernels::advantage`] on grid nodes), so the
-//! TT is the one the coordinator would have built from batches.
+//! A [`CrossQuery`]: a whole cross run here, on the job's training model, with the kernel
+//! a batch of its kind runs, so the TT is the one the coordinator would have built from
+//! batches: the advantage ([`kernels::advantage`]) on the state and action grids, or the
+//! Bellman backup of the job's greedy policy ([`kernels::backup`] at the TTGO actions of
+//! the role-2 model, as the Policy kernel computes them) on the state grids.
 
+use std::collections::HashMap;
 use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::sync::atomic::Ordering;
 
-use proto::{CrossQuery, CrossReply, ErrorCode, KernelKind, Message, Missing, ModelRole};
+use proto::{CrossQuery, CrossReply, Digest, ErrorCode, KernelKind, Message, Missing, ModelRole};
 use tt::cross::cross;
 use tt::{Interp, TtFunction};
 
-use super::{poisoned, process_cpu_nanos, Busy, Failure, Service};
+use super::{poisoned, process_cpu_nanos, Busy, Failure, Service, BACKUP_ACTIONS_PARAM, POLISH_PARAM};
 use crate::kernels;
+use crate::policy::GreedyPolicy;
 use crate::System;
+
+/// Grid-state actions of one policy (a job and an advantage model), kept across the
+/// cross jobs of one policy iteration, which ask for the same states again and again:
+/// each state's TTGO query runs once. (The coordinator's `PolicyCache` does the same for
+/// the crosses it runs itself.)
+pub(super) struct ActionCache {
+    key: (Digest, Digest),
+    slots: HashMap<Vec<u32>, usize>,
+    actions: Vec<f64>,
+    /// TTGO queries run by the cross job now using the cache.
+    queries: u64,
+}
+
+/// Action caches kept at once (one per policy in use: several for a sweep's jobs).
+pub(super) const ACTION_CACHES: usize = 4;
 
 impl Service {
     /// Runs the cross `q` asks for and answers its TT, pivots and report; `Missing` when
-    /// the job or the value model is not held. Cost: the whole cross (its evaluations on
-    /// this worker's threads, and its bookkeeping).
+    /// the job or a model is not held. Cost: the whole cross (its evaluations on this
+    /// worker's threads, and its bookkeeping).
     pub(super) fn cross(&self, q: CrossQuery) -> Result<(Message, String), Failure> {
         let (jid, bid) = (q.job_id, q.batch_id);
         let err = |c: ErrorCode, m: String| (jid, bid, c, m);
-        if q.kernel != KernelKind::Advantage {
-            return Err(err(
-                ErrorCode::Malformed,
-                format!("a cross job runs the Advantage kernel, not {:?}", q.kernel),
-            ));
-        }
-        let Some(r) = q.models.iter().find(|m| m.role == ModelRole::Value) else {
-            return Err(err(
-                ErrorCode::Malformed,
-                "a cross job needs a Value model".into(),
-            ));
+        let backup = match q.kernel {
+            KernelKind::Advantage => false,
+            KernelKind::Backup => true,
+            k => {
+                return Err(err(
+                    ErrorCode::Malformed,
+                    format!("a cross job runs the Advantage or Backup kernel, not {k:?}"),
+                ))
+            }
+        };
+        let find = |role: ModelRole| {
+            q.models
+                .iter()
+                .find(|m| m.role == role)
+                .map(|m| m.hash)
+                .ok_or_else(|| {
+                    err(
+                        ErrorCode::Malformed,
+                        format!("a {:?} cross job needs a {role:?} model", q.kernel),
+                    )
+                })
+        };
+        let value_hash = find(ModelRole::Value)?;
+        let policy_hash = if backup {
+            Some(find(ModelRole::Advantage)?)
+        } else {
+            None
         };
         let job = self.jobs.lock().map_err(poisoned(jid))?.get(jid);
-        let f = self.models.lock().map_err(poisoned(jid))?.get(r.hash);
-        let (Some(job), Some(f)) = (job.clone(), f.clone()) else {
+        let (value, policy, missing) = {
+            let mut models = self.models.lock().map_err(poisoned(jid))?;
+            let v = models.get(value_hash);
+            let a = policy_hash.and_then(|h| models.get(h));
+            let mut missing = Vec::new();
+            if v.is_none() {
+                missing.push(value_hash);
+            }
+            if let (Some(h), None) = (policy_hash, &a) {
+                missing.push(h);
+            }
+            (v, a, missing)
+        };
+        let (Some(job), Some(value), true) = (job.clone(), value, missing.is_empty()) else {
             let m = Missing {
                 job_id: jid,
                 job: job.is_none(),
-                models: if f.is_none() { vec![r.hash] } else { vec![] },
+                models: missing,
             };
             let summary = format!(
                 "cross {bid} of job {}: missing job {} models {:?}",
@@ -48,14 +95,24 @@ impl Service {
             );
             return Ok((Message::Missing(m), summary));
         };
-        let ds = job.sys.state_dim();
-        if f.dim() != ds {
+        let (ds, da) = (job.sys.state_dim(), job.sys.action_dim());
+        if value.dim() != ds || policy.as_ref().is_some_and(|a| a.dim() != ds + da) {
             return Err(err(
                 ErrorCode::Malformed,
-                format!("the Value model has {} variables, {ds} expected", f.dim()),
+                format!("the models' dimensions do not fit {ds} states and {da} actions"),
             ));
         }
-        let grids: Vec<tt::Grid> = job.state_grids.iter().chain(&job.action_grids).cloned().collect();
+        if backup && (job.table.is_some() || job.polish > 0) {
+            return Err(err(
+                ErrorCode::BadParams,
+                format!("a Backup cross job needs a job without {BACKUP_ACTIONS_PARAM} and {POLISH_PARAM}"),
+            ));
+        }
+        let grids: Vec<tt::Grid> = if backup {
+            job.state_grids.clone()
+        } else {
+            job.state_grids.iter().chain(&job.action_grids).cloned().collect()
+        };
         let sizes: Vec<usize> = grids.iter().map(tt::Grid::len).collect();
         if let Some(p) = &q.warm {
             p.validate(&sizes)
@@ -63,26 +120,49 @@ impl Service {
         }
         let opts = q.spec.options(q.warm);
         let _busy = Busy::new(&self.stats.in_flight);
+        let mut cache = match policy_hash {
+            Some(h) => Some(self.take_actions((jid, h))?),
+            None => None,
+        };
         let (mut states, mut actions) = (Vec::new(), Vec::new());
-        let run = |sys: &dyn System| {
+        let run = |sys: &dyn System| -> Result<tt::cross::CrossResult, String> {
+            let greedy = match (&policy, policy_hash) {
+                (Some(a), Some(h)) => Some(self.policy(a, (h, job.policy, job.hold), sys)?),
+                _ => None,
+            };
             let black_box = |idx: &[u32], out: &mut [f64]| -> tt::Result<()> {
                 nodes_to_points(&grids, ds, idx, &mut states, &mut actions);
-                kernels::advantage(sys, &f, &states, &actions, out);
+                match (&greedy, cache.as_mut()) {
+                    (Some(g), Some(c)) => {
+                        c.actions_of(g, sys, ds, da, idx, &states, &mut actions)
+                            .map_err(tt::TtError::Function)?;
+                        kernels::backup(sys, &value, &states, &actions, out);
+                    }
+                    _ => {
+                        kernels::advantage(sys, &value, &states, &actions, out);
+                    }
+                }
                 // A system whose step failed (external dynamics) says so.
                 job.sys.check_failure().map_err(tt::TtError::Function)
             };
-            cross(&sizes, black_box, &opts)
+            cross(&sizes, black_box, &opts).map_err(|e| format!("{:?} cross: {e}", q.kernel))
         };
         let res = catch_unwind(AssertUnwindSafe(|| job.with_model(run)))
             .map_err(|_| err(ErrorCode::KernelFailed, "the cross panicked".into()))?
-            .map_err(|e| err(ErrorCode::KernelFailed, format!("advantage cross: {e}")))?;
+            .map_err(|e| err(ErrorCode::KernelFailed, e))?;
+        let mut queries = 0;
+        if let Some(c) = cache {
+            queries = c.queries;
+            self.keep_actions(c)?;
+        }
         let tt = TtFunction::new(res.tt, grids, vec![Interp::Linear; sizes.len()])
             .map_err(|e| err(ErrorCode::Internal, e.to_string()))?;
         self.stats.batches.fetch_add(1, Ordering::Relaxed);
         self.stats.points.fetch_add(res.evals as u64, Ordering::Relaxed);
         let summary = format!(
-            "cross {bid} of job {}: {} evaluations in {} calls, ranks {:?}, {:?}",
+            "cross {bid} of job {}: {:?}, {} evaluations in {} calls, ranks {:?}, {:?}",
             jid.short(),
+            q.kernel,
             res.evals,
             res.calls,
             tt.tt.ranks(),
@@ -105,8 +185,86 @@ impl Service {
             holdout_error: res.holdout_error,
             search_error: res.search_error,
             search_evals: res.search_evals as u64,
+            policy_queries: queries,
         };
         Ok((Message::CrossReply(reply), summary))
+    }
+
+    /// The action cache of `key`, taken out (a new one if none is kept), so that no lock
+    /// is held while the cross runs.
+    fn take_actions(&self, key: (Digest, Digest)) -> Result<ActionCache, Failure> {
+        let mut all = self.actions.lock().map_err(poisoned(key.0))?;
+        Ok(match all.iter().position(|c| c.key == key) {
+            Some(i) => ActionCache {
+                queries: 0,
+                ..all.remove(i)
+            },
+            None => ActionCache {
+                key,
+                slots: HashMap::new(),
+                actions: Vec::new(),
+                queries: 0,
+            },
+        })
+    }
+
+    /// Keeps `c` as the most recent cache, dropping the oldest beyond [`ACTION_CACHES`].
+    fn keep_actions(&self, c: ActionCache) -> Result<(), Failure> {
+        let mut all = self.actions.lock().map_err(poisoned(c.key.0))?;
+        all.retain(|o| o.key != c.key);
+        all.push(c);
+        if all.len() > ACTION_CACHES {
+            all.remove(0);
+        }
+        Ok(())
+    }
+}
+
+impl ActionCache {
+    /// The actions of the grid states `idx` (rows of `ds` node indices) whose coordinates
+    /// are `states`, into `out`: states not seen before go to `policy` in one batch, in
+    /// order of first appearance. O(N ds) lookups plus the new TTGO queries.
+    #[allow(clippy::too_many_arguments)]
+    fn actions_of(
+        &mut self,
+        policy: &GreedyPolicy,
+        sys: &dyn System,
+        ds: usize,
+        da: usize,
+        idx: &[u32],
+        states: &[f64],
+        out: &mut Vec<f64>,
+    ) -> Result<(), String> {
+        let mut todo = Vec::new();
+        let mut slots = Vec::with_capacity(idx.len() / ds.max(1));
+        for (p, s) in idx.chunks_exact(ds).enumerate() {
+            let next = self.slots.len();
+            let slot = *self.slots.entry(s.to_vec()).or_insert(next);
+            if slot == next {
+                todo.push(p);
+            }
+            slots.push(slot);
+        }
+        if !todo.is_empty() {
+            let s: Vec<f64> = todo
+                .iter()
+                .flat_map(|&p| states[p * ds..(p + 1) * ds].iter().copied())
+                .collect();
+            let mut a = vec![0.0; todo.len() * da];
+            if let Err(e) = policy.act(sys, &s, &mut a) {
+                // Forget the failed states so the cache stays consistent.
+                let known = self.actions.len() / da.max(1);
+                self.slots.retain(|_, slot| *slot < known);
+                return Err(format!("policy: {e}"));
+            }
+            self.actions.extend_from_slice(&a);
+            self.queries += todo.len() as u64;
+        }
+        out.clear();
+        for slot in slots {
+            out.extend_from_slice(&self.actions[slot * da..(slot + 1) * da]);
+        }
+        Ok(())
     }
 }
 
@@ -256,5 +414,112 @@ mod tests {
             }
             other => panic!("expected an error, got {other:?}"),
         }
+    }
+
+    /// A Backup cross job: the backup of the job's greedy policy (TTGO on the role-2
+    /// model) over the state grids, as a local cross computes it; a second job on the same
+    /// policy runs no TTGO query for the states it already answered.
+    #[test]
+    fn a_backup_cross_job_gives_the_local_cross_and_caches_actions() {
+        let params = BTreeMap::from([
+            ("actuators".to_string(), "3".to_string()),
+            ("state_nodes".to_string(), "7".to_string()),
+            ("acc_nodes".to_string(), "5".to_string()),
+        ]);
+        let sys = build_system("hard-move", &params).unwrap();
+        let sg = sys.state_grids();
+        let all: Vec<Grid> = sg.iter().cloned().chain(sys.action_grids()).collect();
+        let bump = |grids: &[Grid], k0: usize| {
+            let sizes: Vec<usize> = grids.iter().map(Grid::len).collect();
+            let mut tt = TensorTrain::constant(&sizes, 1.0).unwrap();
+            for (k, c) in tt.cores_mut().iter_mut().enumerate() {
+                for (i, x) in c.data.iter_mut().enumerate() {
+                    *x = 1.0 + ((i * 7 + (k + k0) * 3) % 5) as f64 / 4.0;
+                }
+            }
+            TtFunction::with_interp(tt, grids.to_vec(), Interp::Linear).unwrap()
+        };
+        let (value, adv) = (bump(&sg, 0), bump(&all, 1));
+        let (vput, aput) = (
+            ModelPut::new(proto::encode_model(&value).unwrap()),
+            ModelPut::new(proto::encode_model(&adv).unwrap()),
+        );
+        let (vh, ah) = (vput.hash, aput.hash);
+        let mut p = params.clone();
+        p.insert(crate::service::BEAM_PARAM.into(), "4".into());
+        let job = JobSpec::new("hard-move", p, vec![]);
+        let job_id = job.job_id;
+        let opts = CrossOptions {
+            tol: 1e-4,
+            holdout: 40,
+            seed: 2,
+            ..CrossOptions::default()
+        };
+        let query = Message::CrossQuery(CrossQuery {
+            job_id,
+            batch_id: 1,
+            kernel: KernelKind::Backup,
+            models: vec![
+                ModelRef {
+                    role: ModelRole::Value,
+                    hash: vh,
+                },
+                ModelRef {
+                    role: ModelRole::Advantage,
+                    hash: ah,
+                },
+            ],
+            spec: CrossSpec::of(&opts),
+            warm: None,
+        });
+        let svc = Service::new("t", 1, 2);
+        assert_eq!(
+            reply(&svc, Message::JobPut(job)),
+            Message::Ack(Ack { id: job_id })
+        );
+        assert_eq!(reply(&svc, Message::ModelPut(vput)), Message::Ack(Ack { id: vh }));
+        match reply(&svc, query.clone()) {
+            Message::Missing(m) => assert!(!m.job && m.models == vec![ah], "{m:?}"),
+            other => panic!("expected missing, got {other:?}"),
+        }
+        assert_eq!(reply(&svc, Message::ModelPut(aput)), Message::Ack(Ack { id: ah }));
+        let popts = crate::policy::PolicyOptions {
+            beam: 4,
+            box_guard: false,
+            refine_passes: 3,
+            round_tol: 0.0,
+            refine_window: 0,
+        };
+        let greedy = GreedyPolicy::new(&adv, sys.as_ref(), &popts).unwrap();
+        let sizes: Vec<usize> = sg.iter().map(Grid::len).collect();
+        let (ds, da) = (sys.state_dim(), sys.action_dim());
+        let (mut st, mut unused) = (Vec::new(), Vec::new());
+        let mut asked = 0;
+        let want = cross(
+            &sizes,
+            |idx: &[u32], out: &mut [f64]| {
+                nodes_to_points(&sg, ds, idx, &mut st, &mut unused);
+                let mut a = vec![0.0; out.len() * da];
+                greedy.act(sys.as_ref(), &st, &mut a).unwrap();
+                asked += out.len();
+                kernels::backup(sys.as_ref(), &value, &st, &a, out);
+                Ok(())
+            },
+            &opts,
+        )
+        .unwrap();
+        let first = match reply(&svc, query.clone()) {
+            Message::CrossReply(c) => c,
+            other => panic!("expected a cross reply, got {other:?}"),
+        };
+        assert_eq!((&first.tt.tt, &first.pivots), (&want.tt, &want.pivots));
+        // The cross asks each state once: one TTGO query per evaluation.
+        assert_eq!(first.policy_queries, asked as u64);
+        let second = match reply(&svc, query) {
+            Message::CrossReply(c) => c,
+            other => panic!("expected a cross reply, got {other:?}"),
+        };
+        assert_eq!(second.tt.tt, want.tt);
+        assert_eq!(second.policy_queries, 0, "the same states: all cached");
     }
 }

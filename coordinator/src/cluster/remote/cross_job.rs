@@ -1,9 +1,11 @@
-//! `--cross-on workers`: each advantage cross as one cross job ([`proto::CrossQuery`])
-//! on one worker, instead of one request round per rook pass from here.
+//! `--cross-on workers`: each advantage cross, and each value update's cross, as one
+//! cross job ([`proto::CrossQuery`]) on one worker, instead of one request round per rook
+//! pass (and one per policy query) from here.
 //!
 //! The worker runs `tt::cross::cross` with the options and warm-start pivots sent, on the
-//! job's training model, with the kernel of an Advantage batch, so the TT and pivots it
-//! answers are those the coordinator would have built. The pool treats a cross job as a
+//! job's training model, with the kernel of an Advantage batch (or of a Backup batch at
+//! the actions its Policy kernel gives), so the TT and pivots it answers are those the
+//! coordinator would have built. The pool treats a cross job as a
 //! one-point request: sent after the job and the value model, re-dispatched to another
 //! worker when it fails (its worker lost, an error reply, [`CROSS_TIMEOUT`]), run here
 //! after [`super::super::pool::MAX_ATTEMPTS`] failures, and never hedged (a copy would
@@ -15,10 +17,12 @@ use std::time::Duration;
 use proto::{CrossQuery, CrossSpec, Digest, KernelKind, Message, ModelRef, ModelRole};
 use tt::cross::{cross, CrossOptions, CrossResult, Pivots};
 
-use super::super::pool::BatchSource;
+use super::super::pool::{BatchSource, JobWire, ModelWire};
 use super::RemoteEvaluator;
 use crate::dispatch::{grid_points, Model};
+use tt::Grid;
 use worker::kernels;
+use worker::policy::PolicyOptions;
 
 /// A cross job in flight longer than this (or the batch timeout, when longer) is sent to
 /// another worker. A worker that is lost is noticed by its liveliness long before.
@@ -27,12 +31,13 @@ pub const CROSS_TIMEOUT: Duration = Duration::from_secs(3600);
 /// One cross job as the pool sees it.
 struct CrossSource<'a> {
     job_id: Digest,
-    model: ModelRef,
+    kernel: KernelKind,
+    models: Vec<ModelRef>,
     spec: CrossSpec,
     warm: Option<&'a Pivots>,
     sizes: &'a [usize],
-    out: Mutex<Option<CrossResult>>,
-    local: &'a (dyn Fn() -> Result<CrossResult, String> + Sync),
+    out: Mutex<Option<(CrossResult, u64)>>,
+    local: &'a (dyn Fn() -> Result<(CrossResult, u64), String> + Sync),
 }
 
 impl BatchSource for CrossSource<'_> {
@@ -41,15 +46,15 @@ impl BatchSource for CrossSource<'_> {
     }
 
     fn kernel(&self) -> KernelKind {
-        KernelKind::Advantage
+        self.kernel
     }
 
     fn frame(&self, batch_id: u64, _start: usize, _n: usize) -> Result<Vec<u8>, String> {
         proto::encode(&Message::CrossQuery(CrossQuery {
             job_id: self.job_id,
             batch_id,
-            kernel: KernelKind::Advantage,
-            models: vec![self.model],
+            kernel: self.kernel,
+            models: self.models.clone(),
             spec: self.spec.clone(),
             warm: self.warm.cloned(),
         }))
@@ -84,7 +89,7 @@ impl BatchSource for CrossSource<'_> {
             search_error: c.search_error,
             search_evals: c.search_evals as usize,
         };
-        *self.out.lock().map_err(|_| "cross result poisoned".to_string())? = Some(res);
+        *self.out.lock().map_err(|_| "cross result poisoned".to_string())? = Some((res, c.policy_queries));
         Ok(())
     }
 
@@ -104,24 +109,32 @@ impl BatchSource for CrossSource<'_> {
 }
 
 impl RemoteEvaluator {
+    /// True when this evaluator's crosses go to workers as cross jobs: the pool runs them
+    /// and the workers' grids are the cross's (`grids` of them, `sizes`).
+    fn runs_cross_jobs(&self, grids: usize, sizes: &[usize]) -> Option<&[Grid]> {
+        let all = self.node_grids.as_deref()?;
+        let g = &all[..grids.min(all.len())];
+        (self.pool.options().cross_jobs
+            && g.len() == grids
+            && g.iter().map(Grid::len).eq(sizes.iter().copied()))
+        .then_some(g)
+    }
+
     /// The advantage cross of `value` as a cross job (module doc); `None` unless the pool
     /// runs cross jobs and the workers' grids are the cross's (`sizes`).
-    pub(super) fn cross_job(
+    pub(super) fn advantage_job(
         &self,
         value: &Model,
         sizes: &[usize],
         opts: &CrossOptions,
     ) -> Option<Result<CrossResult, String>> {
-        let grids = self.node_grids.as_ref()?;
-        if !self.pool.options().cross_jobs || grids.iter().map(tt::Grid::len).ne(sizes.iter().copied()) {
-            return None;
-        }
+        let grids = self.runs_cross_jobs(sizes.len(), sizes)?;
+        let ds = self.sys.state_dim();
         let run = || -> Result<CrossResult, String> {
             let job = self.job(None)?;
             let model = self.blob(value)?;
-            let ds = self.sys.state_dim();
             // The fallback: the same cross here, with the kernel of an Advantage batch.
-            let local = || -> Result<CrossResult, String> {
+            let local = || -> Result<(CrossResult, u64), String> {
                 self.with_model(|sys| {
                     let f = |idx: &[u32], out: &mut [f64]| -> tt::Result<()> {
                         let (st, ac) =
@@ -131,26 +144,115 @@ impl RemoteEvaluator {
                     };
                     cross(sizes, f, opts)
                 })
+                .map(|r| (r, 0))
                 .map_err(|e| format!("advantage cross: {e}"))
             };
-            let src = CrossSource {
-                job_id: job.job_id,
-                model: ModelRef {
-                    role: ModelRole::Value,
-                    hash: model.hash,
-                },
-                spec: CrossSpec::of(opts),
-                warm: opts.initial_pivots.as_ref(),
-                sizes,
-                out: Mutex::new(None),
-                local: &local,
-            };
-            self.pool.run(&job, &model, &src, &self.counters)?;
-            src.out
-                .into_inner()
-                .map_err(|_| "cross result poisoned".to_string())?
-                .ok_or_else(|| "the cross job ended without a result".to_string())
+            let refs = vec![ModelRef {
+                role: ModelRole::Value,
+                hash: model.hash,
+            }];
+            self.run_job(&job, &[&model], KernelKind::Advantage, refs, sizes, opts, &local)
+                .map(|(r, _)| r)
         };
         Some(run())
+    }
+
+    /// The value cross of one update (the backup of `policy`'s greedy actions on
+    /// `value`) as a cross job, with the TTGO queries it ran; `None` as for
+    /// [`RemoteEvaluator::advantage_job`], and for a job that polishes or takes the max
+    /// backup.
+    pub(super) fn value_job(
+        &self,
+        value: &Model,
+        policy: &Model,
+        policy_opts: &PolicyOptions,
+        sizes: &[usize],
+        opts: &CrossOptions,
+    ) -> Option<Result<(CrossResult, usize), String>> {
+        let ds = self.sys.state_dim();
+        if self.polish_passes > 0 || self.backup_actions.is_some() {
+            return None;
+        }
+        let grids = self.runs_cross_jobs(ds, sizes)?;
+        let run = || -> Result<(CrossResult, usize), String> {
+            let job = self.job(Some(policy_opts))?;
+            let vblob = self.blob(value)?;
+            let ablob = self.blob(policy)?;
+            // The fallback: the same cross here, the greedy actions by the same TTGO.
+            let local = || -> Result<(CrossResult, u64), String> {
+                self.with_model(|sys| {
+                    let greedy = self
+                        .policy
+                        .get(sys, policy, policy_opts)
+                        .map_err(tt::TtError::Function)?;
+                    let f = |idx: &[u32], out: &mut [f64]| -> tt::Result<()> {
+                        let (st, _) =
+                            grid_points(grids, ds, idx, out.len()).map_err(tt::TtError::Function)?;
+                        let mut ac = vec![0.0; out.len() * self.sys.action_dim()];
+                        greedy
+                            .act(sys, &st, &mut ac)
+                            .map_err(|e| tt::TtError::Function(format!("policy: {e}")))?;
+                        kernels::backup(sys, &value.function, &st, &ac, out);
+                        self.sys.check_failure().map_err(tt::TtError::Function)
+                    };
+                    cross(sizes, f, opts)
+                })
+                .map(|r| {
+                    let n = r.evals as u64;
+                    (r, n)
+                })
+                .map_err(|e| format!("value cross: {e}"))
+            };
+            let refs = vec![
+                ModelRef {
+                    role: ModelRole::Value,
+                    hash: vblob.hash,
+                },
+                ModelRef {
+                    role: ModelRole::Advantage,
+                    hash: ablob.hash,
+                },
+            ];
+            self.run_job(
+                &job,
+                &[&vblob, &ablob],
+                KernelKind::Backup,
+                refs,
+                sizes,
+                opts,
+                &local,
+            )
+            .map(|(r, q)| (r, q as usize))
+        };
+        Some(run())
+    }
+
+    /// Sends one cross job over the pool and returns its result.
+    #[allow(clippy::too_many_arguments)]
+    fn run_job(
+        &self,
+        job: &JobWire,
+        blobs: &[&ModelWire],
+        kernel: KernelKind,
+        models: Vec<ModelRef>,
+        sizes: &[usize],
+        opts: &CrossOptions,
+        local: &(dyn Fn() -> Result<(CrossResult, u64), String> + Sync),
+    ) -> Result<(CrossResult, u64), String> {
+        let src = CrossSource {
+            job_id: job.job_id,
+            kernel,
+            models,
+            spec: CrossSpec::of(opts),
+            warm: opts.initial_pivots.as_ref(),
+            sizes,
+            out: Mutex::new(None),
+            local,
+        };
+        self.pool.run_with(job, blobs, &src, &self.counters)?;
+        src.out
+            .into_inner()
+            .map_err(|_| "cross result poisoned".to_string())?
+            .ok_or_else(|| "the cross job ended without a result".to_string())
     }
 }
