@@ -271,6 +271,38 @@ fn cross_jobs_on_workers_give_the_in_process_policy() {
     );
 }
 
+/// The worker running the cross jobs is killed: its job goes to the other worker, and
+/// the policy is the in-process one.
+#[test]
+fn a_worker_killed_during_a_cross_job_is_survived() {
+    let want = reference(3);
+    let d = dir("crosskill");
+    let ep = free_endpoint();
+    let out = d.join("p.json");
+    let coord = remote_train(&out, &ep, "64", &["--min-workers", "2", "--cross-on", "workers"]);
+    // Each reply held 300 ms, so that a job is in flight most of the time. Cross jobs
+    // go to the first of two idle workers by id: "ka".
+    let mut a = slow_worker(&d, "ka", &ep, 300);
+    let _b = slow_worker(&d, "kb", &ep, 300);
+    let jobs = |log: &str| log.lines().filter(|l| l.contains(" evaluations in ")).count();
+    wait_until("the victim to run cross jobs", Duration::from_secs(60), || {
+        jobs(&a.log()) >= 2
+    });
+    a.kill(); // SIGKILL
+    let o = ok(finish(coord, Duration::from_secs(120)));
+    let err = plain(&String::from_utf8_lossy(&o.stderr));
+    assert!(err.contains("worker lost"), "{err}");
+    assert!(
+        err.contains("re-dispatching batch") || err.contains("in_flight=0"),
+        "{err}"
+    );
+    assert_eq!(
+        std::fs::read(&out).unwrap(),
+        want,
+        "policy differs after a worker was killed"
+    );
+}
+
 #[test]
 fn client_workers_through_the_coordinator_as_router() {
     let want = reference(3);
@@ -554,22 +586,33 @@ fn every_training_mode_trains_on_workers() {
     let even_odd = hard_move_sets(&["actuators=3", "bond_order=even-odd"]);
     // The training policy polished on V (hard-move(24)'s recipe), on workers.
     let polished = hard_move_sets(&["actuators=3", "train_lookahead=1"]);
-    let cases: [(&str, &[&str], &str); 5] = [
+    // With `--cross-on workers` too: the advantage crosses go as cross jobs, the value
+    // crosses of a max backup or a polish stay here (their kernels in batches).
+    let cases: [(&str, &[&str], &str, bool); 7] = [
         (
             "pivoting",
             &["state_nodes=10", "action_nodes=5", "value_updates=3"],
             "BackupMax",
+            false,
         ),
         (
             "cart-pole",
             &["state_nodes=8", "value_updates=4", "max_iterations=1"],
             "BackupMax",
+            false,
         ),
-        ("hard-move", &stochastic, "AdvantageNoisy"),
-        ("hard-move", &even_odd, "Advantage"),
-        ("hard-move", &polished, "Polish"),
+        ("hard-move", &stochastic, "AdvantageNoisy", false),
+        ("hard-move", &even_odd, "Advantage", false),
+        ("hard-move", &polished, "Polish", false),
+        (
+            "cart-pole",
+            &["state_nodes=8", "value_updates=4", "max_iterations=1"],
+            "Advantage, ",
+            true,
+        ),
+        ("hard-move", &polished, "Advantage, ", true),
     ];
-    for (c, (system, sets, kernel)) in cases.into_iter().enumerate() {
+    for (c, (system, sets, kernel, cross_jobs)) in cases.into_iter().enumerate() {
         let d = dir(&format!("mode-{c}-{system}"));
         let local = d.join("local.json");
         ok(finish(
@@ -587,6 +630,8 @@ fn every_training_mode_trains_on_workers() {
             "2",
             "--batch-size",
             "64",
+            "--cross-on",
+            if cross_jobs { "workers" } else { "coordinator" },
         ];
         let coord = train_system(system, sets, &remote, &flags);
         let a = worker(&d, "ma", &ep);
