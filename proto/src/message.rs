@@ -555,6 +555,13 @@ impl Message {
     /// strings, list lengths, array shapes and finiteness, one model per role, actions
     /// matching points. O(size of the message).
     pub fn validate(&self, limits: &Limits) -> Result<()> {
+        self.check(limits, true)
+    }
+
+    /// [`Message::validate`], the model blob's hash checked only when `hashes` (the
+    /// encoder skips it: [`ModelPut::new`] computed it from the same bytes, and hashing a
+    /// model costs as much as encoding it; every decoder checks it).
+    pub(crate) fn check(&self, limits: &Limits, hashes: bool) -> Result<()> {
         match self {
             Message::Hello(h) => validate_id(&h.worker_id),
             Message::JobPut(j) => {
@@ -580,7 +587,7 @@ impl Message {
             }
             Message::ModelPut(m) => {
                 check_limit("model blob", m.blob.len() as u64, limits.max_payload as u64)?;
-                if ModelHash::of(&m.blob) != m.hash {
+                if hashes && ModelHash::of(&m.blob) != m.hash {
                     return Err(ProtoError::Inconsistent(format!(
                         "model blob hashes to {}, announced as {}",
                         ModelHash::of(&m.blob),

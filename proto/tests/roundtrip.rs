@@ -229,8 +229,11 @@ fn model_put_hash_is_checked() {
         panic!("sample 2 is a model put")
     };
     m.hash.0[31] ^= 1;
+    // The encoder trusts the hash (ModelPut::new computed it); the decoder refuses it.
+    let bytes = encode(&Message::ModelPut(m.clone())).unwrap();
+    assert!(matches!(decode(&bytes), Err(ProtoError::Inconsistent(_))));
     assert!(matches!(
-        encode(&Message::ModelPut(m.clone())),
+        Message::ModelPut(m.clone()).validate(&proto::Limits::default()),
         Err(ProtoError::Inconsistent(_))
     ));
     // Hand-made frame with a wrong hash: refused on decoding too.

@@ -184,9 +184,10 @@ fn f(magic_kind: u8, header: &impl Encode, bulk: usize, limits: &Limits) -> Resu
     start(MAGIC, PROTOCOL_VERSION, magic_kind, header, bulk, limits)
 }
 
-/// Encodes a message after [`Message::validate`] with `limits`. O(size).
+/// Encodes a message after [`Message::validate`] with `limits` (all but a `ModelPut`'s
+/// content hash, which [`ModelPut::new`] computed and every decoder checks). O(size).
 pub fn encode_with(msg: &Message, limits: &Limits) -> Result<Vec<u8>> {
-    msg.validate(limits)?;
+    msg.check(limits, false)?;
     let out = match msg {
         Message::Hello(h) => f(
             kind::HELLO,
