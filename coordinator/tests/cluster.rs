@@ -686,6 +686,45 @@ fn a_silent_worker_does_not_stall_the_training() {
     );
 }
 
+/// The worker running the cross jobs is stopped (SIGSTOP: it keeps its connection and its
+/// liveliness for the whole 10 s lease): its load reports stop, so its cross job is
+/// hedged on the other worker within a second, and the policy is the in-process one.
+#[test]
+fn a_silent_worker_does_not_stall_a_cross_job() {
+    let want = reference(3);
+    let d = dir("crosssilent");
+    let ep = free_endpoint();
+    let out = d.join("p.json");
+    let coord = remote_train(&out, &ep, "64", &["--min-workers", "2", "--cross-on", "workers"]);
+    // Replies held 200 ms, so that a job is in flight when the victim stops.
+    let a = slow_worker(&d, "sa", &ep, 200);
+    let _b = slow_worker(&d, "sb", &ep, 200);
+    let jobs = |log: &str| log.lines().filter(|l| l.contains(" evaluations in ")).count();
+    wait_until("the victim to run cross jobs", Duration::from_secs(60), || {
+        jobs(&a.log()) >= 2
+    });
+    let pid = a.child.id().to_string();
+    assert!(Command::new("kill")
+        .args(["-STOP", &pid])
+        .status()
+        .unwrap()
+        .success());
+    let o = ok(finish(coord, Duration::from_secs(120)));
+    let _ = Command::new("kill").args(["-CONT", &pid]).status();
+    let err = plain(&String::from_utf8_lossy(&o.stderr));
+    // Stopped with a job in flight: hedged; stopped while being given the next job's
+    // models: the job goes to the other worker.
+    assert!(
+        err.contains("hedging batch") || err.contains("worker silent: giving the cross job to another"),
+        "{err}"
+    );
+    assert_eq!(
+        std::fs::read(&out).unwrap(),
+        want,
+        "policy differs after a worker went silent"
+    );
+}
+
 #[test]
 fn a_resumed_run_reports_its_own_iterations() {
     let d = dir("resumed");

@@ -1,7 +1,7 @@
 //! The `ttpi-worker` serve loop: a zenoh queryable on `ttpi/work/<id>` answering request
 //! frames with [`Service::handle`], a liveliness token `ttpi/workers/<id>` declared once
 //! the queryable is up (alive means ready), and a load report ([`proto::WorkerHello`]) put
-//! on `ttpi/load/<id>` every second.
+//! on `ttpi/load/<id>` every 250 ms ([`LOAD_REPORT_INTERVAL`]).
 //!
 //! Requests run on tokio's blocking pool, at most `2 * capacity` at once (beyond that a
 //! request is answered `Overloaded` at once); kernels run on the rayon pool of
@@ -41,6 +41,11 @@ pub struct WorkerArgs {
     #[arg(long, default_value_t = 0, hide = true)]
     pub debug_delay_ms: u64,
 }
+
+/// How often a worker puts its load report (`ttpi/load/<worker>`): a coordinator reads a
+/// worker whose reports stopped for a few intervals as unreachable (a cross job on it is
+/// hedged), so this bounds how long a partition holds one up.
+pub const LOAD_REPORT_INTERVAL: Duration = Duration::from_millis(250);
 
 /// The default worker id: host name and process id, with characters that cannot stand in
 /// a key replaced by `_`.
@@ -207,7 +212,7 @@ pub async fn serve(
     let reporter = {
         let (session, svc) = (session.clone(), svc.clone());
         tokio::spawn(async move {
-            let mut tick = tokio::time::interval(Duration::from_secs(1));
+            let mut tick = tokio::time::interval(LOAD_REPORT_INTERVAL);
             loop {
                 tick.tick().await;
                 if let Ok(b) = proto::encode(&Message::Hello(svc.hello())) {

@@ -88,6 +88,9 @@ pub(super) struct WorkerState {
     putting: bool,
     /// When the worker last answered a batch (hedging looks for silent workers).
     pub(super) last_answer: Option<Instant>,
+    /// When its last load report arrived (`ttpi/load/<worker>`, every 250 ms while it
+    /// runs, also while it computes a long cross job).
+    pub(super) last_report: Option<Instant>,
     batches: u64,
 }
 
@@ -241,6 +244,7 @@ pub struct Pool {
     /// Counters of every job together.
     pub counters: Counters,
     _liveliness: zenoh::pubsub::Subscriber<()>,
+    _load: zenoh::pubsub::Subscriber<()>,
     _token: zenoh::liveliness::LivelinessToken,
     // Last: the runtime outlives the session's handles.
     _rt: tokio::runtime::Runtime,
@@ -318,6 +322,7 @@ impl Pool {
                                     refusal: None,
                                     putting: false,
                                     last_answer: None,
+                                    last_report: None,
                                     batches: 0,
                                 },
                             );
@@ -336,6 +341,24 @@ impl Pool {
                 })
                 .wait()
                 .map_err(|e| format!("liveliness subscriber: {e}"))?
+        };
+        // Load reports say a worker is alive and reachable now: a cross job on one that
+        // stopped reporting is hedged (see `super::schedule`).
+        let load = {
+            let workers = workers.clone();
+            session
+                .declare_subscriber(keys::LOAD_ALL)
+                .callback(move |sample| {
+                    let key = sample.key_expr().as_str();
+                    let Some(id) = key.strip_prefix("ttpi/load/") else {
+                        return;
+                    };
+                    if let Some(s) = workers.lock().expect("pool lock").get_mut(id) {
+                        s.last_report = Some(Instant::now());
+                    }
+                })
+                .wait()
+                .map_err(|e| format!("load subscriber: {e}"))?
         };
         // Workers log this token's arrival and loss: an operator sees from a worker's
         // log when it loses and regains its coordinator.
@@ -357,6 +380,7 @@ impl Pool {
             batch_times: Mutex::default(),
             counters: Counters::default(),
             _liveliness: sub,
+            _load: load,
             _rt: rt,
         }))
     }
