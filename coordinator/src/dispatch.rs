@@ -113,11 +113,13 @@ pub trait Evaluator: Sync {
     /// run, when this evaluator does that (a remote one with `--cross-on workers`): the
     /// same result as `tt::cross::cross` here. `None`: the caller runs the cross and asks
     /// for its batches.
+    /// The caller reads the TT with `interp` on every variable (a worker may keep it so).
     fn advantage_cross(
         &self,
         _value: &Model,
         _sizes: &[usize],
         _opts: &CrossOptions,
+        _interp: tt::Interp,
     ) -> Option<Result<CrossResult, String>> {
         None
     }

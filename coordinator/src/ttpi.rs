@@ -307,7 +307,7 @@ impl<'a> Trainer<'a> {
             ..cross_opts(self.cfg, false, warm, seed)
         };
         // A cross job on a worker gives the same result; its kernel seconds stay there.
-        let res = match self.eval.advantage_cross(&value, &sizes, &opts) {
+        let res = match self.eval.advantage_cross(&value, &sizes, &opts, self.interp) {
             Some(res) => res?,
             None => cross(&sizes, f, &opts).map_err(|e| format!("advantage cross: {e}"))?,
         };

@@ -256,8 +256,21 @@ fn cross_jobs_on_workers_give_the_in_process_policy() {
     let (ja, jb) = (jobs(&a.log()), jobs(&b.log()));
     // The initial advantage, then 4 iterations of 3 value updates and an advantage.
     assert_eq!(ja + jb, 17, "cross jobs on the workers: {ja} + {jb}");
-    // Each policy's value crosses read the advantage model: sent once, to one worker.
     assert!(stdout.contains(" 0 re-dispatched"), "{stdout}");
+    // The value crosses read the advantage their worker kept: no worker is sent it.
+    let logs = a.log() + &b.log();
+    let kept: Vec<&str> = logs
+        .lines()
+        .filter_map(|l| l.split("kept as model ").nth(1))
+        .map(str::trim)
+        .collect();
+    assert_eq!(kept.len(), 5, "{logs}");
+    for k in kept {
+        assert!(
+            !logs.contains(&format!("model {k} (")),
+            "kept model {k} was sent: {logs}"
+        );
+    }
     // Asked for without workers: refused, not ignored.
     let o = ttpi()
         .args(train_args(&["--set", "actuators=3"], &d.join("q.json")))

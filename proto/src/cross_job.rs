@@ -9,10 +9,10 @@
 //! function's values, so the reply is the TT the coordinator would have built.
 
 use tt::cross::{BondOrder, CrossOptions, Pivots, Termination};
-use tt::TtFunction;
+use tt::{Interp, TtFunction};
 
 use crate::error::{check_limit, ProtoError, Result};
-use crate::hash::JobId;
+use crate::hash::{JobId, ModelHash};
 use crate::limits::Limits;
 use crate::message::{KernelKind, ModelRef};
 
@@ -144,6 +144,10 @@ pub struct CrossQuery {
     pub models: Vec<ModelRef>,
     pub spec: CrossSpec,
     pub warm: Option<Pivots>,
+    /// For an Advantage cross: keep the result, with this interpolation on every
+    /// variable, as a model the worker holds (the value crosses that follow read it as
+    /// their policy, and it need not be sent back); the reply names it.
+    pub keep: Option<Interp>,
 }
 
 /// A finished cross: the TT (as a model on the cross's grids, linear interpolation; the
@@ -167,6 +171,27 @@ pub struct CrossReply {
     /// TTGO queries the worker ran for a Backup cross (states whose action it did not
     /// hold yet); 0 for an Advantage cross.
     pub policy_queries: u64,
+    /// The hash of `tt`'s blob when the worker kept it as a model ([`CrossQuery::keep`]).
+    pub kept: Option<ModelHash>,
+}
+
+/// The wire byte of a kept model's interpolation: 0 not kept, 1 linear, 2 cubic.
+pub fn keep_code(k: Option<Interp>) -> u8 {
+    match k {
+        None => 0,
+        Some(Interp::Linear) => 1,
+        Some(Interp::Cubic) => 2,
+    }
+}
+
+/// The interpolation of a wire byte ([`keep_code`]).
+pub fn keep_of(c: u8) -> Result<Option<Interp>> {
+    Ok(match c {
+        0 => None,
+        1 => Some(Interp::Linear),
+        2 => Some(Interp::Cubic),
+        c => return Err(ProtoError::Malformed(format!("unknown keep code {c}"))),
+    })
 }
 
 /// The wire byte of a termination: 1 converged, 2 evaluation budget, 3 rank cap, 4 sweep

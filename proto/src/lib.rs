@@ -117,8 +117,8 @@
 //! | 13 | `StepReply` | `u64 batch` (the query's), `u64 rows, u32 state_dim` | next states `f64[rows x state_dim]`, rewards `f64[rows x 1]` (`R = r dt`) |
 //! | 14 | `EpisodeQuery` | `u64 steps, u32 state_dim, u32 action_dim` | states `f64[(steps + 1) x state_dim]` (initial state first), actions `f64[steps x action_dim]` |
 //! | 15 | `EpisodeReply` | `bool success, opt<f64> mu` (only for a success) | none |
-//! | 16 | `CrossQuery` (a cross job, [`cross_job`]) | `id job_id, u64 batch_id, u8 kernel` (2, Advantage), `list<ref> models` (the role-1 value model), `spec, pivots warm` | warm-start pivots `bits[R x d]` unless `warm` is empty |
-//! | 17 | `CrossReply` | `id job_id, u64 batch_id, u64 busy_nanos` (as in `Values`), `u64 evals, u64 calls, u8 termination` (1 converged, 2 evaluation budget, 3 rank cap, 4 sweep budget), `u64 sweeps, f64 pivot_error, opt<f64> holdout_error, opt<f64> search_error, u64 search_evals, u64 policy_queries` (TTGO queries a Backup cross ran), `pivots pivots, u64 model_len` | the pivots `bits[R x d]`, then `model_len` bytes: the TT as a model blob on the cross's grids (linear interpolation) |
+//! | 16 | `CrossQuery` (a cross job, [`cross_job`]) | `id job_id, u64 batch_id, u8 kernel` (2 Advantage, on the state and action grids; 1 Backup of the job's greedy policy, on the state grids), `list<ref> models` (the role-1 value model; a Backup cross also the role-2 policy), `spec, pivots warm, u8 keep` (an Advantage cross's result kept as a model, interpolated 1 linearly or 2 cubically on every variable; 0 not kept) | warm-start pivots `bits[R x d]` unless `warm` is empty |
+//! | 17 | `CrossReply` | `id job_id, u64 batch_id, u64 busy_nanos` (as in `Values`), `u64 evals, u64 calls, u8 termination` (1 converged, 2 evaluation budget, 3 rank cap, 4 sweep budget), `u64 sweeps, f64 pivot_error, opt<f64> holdout_error, opt<f64> search_error, u64 search_evals, u64 policy_queries` (TTGO queries a Backup cross ran), `opt<id> kept` (the hash of the kept model: the blob below), `pivots pivots, u64 model_len` | the pivots `bits[R x d]`, then `model_len` bytes: the TT as a model blob on the cross's grids (with the kept interpolation, else linear) |
 //!
 //! A cross job's `spec` is the cross's options, in this order: `f64 tol, f64
 //! pivot_margin, f64 min_pivot_margin, u64 max_rank, u64 max_evals, u64 max_sweeps, u64
@@ -131,10 +131,12 @@
 //! `bits`: no pivots), each bond's pivot count `r_b` (`d - 1` entries) and the bit width
 //! of each variable; the bulk holds `R = sum r_b` rows, bond 0's first, each a pivot's
 //! whole multi-index (its `b + 1` row-pivot nodes, then its `d - 1 - b` column-pivot
-//! nodes), bit-packed as a batch's node indices. The worker runs the cross on the job's
-//! state then action grids with the Advantage kernel and the job's training model, so its
-//! TT is the one the coordinator would have built from batches. A worker that predates
-//! kinds 16 and 17 answers a `CrossQuery` with an `Error` (code 1).
+//! nodes), bit-packed as a batch's node indices. The worker runs the cross with the
+//! kernel of a batch of that kind on the job's training model (Advantage: on the state
+//! then action grids; Backup: on the state grids, at the actions its Policy kernel gives
+//! for the role-2 model), so its TT is the one the coordinator would have built from
+//! batches. A kept result is held like a put model, under the hash the reply names. A
+//! worker that predates kinds 16 and 17 answers a `CrossQuery` with an `Error` (code 1).
 //!
 //! An external dynamics process answers a `StepQuery` it cannot compute with an `Error`
 //! frame (job id all zero, `batch_id` = the query's batch, code 6, its exception's message

@@ -53,6 +53,8 @@ pub struct RemoteEvaluator {
     polish_passes: usize,
     jobs: Mutex<BTreeMap<(usize, usize, bool), Arc<JobWire>>>,
     blobs: Mutex<Vec<(u64, Arc<ModelWire>)>>,
+    /// The last kept cross result (its hash as the worker computed it, and the function).
+    kept: Mutex<Option<(Digest, tt::TtFunction)>>,
     policy: GreedyCache,
     /// This job's traffic and faults.
     pub counters: Arc<Counters>,
@@ -77,6 +79,7 @@ impl RemoteEvaluator {
             polish_passes: 0,
             jobs: Mutex::new(BTreeMap::new()),
             blobs: Mutex::new(Vec::new()),
+            kept: Mutex::new(None),
             policy: GreedyCache::default(),
             counters: Arc::new(Counters::default()),
         })
@@ -147,6 +150,13 @@ impl RemoteEvaluator {
         Ok(j)
     }
 
+    /// A model a worker made and holds (a kept cross result): the next [`Self::blob`] of
+    /// an equal function takes its hash instead of encoding and hashing it here.
+    fn remember_kept(&self, hash: Digest, f: tt::TtFunction) -> Result<(), String> {
+        *self.kept.lock().map_err(|_| "model cache poisoned".to_string())? = Some((hash, f));
+        Ok(())
+    }
+
     fn blob(&self, m: &Model) -> Result<Arc<ModelWire>, String> {
         let mut blobs = self
             .blobs
@@ -155,13 +165,30 @@ impl RemoteEvaluator {
         if let Some((_, w)) = blobs.iter().find(|(s, _)| *s == m.serial()) {
             return Ok(w.clone());
         }
+        // A kept model: the same content (compared, O(parameters)), so the same blob.
+        let kept = self
+            .kept
+            .lock()
+            .map_err(|_| "model cache poisoned".to_string())?
+            .take();
+        if let Some((hash, f)) = kept {
+            if f == m.function {
+                let _ = m.hash_with(|_| hash.0);
+                let w = Arc::new(ModelWire::deferred(hash, f));
+                if blobs.len() >= BLOB_CACHE {
+                    blobs.remove(0);
+                }
+                blobs.push((m.serial(), w.clone()));
+                return Ok(w);
+            }
+        }
         let blob = proto::encode_model(&m.function).map_err(|e| format!("model: {e}"))?;
         let put = ModelPut::new(blob);
         let hash = put.hash;
         // The wire hash is the Model's content hash: remember it there too.
         let _ = m.hash_with(|_| hash.0);
         let frame = proto::encode(&Message::ModelPut(put)).map_err(|e| format!("model frame: {e}"))?;
-        let w = Arc::new(ModelWire { hash, frame });
+        let w = Arc::new(ModelWire::new(hash, frame));
         if blobs.len() >= BLOB_CACHE {
             blobs.remove(0);
         }
@@ -411,8 +438,9 @@ impl Evaluator for RemoteEvaluator {
         value: &Model,
         sizes: &[usize],
         opts: &tt::cross::CrossOptions,
+        interp: tt::Interp,
     ) -> Option<Result<tt::cross::CrossResult, String>> {
-        self.advantage_job(value, sizes, opts)
+        self.advantage_job(value, sizes, opts, interp)
     }
 
     fn value_cross(

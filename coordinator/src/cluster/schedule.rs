@@ -155,6 +155,19 @@ impl Pool {
                             if quiet.len() < alive.len() {
                                 skip.extend(quiet);
                             }
+                            // To a worker that holds the job and every model, if one is
+                            // free: one that made a model need not be sent it.
+                            let holders: Vec<&String> = alive
+                                .iter()
+                                .filter(|a| {
+                                    !skip.contains(*a) && matches!(self.lacks(a, job, models), Ok(None))
+                                })
+                                .collect();
+                            if !holders.is_empty() {
+                                let others: Vec<String> =
+                                    alive.iter().filter(|a| !holders.contains(a)).cloned().collect();
+                                skip.extend(others);
+                            }
                             if let Some(p) = pinned.clone() {
                                 if alive.contains(&p) && !skip.contains(&p) {
                                     skip.extend(alive.into_iter().filter(|a| *a != p));
@@ -357,6 +370,9 @@ impl Pool {
                                         let busy = match &msg {
                                             Message::Values(v) => v.busy_nanos,
                                             Message::CrossReply(c) => {
+                                                if let Some(h) = c.kept {
+                                                    self.holds(&worker, h);
+                                                }
                                                 add_both(&self.counters, counters, |c| &c.cross_jobs, 1);
                                                 add_both(
                                                     &self.counters,

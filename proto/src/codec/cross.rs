@@ -9,7 +9,9 @@ use tt::cross::Pivots;
 
 use super::bytes::{bit_widths, packed_len, put_packed, Reader};
 use super::model::{decode_model_with, encode_model_with};
-use crate::cross_job::{check_pivots, termination_code, termination_of, CrossQuery, CrossReply, CrossSpec};
+use crate::cross_job::{
+    check_pivots, keep_code, keep_of, termination_code, termination_of, CrossQuery, CrossReply, CrossSpec,
+};
 use crate::error::{check_limit, ProtoError, Result};
 use crate::hash::Digest;
 use crate::limits::Limits;
@@ -53,6 +55,7 @@ pub(super) struct CrossQueryH {
     models: Vec<(u8, [u8; 32])>,
     spec: SpecW,
     warm: PivotsW,
+    keep: u8,
 }
 
 #[derive(Encode, Decode)]
@@ -69,6 +72,7 @@ pub(super) struct CrossReplyH {
     search_error: Option<f64>,
     search_evals: u64,
     policy_queries: u64,
+    kept: Option<[u8; 32]>,
     pivots: PivotsW,
     model_len: u64,
 }
@@ -218,6 +222,7 @@ pub(super) fn encode_query(q: &CrossQuery, limits: &Limits) -> Result<(CrossQuer
             models: q.models.iter().map(|m| (m.role.code(), m.hash.0)).collect(),
             spec: spec_w(&q.spec),
             warm,
+            keep: keep_code(q.keep),
         },
         nodes,
     ))
@@ -257,6 +262,7 @@ pub(super) fn decode_query(r: &mut Reader, limits: &Limits) -> Result<CrossQuery
         })
         .collect::<Result<Vec<_>>>()?;
     let warm = read_pivots(r, h.warm, limits)?;
+    let keep = keep_of(h.keep)?;
     Ok(CrossQuery {
         job_id: Digest(h.job_id),
         batch_id: h.batch_id,
@@ -264,6 +270,7 @@ pub(super) fn decode_query(r: &mut Reader, limits: &Limits) -> Result<CrossQuery
         models,
         spec: spec_of(h.spec),
         warm,
+        keep,
     })
 }
 
@@ -286,6 +293,7 @@ pub(super) fn encode_reply(c: &CrossReply, limits: &Limits) -> Result<(CrossRepl
             search_error: c.search_error,
             search_evals: c.search_evals,
             policy_queries: c.policy_queries,
+            kept: c.kept.map(|h| h.0),
             pivots,
             model_len: model.len() as u64,
         },
@@ -336,6 +344,7 @@ pub(super) fn decode_reply(r: &mut Reader, limits: &Limits) -> Result<CrossReply
         search_error: h.search_error,
         search_evals: h.search_evals,
         policy_queries: h.policy_queries,
+        kept: h.kept.map(Digest),
     })
 }
 
@@ -396,6 +405,7 @@ mod tests {
                 ..CrossOptions::default()
             }),
             warm,
+            keep: Some(Interp::Cubic),
         }
     }
 
@@ -424,6 +434,7 @@ mod tests {
             search_error: None,
             search_evals: 0,
             policy_queries: 11,
+            kept: Some(Digest([9; 32])),
         });
         let bytes = encode(&reply).unwrap();
         assert_eq!(decode(&bytes).unwrap(), reply);

@@ -155,18 +155,35 @@ impl Service {
             queries = c.queries;
             self.keep_actions(c)?;
         }
-        let tt = TtFunction::new(res.tt, grids, vec![Interp::Linear; sizes.len()])
+        // A kept advantage is held as if it had been put: the value crosses that follow
+        // read it as their policy under the hash the reply names.
+        let keep = q.keep.filter(|_| !backup);
+        let tt = TtFunction::with_interp(res.tt, grids, keep.unwrap_or(Interp::Linear))
             .map_err(|e| err(ErrorCode::Internal, e.to_string()))?;
+        let kept = match keep {
+            Some(_) => {
+                let blob = proto::encode_model_with(&tt, &self.limits)
+                    .map_err(|e| err(ErrorCode::Internal, format!("the kept model: {e}")))?;
+                let hash = proto::ModelHash::of(&blob);
+                self.models
+                    .lock()
+                    .map_err(poisoned(jid))?
+                    .put(hash, std::sync::Arc::new(tt.clone()));
+                Some(hash)
+            }
+            None => None,
+        };
         self.stats.batches.fetch_add(1, Ordering::Relaxed);
         self.stats.points.fetch_add(res.evals as u64, Ordering::Relaxed);
         let summary = format!(
-            "cross {bid} of job {}: {:?}, {} evaluations in {} calls, ranks {:?}, {:?}",
+            "cross {bid} of job {}: {:?}, {} evaluations in {} calls, ranks {:?}, {:?}{}",
             jid.short(),
             q.kernel,
             res.evals,
             res.calls,
             tt.tt.ranks(),
-            res.termination
+            res.termination,
+            kept.map_or(String::new(), |h| format!(", kept as model {}", h.short()))
         );
         let reply = CrossReply {
             job_id: jid,
@@ -186,6 +203,7 @@ impl Service {
             search_error: res.search_error,
             search_evals: res.search_evals as u64,
             policy_queries: queries,
+            kept,
         };
         Ok((Message::CrossReply(reply), summary))
     }
@@ -344,6 +362,7 @@ mod tests {
                 }],
                 spec: CrossSpec::of(&opts),
                 warm,
+                keep: None,
             })
         };
         let svc = Service::new("t", 1, 2);
@@ -402,6 +421,43 @@ mod tests {
         .unwrap();
         match reply(&svc, query(Some(want.pivots.clone()))) {
             Message::CrossReply(c) => assert_eq!((c.tt.tt, c.pivots), (want2.tt, want2.pivots)),
+            other => panic!("expected a cross reply, got {other:?}"),
+        }
+        // Kept as the model of the value crosses that follow: named in the reply, held
+        // under the hash of the blob it travels as, and read by a Backup job unasked.
+        let mut keep = match query(None) {
+            Message::CrossQuery(q) => q,
+            _ => unreachable!(),
+        };
+        keep.keep = Some(Interp::Cubic);
+        let kept = match reply(&svc, Message::CrossQuery(keep)) {
+            Message::CrossReply(c) => c,
+            other => panic!("expected a cross reply, got {other:?}"),
+        };
+        assert_eq!(kept.tt.tt, want.tt);
+        assert_eq!(kept.tt.interp, vec![Interp::Cubic; all.len()]);
+        let hash_of_blob = proto::ModelHash::of(&proto::encode_model(&kept.tt).unwrap());
+        assert_eq!(kept.kept, Some(hash_of_blob));
+        let backup = Message::CrossQuery(CrossQuery {
+            job_id,
+            batch_id: 4,
+            kernel: KernelKind::Backup,
+            models: vec![
+                ModelRef {
+                    role: ModelRole::Value,
+                    hash,
+                },
+                ModelRef {
+                    role: ModelRole::Advantage,
+                    hash: hash_of_blob,
+                },
+            ],
+            spec: CrossSpec::of(&opts),
+            warm: None,
+            keep: None,
+        });
+        match reply(&svc, backup) {
+            Message::CrossReply(c) => assert_eq!((c.batch_id, c.kept), (4, None)),
             other => panic!("expected a cross reply, got {other:?}"),
         }
         // Pivots for other grids: an error reply that says so.
@@ -471,6 +527,7 @@ mod tests {
             ],
             spec: CrossSpec::of(&opts),
             warm: None,
+            keep: None,
         });
         let svc = Service::new("t", 1, 2);
         assert_eq!(

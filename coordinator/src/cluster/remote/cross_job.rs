@@ -16,6 +16,7 @@ use std::time::Duration;
 
 use proto::{CrossQuery, CrossSpec, Digest, KernelKind, Message, ModelRef, ModelRole};
 use tt::cross::{cross, CrossOptions, CrossResult, Pivots};
+use tt::TtFunction;
 
 use super::super::pool::{BatchSource, JobWire, ModelWire};
 use super::RemoteEvaluator;
@@ -36,7 +37,10 @@ struct CrossSource<'a> {
     spec: CrossSpec,
     warm: Option<&'a Pivots>,
     sizes: &'a [usize],
+    keep: Option<tt::Interp>,
     out: Mutex<Option<(CrossResult, u64)>>,
+    /// The kept result's hash and function, when the worker kept it.
+    kept: Mutex<Option<(Digest, TtFunction)>>,
     local: &'a (dyn Fn() -> Result<(CrossResult, u64), String> + Sync),
 }
 
@@ -57,6 +61,7 @@ impl BatchSource for CrossSource<'_> {
             models: self.models.clone(),
             spec: self.spec.clone(),
             warm: self.warm.cloned(),
+            keep: self.keep,
         }))
         .map_err(|e| format!("cross query: {e}"))
     }
@@ -90,6 +95,10 @@ impl BatchSource for CrossSource<'_> {
             search_evals: c.search_evals as usize,
         };
         *self.out.lock().map_err(|_| "cross result poisoned".to_string())? = Some((res, c.policy_queries));
+        *self
+            .kept
+            .lock()
+            .map_err(|_| "cross result poisoned".to_string())? = c.kept.map(|h| (h, c.tt.clone()));
         Ok(())
     }
 
@@ -127,6 +136,7 @@ impl RemoteEvaluator {
         value: &Model,
         sizes: &[usize],
         opts: &CrossOptions,
+        interp: tt::Interp,
     ) -> Option<Result<CrossResult, String>> {
         let grids = self.runs_cross_jobs(sizes.len(), sizes)?;
         let ds = self.sys.state_dim();
@@ -151,8 +161,17 @@ impl RemoteEvaluator {
                 role: ModelRole::Value,
                 hash: model.hash,
             }];
-            self.run_job(&job, &[&model], KernelKind::Advantage, refs, sizes, opts, &local)
-                .map(|(r, _)| r)
+            self.run_job(
+                &job,
+                &[&model],
+                KernelKind::Advantage,
+                refs,
+                sizes,
+                opts,
+                Some(interp),
+                &local,
+            )
+            .map(|(r, _)| r)
         };
         Some(run())
     }
@@ -220,6 +239,7 @@ impl RemoteEvaluator {
                 refs,
                 sizes,
                 opts,
+                None,
                 &local,
             )
             .map(|(r, q)| (r, q as usize))
@@ -237,6 +257,7 @@ impl RemoteEvaluator {
         models: Vec<ModelRef>,
         sizes: &[usize],
         opts: &CrossOptions,
+        keep: Option<tt::Interp>,
         local: &(dyn Fn() -> Result<(CrossResult, u64), String> + Sync),
     ) -> Result<(CrossResult, u64), String> {
         let src = CrossSource {
@@ -246,10 +267,21 @@ impl RemoteEvaluator {
             spec: CrossSpec::of(opts),
             warm: opts.initial_pivots.as_ref(),
             sizes,
+            keep,
             out: Mutex::new(None),
+            kept: Mutex::new(None),
             local,
         };
         self.pool.run_with(job, blobs, &src, &self.counters)?;
+        // The model the value crosses will read: named as the worker named it, sent to
+        // another worker only if one needs it.
+        if let Some((hash, f)) = src
+            .kept
+            .into_inner()
+            .map_err(|_| "cross result poisoned".to_string())?
+        {
+            self.remember_kept(hash, f)?;
+        }
         src.out
             .into_inner()
             .map_err(|_| "cross result poisoned".to_string())?
