@@ -5,7 +5,11 @@
 //! The worker runs `tt::cross::cross` with the options and warm-start pivots sent, on the
 //! job's training model, with the kernel of an Advantage batch (or of a Backup batch at
 //! the actions its Policy kernel gives), so the TT and pivots it answers are those the
-//! coordinator would have built. The pool treats a cross job as a
+//! coordinator would have built. It keeps an advantage it built as the model the next
+//! value crosses read (under the hash of the blob it answers), so that model is never
+//! sent back: the pool records that the worker holds it and prefers it for those jobs,
+//! and [`RemoteEvaluator`] names the equal function by that hash, encoding it only if
+//! another worker must be given it. The pool treats a cross job as a
 //! one-point request: sent after the job and the value model, re-dispatched to another
 //! worker when it fails (its worker lost, an error reply, [`CROSS_TIMEOUT`]), run here
 //! after [`super::super::pool::MAX_ATTEMPTS`] failures, and never hedged (a copy would
