@@ -114,6 +114,32 @@ fn batches_in(log: &str) -> usize {
         .count()
 }
 
+/// Cross jobs a worker's log shows it ran.
+fn cross_jobs_in(log: &str) -> usize {
+    log.lines()
+        .filter(|l| l.contains("cross ") && l.contains(" evaluations in "))
+        .count()
+}
+
+/// After a worker was SIGKILLed: the training ends with the in-process policy `want`,
+/// and says the worker was lost. Its batches in flight are sent again; it may have had
+/// none when it died (between two requests, or while a new model was being put to it),
+/// which the loss line says.
+fn survives_the_kill(coord: Child, out: &Path, want: &[u8]) {
+    let o = ok(finish(coord, Duration::from_secs(120)));
+    let err = plain(&String::from_utf8_lossy(&o.stderr));
+    assert!(err.contains("worker lost"), "{err}");
+    assert!(
+        err.contains("re-dispatching batch") || err.contains("in_flight=0"),
+        "{err}"
+    );
+    assert_eq!(
+        std::fs::read(out).unwrap(),
+        want,
+        "policy differs after a worker was killed"
+    );
+}
+
 /// `log` without ANSI colour sequences (`ESC [ ... m`), for matching `key=value` fields.
 fn plain(log: &str) -> String {
     let mut out = String::with_capacity(log.len());
@@ -248,12 +274,7 @@ fn cross_jobs_on_workers_give_the_in_process_policy() {
         want,
         "the policy with cross jobs differs from in-process"
     );
-    let jobs = |log: &str| {
-        log.lines()
-            .filter(|l| l.contains("cross ") && l.contains(" evaluations in "))
-            .count()
-    };
-    let (ja, jb) = (jobs(&a.log()), jobs(&b.log()));
+    let (ja, jb) = (cross_jobs_in(&a.log()), cross_jobs_in(&b.log()));
     // The initial advantage, then 4 iterations of 3 value updates and an advantage.
     assert_eq!(ja + jb, 17, "cross jobs on the workers: {ja} + {jb}");
     assert!(stdout.contains(" 0 re-dispatched"), "{stdout}");
@@ -297,23 +318,11 @@ fn a_worker_killed_during_a_cross_job_is_survived() {
     // go to the first of two idle workers by id: "ka".
     let mut a = slow_worker(&d, "ka", &ep, 300);
     let _b = slow_worker(&d, "kb", &ep, 300);
-    let jobs = |log: &str| log.lines().filter(|l| l.contains(" evaluations in ")).count();
     wait_until("the victim to run cross jobs", Duration::from_secs(60), || {
-        jobs(&a.log()) >= 2
+        cross_jobs_in(&a.log()) >= 2
     });
     a.kill(); // SIGKILL
-    let o = ok(finish(coord, Duration::from_secs(120)));
-    let err = plain(&String::from_utf8_lossy(&o.stderr));
-    assert!(err.contains("worker lost"), "{err}");
-    assert!(
-        err.contains("re-dispatching batch") || err.contains("in_flight=0"),
-        "{err}"
-    );
-    assert_eq!(
-        std::fs::read(&out).unwrap(),
-        want,
-        "policy differs after a worker was killed"
-    );
+    survives_the_kill(coord, &out, &want);
 }
 
 #[test]
@@ -345,20 +354,7 @@ fn a_killed_worker_is_survived() {
         batches_in(&b.log()) >= 5
     });
     b.kill(); // SIGKILL
-    let o = ok(finish(coord, Duration::from_secs(120)));
-    let err = plain(&String::from_utf8_lossy(&o.stderr));
-    assert!(err.contains("worker lost"), "{err}");
-    // Its batches in flight are sent again; it may have had none when it died (between
-    // two requests, or while a new model was being put to it), which the loss line says.
-    assert!(
-        err.contains("re-dispatching batch") || err.contains("in_flight=0"),
-        "{err}"
-    );
-    assert_eq!(
-        std::fs::read(&out).unwrap(),
-        want,
-        "policy differs after a worker was killed"
-    );
+    survives_the_kill(coord, &out, &want);
 }
 
 /// The only worker dies mid-training: the coordinator waits (`--min-workers 1`) instead of
@@ -712,9 +708,8 @@ fn a_silent_worker_does_not_stall_a_cross_job() {
     // Replies held 200 ms, so that a job is in flight when the victim stops.
     let a = slow_worker(&d, "sa", &ep, 200);
     let _b = slow_worker(&d, "sb", &ep, 200);
-    let jobs = |log: &str| log.lines().filter(|l| l.contains(" evaluations in ")).count();
     wait_until("the victim to run cross jobs", Duration::from_secs(60), || {
-        jobs(&a.log()) >= 2
+        cross_jobs_in(&a.log()) >= 2
     });
     let pid = a.child.id().to_string();
     assert!(Command::new("kill")

@@ -381,18 +381,16 @@ mod tests {
         // The same cross here, on the kernel an Advantage batch runs.
         let grids: Vec<Grid> = sys.state_grids().into_iter().chain(sys.action_grids()).collect();
         let all: Vec<usize> = grids.iter().map(Grid::len).collect();
-        let ds = sys.state_dim();
-        let (mut st, mut ac) = (Vec::new(), Vec::new());
-        let want = cross(
-            &all,
-            |idx: &[u32], out: &mut [f64]| {
-                nodes_to_points(&grids, ds, idx, &mut st, &mut ac);
+        let local = |opts: &CrossOptions| {
+            let (mut st, mut ac) = (Vec::new(), Vec::new());
+            let f = |idx: &[u32], out: &mut [f64]| {
+                nodes_to_points(&grids, sys.state_dim(), idx, &mut st, &mut ac);
                 kernels::advantage(sys.as_ref(), &value, &st, &ac, out);
                 Ok(())
-            },
-            &opts,
-        )
-        .unwrap();
+            };
+            cross(&all, f, opts).unwrap()
+        };
+        let want = local(&opts);
         let got = match reply(&svc, query(None)) {
             Message::CrossReply(c) => c,
             other => panic!("expected a cross reply, got {other:?}"),
@@ -408,17 +406,7 @@ mod tests {
             initial_pivots: Some(want.pivots.clone()),
             ..opts.clone()
         };
-        let (mut st, mut ac) = (Vec::new(), Vec::new());
-        let want2 = cross(
-            &all,
-            |idx: &[u32], out: &mut [f64]| {
-                nodes_to_points(&grids, ds, idx, &mut st, &mut ac);
-                kernels::advantage(sys.as_ref(), &value, &st, &ac, out);
-                Ok(())
-            },
-            &warm,
-        )
-        .unwrap();
+        let want2 = local(&warm);
         match reply(&svc, query(Some(want.pivots.clone()))) {
             Message::CrossReply(c) => assert_eq!((c.tt.tt, c.pivots), (want2.tt, want2.pivots)),
             other => panic!("expected a cross reply, got {other:?}"),
