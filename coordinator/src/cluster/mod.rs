@@ -14,6 +14,7 @@ pub mod pool;
 pub mod remote;
 pub mod schedule;
 pub mod serve;
+pub mod wire;
 
 use std::path::PathBuf;
 use std::sync::Arc;

@@ -13,9 +13,7 @@
 use std::collections::BTreeMap;
 use std::sync::{Arc, Mutex};
 
-use proto::{
-    Array2, Batch, Columns, Digest, JobSpec, KernelKind, Message, ModelPut, ModelRef, ModelRole, NodeArray,
-};
+use proto::{Digest, JobSpec, KernelKind, Message, ModelPut, ModelRef, ModelRole};
 use tt::Grid;
 use worker::held::Held;
 use worker::kernels;
@@ -29,8 +27,10 @@ use worker::System;
 use super::pool::{Counters, JobWire, ModelWire, Pool};
 
 mod cross_job;
+mod source;
 use crate::dispatch::{grid_points, Evaluator, GreedyCache, Model};
 pub use cross_job::CROSS_TIMEOUT;
+use source::{Points, Source};
 
 /// Models kept encoded for sending (the current V, its cubic copy, the policy).
 const BLOB_CACHE: usize = 4;
@@ -250,117 +250,6 @@ impl RemoteEvaluator {
         self.sys.check_failure()?;
         // Thread-seconds in `step` are the workers' and not reported back.
         Ok(0.0)
-    }
-}
-
-/// A request's points as the caller gave them.
-enum Points<'a> {
-    /// States `n x ds` and, for kernels that take them, actions `n x da`.
-    Coords {
-        states: &'a [f64],
-        ds: usize,
-        actions: Option<(&'a [f64], usize)>,
-    },
-    /// Grid-node indices `n x (ds + da)`: each row its state's nodes, then its action's.
-    Nodes { idx: &'a [u32], ds: usize },
-}
-
-type LocalFn<'a> = &'a (dyn Fn(usize, usize, &mut [f64]) -> Result<(), String> + Sync);
-
-/// One request as the pool sees it.
-struct Source<'a> {
-    job_id: Digest,
-    kernel: KernelKind,
-    model: ModelRef,
-    /// Points in the request.
-    n: usize,
-    points: Points<'a>,
-    out: Mutex<&'a mut [f64]>,
-    /// Values per point.
-    cols: usize,
-    local: LocalFn<'a>,
-}
-
-impl super::pool::BatchSource for Source<'_> {
-    fn points(&self) -> usize {
-        self.n
-    }
-
-    fn kernel(&self) -> KernelKind {
-        self.kernel
-    }
-
-    fn frame(&self, batch_id: u64, start: usize, n: usize) -> Result<Vec<u8>, String> {
-        let e = |e: proto::ProtoError| e.to_string();
-        let (points, actions) = match self.points {
-            Points::Coords { states, ds, actions } => {
-                let pts = states[start * ds..(start + n) * ds].to_vec();
-                let actions = match actions {
-                    Some((a, da)) if da > 0 => Some(
-                        Array2::new(n, da, a[start * da..(start + n) * da].to_vec())
-                            .map_err(e)?
-                            .into(),
-                    ),
-                    _ => None,
-                };
-                (Array2::new(n, ds, pts).map_err(e)?.into(), actions)
-            }
-            Points::Nodes { idx, ds } => {
-                let d = idx.len() / self.n;
-                let (mut s, mut a) = (Vec::with_capacity(n * ds), Vec::with_capacity(n * (d - ds)));
-                // The caller checked every grid has at most 2^16 nodes.
-                for row in idx[start * d..(start + n) * d].chunks_exact(d) {
-                    s.extend(row[..ds].iter().map(|&i| i as u16));
-                    a.extend(row[ds..].iter().map(|&i| i as u16));
-                }
-                let actions = if d > ds {
-                    Some(Columns::Nodes(NodeArray::new(n, d - ds, a).map_err(e)?))
-                } else {
-                    None
-                };
-                (Columns::Nodes(NodeArray::new(n, ds, s).map_err(e)?), actions)
-            }
-        };
-        proto::encode(&Message::Batch(Batch {
-            job_id: self.job_id,
-            batch_id,
-            kernel: self.kernel,
-            models: vec![self.model],
-            points,
-            actions,
-        }))
-        .map_err(|e| format!("batch frame: {e}"))
-    }
-
-    fn accept(&self, reply: &Message, batch_id: u64, start: usize, n: usize) -> Result<(), String> {
-        match reply {
-            Message::Values(v) => {
-                if v.job_id != self.job_id || v.batch_id != batch_id {
-                    return Err(format!(
-                        "values for job {} batch {}, expected job {} batch {batch_id}",
-                        v.job_id, v.batch_id, self.job_id
-                    ));
-                }
-                if v.values.rows() != n || v.values.cols() != self.cols {
-                    return Err(format!(
-                        "values of shape ({}, {}), expected ({n}, {})",
-                        v.values.rows(),
-                        v.values.cols(),
-                        self.cols
-                    ));
-                }
-                let mut out = self.out.lock().map_err(|_| "output poisoned".to_string())?;
-                out[start * self.cols..(start + n) * self.cols].copy_from_slice(v.values.data());
-                Ok(())
-            }
-            Message::Error(e) => Err(format!("error reply ({:?}): {}", e.code, e.message)),
-            other => Err(format!("unexpected {} reply", proto::codec::kind_name(other))),
-        }
-    }
-
-    fn local(&self, start: usize, n: usize) -> Result<(), String> {
-        let mut out = self.out.lock().map_err(|_| "output poisoned".to_string())?;
-        (self.local)(start, n, &mut out[start * self.cols..(start + n) * self.cols])
     }
 }
 

@@ -32,10 +32,13 @@ use zenoh::query::ConsolidationMode;
 use zenoh::Wait;
 
 use super::counters::{add_both, Counters};
+
+mod cross_rules;
 use super::pool::{
     BatchSource, Event, JobWire, ModelWire, Outcome, Part, Pool, Slot, Unusable, MAX_ATTEMPTS, MAX_BATCH,
     MIN_SPLIT,
 };
+pub use cross_rules::CROSS_SILENCE;
 
 /// A batch is hedged once in flight this many times the request's median batch time.
 pub const HEDGE_FACTOR: f64 = 4.0;
@@ -43,9 +46,6 @@ pub const HEDGE_FACTOR: f64 = 4.0;
 pub const HEDGE_MIN: Duration = Duration::from_millis(200);
 /// Batches answered before the median is trusted for hedging.
 const HEDGE_SAMPLES: usize = 3;
-/// A cross job is hedged once its worker's load reports (every
-/// [`worker::serve::LOAD_REPORT_INTERVAL`], 250 ms) have stopped this long.
-pub const CROSS_SILENCE: Duration = Duration::from_millis(800);
 /// Attempts of one batch in flight at once at most (the first plus hedges).
 const MAX_COPIES: usize = 2;
 
@@ -147,38 +147,7 @@ impl Pool {
                             }
                         }
                         if !src.hedged() {
-                            // Not to a worker that stopped reporting (a put to it would
-                            // hold the job until its lease ends), while another is alive.
-                            let alive = self.alive();
-                            let quiet: Vec<String> =
-                                alive.iter().filter(|a| self.quiet(a)).cloned().collect();
-                            if quiet.len() < alive.len() {
-                                skip.extend(quiet);
-                            }
-                            // To a worker that holds the job and every model, if one is
-                            // free: one that made a model need not be sent it.
-                            let holders: Vec<&String> = alive
-                                .iter()
-                                .filter(|a| {
-                                    !skip.contains(*a) && matches!(self.lacks(a, job, models), Ok(None))
-                                })
-                                .collect();
-                            if !holders.is_empty() {
-                                let others: Vec<String> =
-                                    alive.iter().filter(|a| !holders.contains(a)).cloned().collect();
-                                skip.extend(others);
-                            }
-                            if let Some(p) = pinned.clone() {
-                                if alive.contains(&p) && !skip.contains(&p) {
-                                    skip.extend(alive.into_iter().filter(|a| *a != p));
-                                } else {
-                                    tracing::info!(
-                                        worker = p,
-                                        "worker silent: giving the cross job to another"
-                                    );
-                                    pinned = None;
-                                }
-                            }
+                            self.cross_job_skip(&mut skip, &mut pinned, job, models);
                         }
                         (part, skip)
                     }
@@ -515,38 +484,6 @@ impl Pool {
             .map(|f| f.worker.clone())
             .collect();
         Some((oldest.part, on))
-    }
-
-    /// True when `worker`'s load reports and answers stopped more than [`CROSS_SILENCE`]
-    /// ago (false for one never heard from: it has just joined). O(1).
-    fn quiet(&self, worker: &str) -> bool {
-        let w = self.workers.lock().expect("pool lock");
-        w.get(worker)
-            .and_then(|s| s.last_report.max(s.last_answer))
-            .is_some_and(|t| t.elapsed() > CROSS_SILENCE)
-    }
-
-    /// The cross job to hedge now, with the workers running it: one in flight longer
-    /// than [`CROSS_SILENCE`] on a worker whose load reports stopped that
-    /// long ago, with fewer than [`MAX_COPIES`] copies. A cross job runs for seconds to
-    /// minutes without an answer, so silence is read from the reports instead. O(flying).
-    fn unreachable(&self, flying: &HashMap<u64, Flight>) -> Option<(Part, Vec<String>)> {
-        let w = self.workers.lock().expect("pool lock");
-        let quiet = |f: &Flight| {
-            let last = w.get(&f.worker).and_then(|s| s.last_report.max(s.last_answer));
-            f.sent.elapsed() > CROSS_SILENCE && last.is_none_or(|t| t.elapsed() > CROSS_SILENCE)
-        };
-        let copies = |start: usize| flying.values().filter(|f| f.part.start == start).count();
-        let f = flying
-            .values()
-            .filter(|f| quiet(f) && copies(f.part.start) < MAX_COPIES)
-            .min_by_key(|f| f.sent)?;
-        let on = flying
-            .values()
-            .filter(|g| g.part.start == f.part.start)
-            .map(|g| g.worker.clone())
-            .collect();
-        Some((f.part, on))
     }
 
     /// Sends `frame` to `worker` as attempt `attempt`, its one reply (or failure) to
