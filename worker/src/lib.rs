@@ -15,6 +15,7 @@
 //! - [`guard`]: keeps a policy's next state in the box where V is known.
 //! - [`policy`]: the greedy policy, by batched TTGO on the advantage TT.
 //! - [`rollout`]: running a policy through a system's evaluation protocol.
+//! - [`state_actions`]: grid-state actions of a fixed policy, each computed once.
 //! - [`service`], [`serve`], [`net`] (feature `serve`, on by default): the `ttpi-worker`
 //!   request handling, its zenoh loop, and the session configuration shared with `ttpi`.
 
@@ -33,6 +34,7 @@ pub mod serve;
 #[cfg(feature = "serve")]
 pub mod service;
 pub mod spec;
+pub mod state_actions;
 pub mod system;
 pub mod systems;
 pub mod value_eval;

@@ -428,16 +428,16 @@ impl Pool {
         true
     }
 
-    /// What `worker` lacks of `job` and `models` (the job first, then the first model it
-    /// lacks), or None when it holds them all (as far as it acknowledged); `Err` when it
-    /// refused one of them or is gone (lost since its slot was taken: not a refusal, it
-    /// may come back). O(models).
+    /// What `worker` lacks of `job` and `models`: `Some(None)` the job (first),
+    /// `Some(Some(m))` the first model it lacks, or None when it holds them all (as far as
+    /// it acknowledged); `Err` when it refused one of them or is gone (lost since its slot
+    /// was taken: not a refusal, it may come back). O(models).
     pub(super) fn lacks<'m>(
         &self,
         worker: &str,
         job: &JobWire,
         models: &[&'m ModelWire],
-    ) -> Result<Option<(Put, Option<&'m ModelWire>)>, Unusable> {
+    ) -> Result<Option<Option<&'m ModelWire>>, Unusable> {
         let w = self.workers.lock().expect("pool lock");
         let Some(s) = w.get(worker) else {
             return Err(Unusable::Gone);
@@ -445,31 +445,29 @@ impl Pool {
         if s.refused.contains(&job.job_id) || models.iter().any(|m| s.refused.contains(&m.hash)) {
             Err(Unusable::Refused)
         } else if !s.jobs.contains(&job.job_id) {
-            Ok(Some((Put::Job, None)))
+            Ok(Some(None))
         } else if let Some(m) = models.iter().find(|m| !s.models.contains(&m.hash)) {
-            Ok(Some((Put::Model, Some(*m))))
+            Ok(Some(Some(*m)))
         } else {
             Ok(None)
         }
     }
 
-    /// Sends `worker` the job or the model (`put`), without waiting: the reply is read in
+    /// Sends `worker` the model (`Some`) or else the job, without waiting: the reply is read in
     /// zenoh's callback, which records what the worker holds or refused and wakes the
     /// dispatchers. The worker gets no batch while the put is in flight (a silent worker
     /// holds up nobody). O(frame).
     pub(super) fn start_put(
         &self,
         worker: &str,
-        put: Put,
         job: &JobWire,
         model: Option<&ModelWire>,
         counters: &Counters,
     ) {
-        let (frame, id) = match (put, model) {
-            (Put::Model, Some(m)) => (m.frame(), m.hash),
-            _ => (job.frame.clone(), job.job_id),
+        let (put, frame, id) = match model {
+            Some(m) => (Put::Model, m.frame(), m.hash),
+            None => (Put::Job, job.frame.clone(), job.job_id),
         };
-        let put = if id == job.job_id { Put::Job } else { Put::Model };
         let key = {
             let mut w = self.workers.lock().expect("pool lock");
             let Some(s) = w.get_mut(worker) else { return };

@@ -173,9 +173,9 @@ impl Pool {
                 }
                 match self.lacks(&worker, job, models) {
                     Ok(None) => {}
-                    Ok(Some((put, model))) => {
+                    Ok(Some(model)) => {
                         self.release(&worker, false);
-                        self.start_put(&worker, put, job, model, counters);
+                        self.start_put(&worker, job, model, counters);
                         if !src.hedged() {
                             pinned = Some(worker);
                         }

@@ -4,7 +4,6 @@
 //! Bellman backup of the job's greedy policy ([`kernels::backup`] at the TTGO actions of
 //! the role-2 model, as the Policy kernel computes them) on the state grids.
 
-use std::collections::HashMap;
 use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::sync::atomic::Ordering;
 
@@ -14,17 +13,15 @@ use tt::{Interp, TtFunction};
 
 use super::{poisoned, process_cpu_nanos, Busy, Failure, Service, BACKUP_ACTIONS_PARAM, POLISH_PARAM};
 use crate::kernels;
-use crate::policy::GreedyPolicy;
+use crate::state_actions::StateActions;
 use crate::System;
 
 /// Grid-state actions of one policy (a job and an advantage model), kept across the
 /// cross jobs of one policy iteration, which ask for the same states again and again:
-/// each state's TTGO query runs once. (The coordinator's `PolicyCache` does the same for
-/// the crosses it runs itself.)
+/// each state's TTGO query runs once.
 pub(super) struct ActionCache {
     key: (Digest, Digest),
-    slots: HashMap<Vec<u32>, usize>,
-    actions: Vec<f64>,
+    states: StateActions,
     /// TTGO queries run by the cross job now using the cache.
     queries: u64,
 }
@@ -134,8 +131,10 @@ impl Service {
                 nodes_to_points(&grids, ds, idx, &mut states, &mut actions);
                 match (&greedy, cache.as_mut()) {
                     (Some(g), Some(c)) => {
-                        c.actions_of(g, sys, ds, da, idx, &states, &mut actions)
-                            .map_err(tt::TtError::Function)?;
+                        let act =
+                            |s: &[f64], a: &mut [f64]| g.act(sys, s, a).map_err(|e| format!("policy: {e}"));
+                        let new = c.states.get(ds, da, idx, &states, &mut actions, act);
+                        c.queries += new.map_err(tt::TtError::Function)? as u64;
                         kernels::backup(sys, &value, &states, &actions, out);
                     }
                     _ => {
@@ -219,8 +218,7 @@ impl Service {
             },
             None => ActionCache {
                 key,
-                slots: HashMap::new(),
-                actions: Vec::new(),
+                states: StateActions::default(),
                 queries: 0,
             },
         })
@@ -233,54 +231,6 @@ impl Service {
         all.push(c);
         if all.len() > ACTION_CACHES {
             all.remove(0);
-        }
-        Ok(())
-    }
-}
-
-impl ActionCache {
-    /// The actions of the grid states `idx` (rows of `ds` node indices) whose coordinates
-    /// are `states`, into `out`: states not seen before go to `policy` in one batch, in
-    /// order of first appearance. O(N ds) lookups plus the new TTGO queries.
-    #[allow(clippy::too_many_arguments)]
-    fn actions_of(
-        &mut self,
-        policy: &GreedyPolicy,
-        sys: &dyn System,
-        ds: usize,
-        da: usize,
-        idx: &[u32],
-        states: &[f64],
-        out: &mut Vec<f64>,
-    ) -> Result<(), String> {
-        let mut todo = Vec::new();
-        let mut slots = Vec::with_capacity(idx.len() / ds.max(1));
-        for (p, s) in idx.chunks_exact(ds).enumerate() {
-            let next = self.slots.len();
-            let slot = *self.slots.entry(s.to_vec()).or_insert(next);
-            if slot == next {
-                todo.push(p);
-            }
-            slots.push(slot);
-        }
-        if !todo.is_empty() {
-            let s: Vec<f64> = todo
-                .iter()
-                .flat_map(|&p| states[p * ds..(p + 1) * ds].iter().copied())
-                .collect();
-            let mut a = vec![0.0; todo.len() * da];
-            if let Err(e) = policy.act(sys, &s, &mut a) {
-                // Forget the failed states so the cache stays consistent.
-                let known = self.actions.len() / da.max(1);
-                self.slots.retain(|_, slot| *slot < known);
-                return Err(format!("policy: {e}"));
-            }
-            self.actions.extend_from_slice(&a);
-            self.queries += todo.len() as u64;
-        }
-        out.clear();
-        for slot in slots {
-            out.extend_from_slice(&self.actions[slot * da..(slot + 1) * da]);
         }
         Ok(())
     }
@@ -314,6 +264,7 @@ mod tests {
     use tt::{Grid, TensorTrain};
 
     use super::*;
+    use crate::policy::GreedyPolicy;
     use crate::systems::build_system;
 
     fn reply(svc: &Service, m: Message) -> Message {

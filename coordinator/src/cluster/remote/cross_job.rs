@@ -161,15 +161,10 @@ impl RemoteEvaluator {
                 .map(|r| (r, 0))
                 .map_err(|e| format!("advantage cross: {e}"))
             };
-            let refs = vec![ModelRef {
-                role: ModelRole::Value,
-                hash: model.hash,
-            }];
             self.run_job(
                 &job,
-                &[&model],
+                &[(ModelRole::Value, &model)],
                 KernelKind::Advantage,
-                refs,
                 sizes,
                 opts,
                 Some(interp),
@@ -226,21 +221,10 @@ impl RemoteEvaluator {
                 })
                 .map_err(|e| format!("value cross: {e}"))
             };
-            let refs = vec![
-                ModelRef {
-                    role: ModelRole::Value,
-                    hash: vblob.hash,
-                },
-                ModelRef {
-                    role: ModelRole::Advantage,
-                    hash: ablob.hash,
-                },
-            ];
             self.run_job(
                 &job,
-                &[&vblob, &ablob],
+                &[(ModelRole::Value, &vblob), (ModelRole::Advantage, &ablob)],
                 KernelKind::Backup,
-                refs,
                 sizes,
                 opts,
                 None,
@@ -251,14 +235,14 @@ impl RemoteEvaluator {
         Some(run())
     }
 
-    /// Sends one cross job over the pool and returns its result.
+    /// Sends one cross job reading `models` (each with its role) over the pool and
+    /// returns its result.
     #[allow(clippy::too_many_arguments)]
     fn run_job(
         &self,
         job: &JobWire,
-        blobs: &[&ModelWire],
+        models: &[(ModelRole, &ModelWire)],
         kernel: KernelKind,
-        models: Vec<ModelRef>,
         sizes: &[usize],
         opts: &CrossOptions,
         keep: Option<tt::Interp>,
@@ -267,7 +251,10 @@ impl RemoteEvaluator {
         let src = CrossSource {
             job_id: job.job_id,
             kernel,
-            models,
+            models: models
+                .iter()
+                .map(|&(role, m)| ModelRef { role, hash: m.hash })
+                .collect(),
             spec: CrossSpec::of(opts),
             warm: opts.initial_pivots.as_ref(),
             sizes,
@@ -276,7 +263,8 @@ impl RemoteEvaluator {
             kept: Mutex::new(None),
             local,
         };
-        self.pool.run_with(job, blobs, &src, &self.counters)?;
+        let blobs: Vec<&ModelWire> = models.iter().map(|&(_, m)| m).collect();
+        self.pool.run_with(job, &blobs, &src, &self.counters)?;
         // The model the value crosses will read: named as the worker named it, sent to
         // another worker only if one needs it.
         if let Some((hash, f)) = src
