@@ -18,6 +18,7 @@ use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 use crate::bench;
+use crate::checkpoint::{CheckpointArgs, Checkpointer};
 use crate::cluster::cli as cli_cluster;
 use crate::cluster::ClusterArgs;
 use crate::config::{TtpiConfig, CONFIG_KEYS};
@@ -146,6 +147,8 @@ struct TrainArgs {
     #[arg(long, value_name = "FILE")]
     spec: Option<PathBuf>,
     #[command(flatten)]
+    checkpoint: CheckpointArgs,
+    #[command(flatten)]
     cluster: ClusterArgs,
 }
 
@@ -267,8 +270,11 @@ fn train(a: &TrainArgs) -> Result<(), String> {
         resume,
         eval_episodes,
         spec,
+        checkpoint,
         cluster,
     } = a;
+    // Before any thread starts: Ctrl-C writes the last completed iteration.
+    crate::checkpoint::flush_on_signal();
     let (system, out) = (system.as_str(), out.as_path());
     let mut pairs = parse_sets(set)?;
     let external = system == "external";
@@ -312,6 +318,7 @@ fn train(a: &TrainArgs) -> Result<(), String> {
         None => None,
     };
     let mut run = Run::prepare(system, &pairs, file.as_deref(), resume)?;
+    let checkpoints = Checkpointer::new(&run, out, checkpoint.checkpoint_every)?;
     init_threads(run.cfg.threads);
     let bar = ProgressBar::new(run.cfg.max_iterations as u64);
     bar.set_style(
@@ -327,7 +334,7 @@ fn train(a: &TrainArgs) -> Result<(), String> {
     let mut dispatch_log = cli_cluster::DispatchLog::default();
     // The dispatch counters are this session's: so are the iterations they are divided by.
     let resumed = run.resumed_iterations();
-    let (st, secs) = run.train_with(eval, &mut |run, st, secs| {
+    let (st, secs) = run.train_with(eval, &mut |_, st, secs| {
         let r = st.history.last().expect("one iteration done");
         bar.set_position(st.history.len() as u64);
         bar.set_message(format!(
@@ -346,10 +353,10 @@ fn train(a: &TrainArgs) -> Result<(), String> {
         if let Some(c) = &counters {
             dispatch_log.iteration(r.iteration, c);
         }
-        run.save(out, st, secs)
+        checkpoints.iteration(st, secs)
     })?;
     bar.finish();
-    run.save(out, &st, secs)?;
+    checkpoints.finish(&st, secs)?;
     println!(
         "trained {system} in {secs:.1} s, {} iterations ({:?}); policy: {}",
         st.history.len(),

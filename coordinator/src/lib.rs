@@ -9,6 +9,7 @@
 //! - [`policy`]: the greedy policy (re-exported from `worker`, where the kernels live).
 //! - [`policy_cache`]: grid-state actions of a fixed policy, computed once per iteration.
 //! - [`policy_file`]: the versioned policy / checkpoint file.
+//! - [`checkpoint`]: when a run writes its checkpoint (an interval, and on SIGINT / SIGTERM).
 //! - [`run`]: one training run (fresh or resumed) with its report, and evaluation.
 //! - [`bench`]: the benchmark cases of `ttpi bench`; [`noise_bench`]: its `--stochastic`
 //!   comparison of the deterministic and stochastic policies under the same noise.
@@ -21,6 +22,7 @@
 #[cfg(feature = "cluster")]
 pub mod app;
 pub mod bench;
+pub mod checkpoint;
 #[cfg(feature = "cluster")]
 pub mod cluster;
 pub mod config;

@@ -14,7 +14,7 @@ use std::path::Path;
 use serde::{Deserialize, Serialize};
 
 use crate::config::TtpiConfig;
-use crate::ttpi::TrainState;
+use crate::ttpi::{IterationRecord, StopReason, TrainState};
 
 /// Format name written in every policy file.
 pub const POLICY_FORMAT: &str = "ttpi-policy";
@@ -42,11 +42,7 @@ impl PolicyFile {
         let mut f = self.clone();
         f.config.threads = 0;
         for r in &mut f.state.history {
-            r.policy_queries = 0;
-            r.seconds_value = 0.0;
-            r.seconds_advantage = 0.0;
-            r.seconds_policy = 0.0;
-            r.seconds_dynamics = 0.0;
+            canonical_record(r);
         }
         f
     }
@@ -54,9 +50,27 @@ impl PolicyFile {
     /// Writes the [`canonical`](Self::canonical) file atomically (temporary file, then
     /// rename), so an interrupted write never destroys the previous checkpoint.
     pub fn save(&self, path: &Path) -> Result<(), String> {
-        let text = serde_json::to_vec(&self.canonical()).map_err(|e| format!("encoding policy: {e}"))?;
+        Self::save_state(&self.system, &self.params, &self.config, &self.state, path)
+    }
+
+    /// [`save`](Self::save) of the file these parts make, without building it: the state
+    /// is serialized in place (no copy of its TTs), streamed to the temporary file. The
+    /// bytes are those of the canonical [`PolicyFile`] (tested). O(file size).
+    pub fn save_state(
+        system: &str,
+        params: &BTreeMap<String, String>,
+        config: &TtpiConfig,
+        state: &TrainState,
+        path: &Path,
+    ) -> Result<(), String> {
         let tmp = path.with_extension("tmp");
-        std::fs::write(&tmp, &text).map_err(|e| format!("writing {}: {e}", tmp.display()))?;
+        let file = std::fs::File::create(&tmp).map_err(|e| format!("writing {}: {e}", tmp.display()))?;
+        let mut w = std::io::BufWriter::with_capacity(1 << 20, file);
+        serde_json::to_writer(&mut w, &FileView::new(system, params, config, state))
+            .map_err(|e| format!("writing {}: {e}", tmp.display()))?;
+        use std::io::Write as _;
+        w.flush().map_err(|e| format!("writing {}: {e}", tmp.display()))?;
+        drop(w);
         std::fs::rename(&tmp, path)
             .map_err(|e| format!("renaming {} to {}: {e}", tmp.display(), path.display()))
     }
@@ -89,5 +103,112 @@ impl PolicyFile {
             .validate()
             .map_err(|e| format!("{}: advantage function: {e}", path.display()))?;
         Ok(f)
+    }
+}
+
+/// The canonical [`PolicyFile`] by reference: the same fields in the same order (so the
+/// same JSON), with the run-dependent parts zeroed in copies of the small ones.
+#[derive(Serialize)]
+struct FileView<'a> {
+    format: &'a str,
+    version: u32,
+    system: &'a str,
+    params: &'a BTreeMap<String, String>,
+    config: TtpiConfig,
+    state: StateView<'a>,
+}
+
+/// [`TrainState`] by reference, its history canonical.
+#[derive(Serialize)]
+struct StateView<'a> {
+    value: &'a tt::TtFunction,
+    advantage: &'a tt::TtFunction,
+    value_pivots: &'a Option<tt::cross::Pivots>,
+    advantage_pivots: &'a Option<tt::cross::Pivots>,
+    history: Vec<IterationRecord>,
+    stop: &'a Option<StopReason>,
+}
+
+impl<'a> FileView<'a> {
+    fn new(
+        system: &'a str,
+        params: &'a BTreeMap<String, String>,
+        config: &TtpiConfig,
+        state: &'a TrainState,
+    ) -> Self {
+        let mut config = config.clone();
+        config.threads = 0;
+        let mut history = state.history.clone();
+        for r in &mut history {
+            canonical_record(r);
+        }
+        FileView {
+            format: POLICY_FORMAT,
+            version: POLICY_VERSION,
+            system,
+            params,
+            config,
+            state: StateView {
+                value: &state.value,
+                advantage: &state.advantage,
+                value_pivots: &state.value_pivots,
+                advantage_pivots: &state.advantage_pivots,
+                history,
+                stop: &state.stop,
+            },
+        }
+    }
+}
+
+/// An iteration record without its run-dependent parts (see [`PolicyFile::canonical`]).
+fn canonical_record(r: &mut IterationRecord) {
+    r.policy_queries = 0;
+    r.seconds_value = 0.0;
+    r.seconds_advantage = 0.0;
+    r.seconds_policy = 0.0;
+    r.seconds_dynamics = 0.0;
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::run::Run;
+
+    #[test]
+    fn the_streamed_file_is_the_canonical_file() {
+        let pairs: BTreeMap<String, String> = [
+            ("actuators", "3"),
+            ("state_nodes", "12"),
+            ("max_iterations", "1"),
+            ("threads", "1"),
+        ]
+        .iter()
+        .map(|(k, v)| (k.to_string(), v.to_string()))
+        .collect();
+        let mut run = Run::prepare("hard-move", &pairs, None, None).unwrap();
+        let (mut st, _) = run.train(&mut |_, _, _| Ok(())).unwrap();
+        st.history[0].seconds_value = 1.5;
+        st.history[0].policy_queries = 7;
+        let f = PolicyFile {
+            format: POLICY_FORMAT.into(),
+            version: POLICY_VERSION,
+            system: run.system.clone(),
+            params: run.params.clone(),
+            config: run.cfg.clone(),
+            state: st.clone(),
+        };
+        let dir = std::env::temp_dir().join(format!("ttpi-policy-file-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("p.json");
+        f.save(&path).unwrap();
+        let written = std::fs::read(&path).unwrap();
+        assert_eq!(written, serde_json::to_vec(&f.canonical()).unwrap());
+        assert_ne!(
+            written,
+            serde_json::to_vec(&f).unwrap(),
+            "the run-dependent parts are zeroed"
+        );
+        assert_eq!(PolicyFile::load(&path).unwrap(), f.canonical());
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 }

@@ -9,7 +9,7 @@
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
-use std::sync::Mutex;
+use std::sync::{Arc, Mutex};
 use std::time::Instant;
 
 use serde::{Deserialize, Serialize};
@@ -23,6 +23,10 @@ use crate::policy::GreedyPolicy;
 use crate::policy_file::{PolicyFile, POLICY_FORMAT, POLICY_VERSION};
 use crate::stochastic::StochasticTrainer;
 use crate::ttpi::{IterationRecord, StopReason, TrainError, TrainState, Trainer};
+
+/// Called after each iteration with the run, the new state and the run's seconds so far
+/// (all sessions).
+pub type AfterIteration<'a> = dyn FnMut(&Run, &Arc<TrainState>, f64) -> Result<(), String> + 'a;
 
 /// The two trainers behind one interface (`stochastic` picks one).
 trait PolicyIteration {
@@ -198,20 +202,20 @@ impl Run {
     /// Iterates until the stop rule, calling `after(state, seconds)` after each iteration
     /// (seconds: all sessions so far). Returns the final state and the total seconds.
     /// Cost: the training itself; the callback's cost on top.
-    pub fn train(
-        &mut self,
-        after: &mut dyn FnMut(&Run, &TrainState, f64) -> Result<(), String>,
-    ) -> Result<(TrainState, f64), String> {
-        self.train_with(None, after)
+    pub fn train(&mut self, after: &mut AfterIteration<'_>) -> Result<(TrainState, f64), String> {
+        let (st, secs) = self.train_with(None, after)?;
+        Ok((Arc::try_unwrap(st).unwrap_or_else(|st| (*st).clone()), secs))
     }
 
     /// [`Run::train`] with the kernels on `eval` (None: in process), e.g. a
-    /// `cluster::RemoteEvaluator` for the same system and parameters.
+    /// `cluster::RemoteEvaluator` for the same system and parameters. The states are
+    /// shared (`Arc`), so a callback may keep one (a [`crate::checkpoint::Checkpointer`]
+    /// does) without copying it.
     pub fn train_with(
         &mut self,
         eval: Option<Box<dyn Evaluator>>,
-        after: &mut dyn FnMut(&Run, &TrainState, f64) -> Result<(), String>,
-    ) -> Result<(TrainState, f64), String> {
+        after: &mut AfterIteration<'_>,
+    ) -> Result<(Arc<TrainState>, f64), String> {
         let t0 = Instant::now();
         // A remote evaluator runs the held model and the max backup as job settings of
         // its workers (RemoteEvaluator::with_training_model). (The stochastic trainer
@@ -239,12 +243,12 @@ impl Run {
             (false, Some(e)) => Box::new(Trainer::with_evaluator(model, &self.cfg, e)?),
             (false, None) => Box::new(Trainer::new(model, &self.cfg)?),
         };
-        let mut st = match self.start.take() {
+        let mut st = Arc::new(match self.start.take() {
             Some(s) => s,
             None => trainer.initial_state()?,
-        };
+        });
         while st.stop.is_none() {
-            st = trainer.iterate(&st)?;
+            st = Arc::new(trainer.iterate(&st)?);
             after(self, &st, self.prior_seconds + t0.elapsed().as_secs_f64())?;
         }
         Ok((st, self.prior_seconds + t0.elapsed().as_secs_f64()))
@@ -260,24 +264,6 @@ impl Run {
             config: self.cfg.clone(),
             state: st.clone(),
         }
-    }
-
-    /// The report of a state of this run after `seconds` of training.
-    pub fn report(&self, st: &TrainState, seconds: f64) -> RunReport {
-        RunReport {
-            system: self.system.clone(),
-            params: self.params.clone(),
-            config: self.cfg.clone(),
-            stop: st.stop,
-            train_seconds: seconds,
-            iterations: st.history.clone(),
-        }
-    }
-
-    /// Writes the policy file to `out` and its report next to it. O(file size).
-    pub fn save(&self, out: &Path, st: &TrainState, seconds: f64) -> Result<(), String> {
-        self.policy_file(st).save(out)?;
-        self.report(st, seconds).save(&RunReport::path_for(out))
     }
 }
 

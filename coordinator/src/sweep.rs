@@ -13,6 +13,7 @@ use std::time::Instant;
 
 use serde::{Deserialize, Serialize};
 
+use crate::checkpoint::Checkpointer;
 use crate::dispatch::Evaluator;
 use crate::run::{evaluate_policy, Run};
 use crate::ttpi::acting_policy;
@@ -92,7 +93,9 @@ pub type EvalFactory<'a> = dyn Fn(&Run) -> Result<Option<Box<dyn Evaluator>>, St
 /// Runs every job of the sweep concurrently and returns the rows in grid order. `set`:
 /// pairs applied to every job before its grid point; `config`: TOML text as for `ttpi
 /// train --config`. Each job writes `<out_dir>/<name>.json` and its report, then is
-/// evaluated on `episodes` episodes (None: the system's; 0: skip). Cost: the trainings.
+/// evaluated on `episodes` episodes (None: the system's; 0: skip); `checkpoint_every`:
+/// seconds between a job's checkpoints (see [`crate::checkpoint`]). Cost: the trainings.
+#[allow(clippy::too_many_arguments)]
 pub fn run_sweep(
     system: &str,
     points: &[BTreeMap<String, String>],
@@ -100,6 +103,7 @@ pub fn run_sweep(
     config: Option<&str>,
     out_dir: &Path,
     episodes: Option<usize>,
+    checkpoint_every: f64,
     make_eval: &EvalFactory<'_>,
 ) -> Result<Vec<SweepRow>, String> {
     std::fs::create_dir_all(out_dir).map_err(|e| format!("creating {}: {e}", out_dir.display()))?;
@@ -122,7 +126,17 @@ pub fn run_sweep(
                         advantage_rank: 0,
                         error: None,
                     };
-                    if let Err(e) = one_job(system, p, set, config, &path, episodes, make_eval, &mut row) {
+                    if let Err(e) = one_job(
+                        system,
+                        p,
+                        set,
+                        config,
+                        &path,
+                        episodes,
+                        checkpoint_every,
+                        make_eval,
+                        &mut row,
+                    ) {
                         tracing::warn!(job = %name, "sweep job failed: {e}");
                         row.error = Some(e);
                     }
@@ -146,19 +160,21 @@ fn one_job(
     config: Option<&str>,
     path: &Path,
     episodes: Option<usize>,
+    checkpoint_every: f64,
     make_eval: &EvalFactory<'_>,
     row: &mut SweepRow,
 ) -> Result<(), String> {
     let mut pairs = set.clone();
     pairs.extend(point.iter().map(|(k, v)| (k.clone(), v.clone())));
     let mut run = Run::prepare(system, &pairs, config, None)?;
+    let checkpoints = Checkpointer::new(&run, path, checkpoint_every)?;
     let eval = make_eval(&run)?;
     let t0 = Instant::now();
-    let (st, secs) = run.train_with(eval, &mut |run, st, secs| {
+    let (st, secs) = run.train_with(eval, &mut |_, st, secs| {
         tracing::info!(job = %row.name, iteration = st.history.len(), "sweep iteration done");
-        run.save(path, st, secs)
+        checkpoints.iteration(st, secs)
     })?;
-    run.save(path, &st, secs)?;
+    checkpoints.finish(&st, secs)?;
     row.iterations = st.history.len();
     row.train_seconds = t0.elapsed().as_secs_f64();
     row.value_rank = st.value.tt.ranks().into_iter().max().unwrap_or(1);

@@ -306,6 +306,76 @@ fn resume_continues_exactly_where_the_checkpoint_stopped() {
     assert_one_line_error(&o, "is for system 'hard-move'");
 }
 
+/// `--checkpoint-every 3600`: no checkpoint before the end, but Ctrl-C (SIGINT) writes
+/// the last completed iteration, exits 130, and a resume of it gives the straight run.
+#[test]
+fn an_interrupted_run_writes_its_last_iteration_and_resumes_exactly() {
+    use std::io::BufRead;
+    let d = dir("interrupt");
+    let (cut, resumed, straight) = (
+        d.join("cut.json"),
+        d.join("resumed.json"),
+        d.join("straight.json"),
+    );
+    let long = ["--set", "max_iterations=60"];
+    let mut args = vec!["train"];
+    args.extend_from_slice(HARD_MOVE);
+    args.extend_from_slice(&long);
+    args.extend_from_slice(&[
+        "--eval-episodes",
+        "0",
+        "--checkpoint-every",
+        "3600",
+        "--out",
+        cut.to_str().unwrap(),
+    ]);
+    let mut child = Command::new(env!("CARGO_BIN_EXE_ttpi"))
+        .args(&args)
+        .env("RUST_LOG", "coordinator=info")
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("ttpi starts");
+    let mut log = std::io::BufReader::new(child.stderr.take().unwrap());
+    let mut line = String::new();
+    while !line.contains("policy iteration done") {
+        line.clear();
+        assert!(
+            log.read_line(&mut line).unwrap() > 0,
+            "ttpi ended before an iteration"
+        );
+    }
+    assert!(!cut.exists(), "a checkpoint before the interval");
+    // SAFETY: a signal to our own child, which has not been waited for.
+    assert_eq!(unsafe { libc::kill(child.id() as i32, libc::SIGINT) }, 0);
+    let mut rest = String::new();
+    std::io::Read::read_to_string(&mut log, &mut rest).unwrap();
+    let status = child.wait().unwrap();
+    assert_eq!(status.code(), Some(130), "{rest}");
+    assert!(rest.contains("interrupted: checkpoint of"), "{rest}");
+    let n = PolicyFile::load(&cut).unwrap().state.history.len();
+    assert!((1..60).contains(&n), "{n} iterations in the checkpoint");
+    let report = RunReport::load(&RunReport::path_for(&cut)).unwrap();
+    assert_eq!(report.iterations.len(), n, "the report is the checkpoint's");
+    let resume = [
+        "train",
+        "hard-move",
+        "--resume",
+        cut.to_str().unwrap(),
+        "--eval-episodes",
+        "0",
+    ];
+    ok(ttpi(
+        &[&resume[..], &["--out", resumed.to_str().unwrap()]].concat(),
+        None,
+    ));
+    train(HARD_MOVE, &long, &straight);
+    assert!(std::fs::read(&resumed).unwrap() == std::fs::read(&straight).unwrap());
+    // A negative interval is refused in one line.
+    let o = ttpi(&["train", "hard-move", "--checkpoint-every=-1"], None);
+    assert_one_line_error(&o, "--checkpoint-every -1 is not a number of seconds");
+}
+
 fn assert_one_line_error(o: &Output, needle: &str) {
     let err = stderr(o);
     assert!(!o.status.success(), "expected a failure, stderr: {err}");

@@ -486,7 +486,10 @@ fn a_killed_coordinator_resumes_over_namespaced_workers() {
     let d = dir("resume");
     let relays = Relays(Arc::new(AtomicBool::new(false)));
     let (first, second) = (d.join("first.json"), d.join("second.json"));
-    let mut c = coordinator(&net, &train_args(&first), 2, &[]);
+    // A checkpoint after every iteration, so the kill finds one.
+    let mut args = train_args(&first);
+    args.extend(["--checkpoint-every", "0"].map(String::from));
+    let mut c = coordinator(&net, &args, 2, &[]);
     // Workers slowed down, so that the coordinator is killed before its last iteration.
     let slow = ["--debug-delay-ms", "20"];
     let w: Vec<Proc> = (1..=2)

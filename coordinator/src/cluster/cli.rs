@@ -141,12 +141,16 @@ pub struct SweepCmd {
     #[arg(long)]
     pub json: bool,
     #[command(flatten)]
+    pub checkpoint: crate::checkpoint::CheckpointArgs,
+    #[command(flatten)]
     pub cluster: ClusterArgs,
 }
 
 impl SweepCmd {
     /// Runs the sweep, prints the summary and writes `summary.json`.
     pub fn run(&self) -> Result<(), String> {
+        // Before any thread starts: Ctrl-C writes each job's last completed iteration.
+        crate::checkpoint::flush_on_signal();
         let set = parse_sets(&self.set)?;
         let points = grid_points(&self.grid)?;
         let config = match &self.config {
@@ -171,6 +175,7 @@ impl SweepCmd {
             config.as_deref(),
             &self.out_dir,
             self.eval_episodes,
+            self.checkpoint.checkpoint_every,
             &make,
         )?;
         let summary = serde_json::json!({

@@ -166,22 +166,19 @@ impl RemoteEvaluator {
             return Ok(w.clone());
         }
         // A kept model: the same content (compared, O(parameters)), so the same blob.
-        let kept = self
-            .kept
-            .lock()
-            .map_err(|_| "model cache poisoned".to_string())?
-            .take();
-        if let Some((hash, f)) = kept {
-            if f == m.function {
-                let _ = m.hash_with(|_| hash.0);
-                let w = Arc::new(ModelWire::deferred(hash, f));
-                if blobs.len() >= BLOB_CACHE {
-                    blobs.remove(0);
-                }
-                blobs.push((m.serial(), w.clone()));
-                return Ok(w);
+        // Another model (a value cross job asks for its value first) leaves it kept.
+        let mut kept = self.kept.lock().map_err(|_| "model cache poisoned".to_string())?;
+        if kept.as_ref().is_some_and(|(_, f)| *f == m.function) {
+            let (hash, f) = kept.take().expect("checked");
+            let _ = m.hash_with(|_| hash.0);
+            let w = Arc::new(ModelWire::deferred(hash, f));
+            if blobs.len() >= BLOB_CACHE {
+                blobs.remove(0);
             }
+            blobs.push((m.serial(), w.clone()));
+            return Ok(w);
         }
+        drop(kept);
         let blob = proto::encode_model(&m.function).map_err(|e| format!("model: {e}"))?;
         let put = ModelPut::new(blob);
         let hash = put.hash;
