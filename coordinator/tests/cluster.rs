@@ -278,6 +278,16 @@ fn cross_jobs_on_workers_give_the_in_process_policy() {
     // The initial advantage, then 4 iterations of 3 value updates and an advantage.
     assert_eq!(ja + jb, 17, "cross jobs on the workers: {ja} + {jb}");
     assert!(stdout.contains(" 0 re-dispatched"), "{stdout}");
+    // Each job went right behind its puts (the job spec once per worker, a value model
+    // per job), and never found them missing: the worker stores puts in order.
+    let pipelined: u64 = stdout
+        .split(" puts pipelined")
+        .next()
+        .and_then(|s| s.rsplit(' ').next())
+        .and_then(|n| n.parse().ok())
+        .unwrap_or(0);
+    assert!(pipelined >= 17, "{stdout}");
+    assert!(stdout.contains(" 0 missing"), "{stdout}");
     // The value crosses read the advantage their worker kept: no worker is sent it.
     let logs = a.log() + &b.log();
     let kept: Vec<&str> = logs
@@ -720,12 +730,9 @@ fn a_silent_worker_does_not_stall_a_cross_job() {
     let o = ok(finish(coord, Duration::from_secs(120)));
     let _ = Command::new("kill").args(["-CONT", &pid]).status();
     let err = plain(&String::from_utf8_lossy(&o.stderr));
-    // Stopped with a job in flight: hedged; stopped while being given the next job's
-    // models: the job goes to the other worker.
-    assert!(
-        err.contains("hedging batch") || err.contains("worker silent: giving the cross job to another"),
-        "{err}"
-    );
+    // Stopped with a job in flight, or given the next one (with its puts, at once) before
+    // its silence shows: hedged.
+    assert!(err.contains("hedging batch"), "{err}");
     assert_eq!(
         std::fs::read(&out).unwrap(),
         want,

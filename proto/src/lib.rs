@@ -36,6 +36,14 @@
 //! worker per version. A `CrossQuery` is answered the same way (`Missing` first if need
 //! be), with a `CrossReply`.
 //!
+//! **Puts come first.** `ttpi-worker` stores a `JobPut` or `ModelPut` before it takes the
+//! next query from its queryable (other requests are handled concurrently), and zenoh
+//! delivers one session's queries on one key in order. So a coordinator may send the puts
+//! a request needs and the request right behind them, without waiting for the `Ack`s:
+//! one round trip instead of one per put (`ttpi` does this for cross jobs). A request
+//! that still finds something missing (a put that failed or was evicted) gets `Missing`.
+//! [`codec::is_put`] reads a frame's kind without decoding it.
+//!
 //! Conventions of `ttpi-worker` on top of the frames: every reply, errors included, is
 //! an ordinary zenoh reply whose payload is one frame (an `Error` frame, never a zenoh
 //! error reply); a `Hello` query is answered with the worker's own `Hello` (protocol,

@@ -239,49 +239,68 @@ pub async fn serve(
             continue;
         };
         let svc = svc.clone();
-        tokio::spawn(async move {
-            let payload = query
-                .payload()
-                .map(|p| p.to_bytes().into_owned())
-                .unwrap_or_default();
+        let payload = query
+            .payload()
+            .map(|p| p.to_bytes().into_owned())
+            .unwrap_or_default();
+        if proto::codec::is_put(&payload) {
+            // Stored before the next query is taken: a coordinator may send the requests
+            // that need it right behind it (proto's crate docs, "Puts come first").
             let svc2 = svc.clone();
             let handled = tokio::task::spawn_blocking(move || svc2.handle(&payload)).await;
-            if !delay.is_zero() {
-                tokio::time::sleep(delay).await;
-            }
-            drop(permit);
-            let reply = match handled {
-                Ok(h) => {
-                    if h.error {
-                        tracing::warn!("request refused: {}", h.summary);
-                    } else if h.notable {
-                        tracing::info!("{}", h.summary);
-                    } else {
-                        tracing::debug!("{}", h.summary);
-                    }
-                    h.reply
-                }
-                Err(e) => {
-                    let e = ErrorReply::new(
-                        proto::Digest::NONE,
-                        0,
-                        ErrorCode::Internal,
-                        &format!("request task failed: {e}"),
-                    );
-                    proto::encode(&Message::Error(e)).unwrap_or_default()
-                }
-            };
-            if let Err(e) = query.reply(query.key_expr().clone(), reply).await {
-                tracing::warn!("reply failed: {e}");
-            }
-            let s = &svc.stats;
-            tracing::trace!(
-                batches = s.batches.load(Ordering::Relaxed),
-                points = s.points.load(Ordering::Relaxed),
-                "served"
-            );
-        });
+            tokio::spawn(answer(query, handled, permit, delay, svc));
+        } else {
+            tokio::spawn(async move {
+                let svc2 = svc.clone();
+                let handled = tokio::task::spawn_blocking(move || svc2.handle(&payload)).await;
+                answer(query, handled, permit, delay, svc).await
+            });
+        }
     };
     reporter.abort();
     res
+}
+
+/// Replies to `query` with what handling it gave (after the test `delay`), logging it.
+async fn answer(
+    query: zenoh::query::Query,
+    handled: Result<crate::service::Handled, tokio::task::JoinError>,
+    permit: tokio::sync::OwnedSemaphorePermit,
+    delay: Duration,
+    svc: Arc<Service>,
+) {
+    if !delay.is_zero() {
+        tokio::time::sleep(delay).await;
+    }
+    drop(permit);
+    let reply = match handled {
+        Ok(h) => {
+            if h.error {
+                tracing::warn!("request refused: {}", h.summary);
+            } else if h.notable {
+                tracing::info!("{}", h.summary);
+            } else {
+                tracing::debug!("{}", h.summary);
+            }
+            h.reply
+        }
+        Err(e) => {
+            let e = ErrorReply::new(
+                proto::Digest::NONE,
+                0,
+                ErrorCode::Internal,
+                &format!("request task failed: {e}"),
+            );
+            proto::encode(&Message::Error(e)).unwrap_or_default()
+        }
+    };
+    if let Err(e) = query.reply(query.key_expr().clone(), reply).await {
+        tracing::warn!("reply failed: {e}");
+    }
+    let s = &svc.stats;
+    tracing::trace!(
+        batches = s.batches.load(Ordering::Relaxed),
+        points = s.points.load(Ordering::Relaxed),
+        "served"
+    );
 }

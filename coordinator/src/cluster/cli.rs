@@ -90,7 +90,8 @@ impl DispatchLog {
         );
         let line = format!(
             "dispatch: {} batches, {} points remote; sent {} bytes ({} of models), received {} bytes; \
-             {per} bytes sent per iteration ({iterations} iterations); {} re-dispatched, {} hedged, {} evaluated in process",
+             {per} bytes sent per iteration ({iterations} iterations); {} re-dispatched, {} hedged, {} evaluated in process; \
+             {} puts pipelined, {} missing",
             s.batches,
             s.points,
             s.bytes_sent,
@@ -98,7 +99,9 @@ impl DispatchLog {
             s.bytes_received,
             s.redispatched,
             s.hedged,
-            s.local_batches
+            s.local_batches,
+            s.pipelined_puts,
+            s.missing
         );
         let rounds = format!(
             "rounds: {} requests ({} per iteration), {:.1} s waited inside them; wall-time model T(N, rtt) = {serial:.1} s + {:.1} s / N + {} rtt",

@@ -35,6 +35,12 @@ pub struct Counters {
     /// Of `worker_busy_nanos`, the CPU reported with cross replies: work that ran on one
     /// worker, serially, whatever the number of workers.
     pub cross_busy_nanos: AtomicU64,
+    /// Puts sent right ahead of the cross job that needs them, without waiting for their
+    /// `Ack` (proto's "Puts come first").
+    pub pipelined_puts: AtomicU64,
+    /// `Missing` replies: a request that found its job or a model gone (evicted, or a put
+    /// that failed), provisioned again.
+    pub missing: AtomicU64,
 }
 
 /// A plain copy of [`Counters`], for reports.
@@ -59,6 +65,10 @@ pub struct CounterSnapshot {
     pub cross_jobs: u64,
     #[serde(default)]
     pub cross_busy_nanos: u64,
+    #[serde(default)]
+    pub pipelined_puts: u64,
+    #[serde(default)]
+    pub missing: u64,
 }
 
 impl Counters {
@@ -79,6 +89,8 @@ impl Counters {
             round_nanos: l(&self.round_nanos),
             cross_jobs: l(&self.cross_jobs),
             cross_busy_nanos: l(&self.cross_busy_nanos),
+            pipelined_puts: l(&self.pipelined_puts),
+            missing: l(&self.missing),
         }
     }
 }

@@ -170,6 +170,13 @@ impl Drop for PutDone {
         let (worker, put) = (self.worker.as_str(), self.put);
         if let Some(s) = self.workers.lock().expect("pool lock").get_mut(worker) {
             s.putting = false;
+            if !matches!(&outcome, Ok(Message::Ack(a)) if a.id == self.id) {
+                // A pipelined put was taken as held: it is not.
+                match put {
+                    Put::Job => s.jobs.remove(&self.id),
+                    Put::Model => s.models.remove(&self.id),
+                };
+            }
             match outcome {
                 Ok(Message::Ack(a)) if a.id == self.id => {
                     match put {
@@ -455,14 +462,18 @@ impl Pool {
 
     /// Sends `worker` the model (`Some`) or else the job, without waiting: the reply is read in
     /// zenoh's callback, which records what the worker holds or refused and wakes the
-    /// dispatchers. The worker gets no batch while the put is in flight (a silent worker
-    /// holds up nobody). O(frame).
+    /// dispatchers. Not `pipelined`: the worker gets no batch while the put is in flight
+    /// (a silent worker holds up nobody). `pipelined`: the worker is taken to hold it
+    /// now, so that the request that needs it goes right behind it (proto's "Puts come
+    /// first"); a put that fails is forgotten again, and that request gets `Missing`.
+    /// O(frame).
     pub(super) fn start_put(
         &self,
         worker: &str,
         job: &JobWire,
         model: Option<&ModelWire>,
         counters: &Counters,
+        pipelined: bool,
     ) {
         let (put, frame, id) = match model {
             Some(m) => (Put::Model, m.frame(), m.hash),
@@ -471,9 +482,19 @@ impl Pool {
         let key = {
             let mut w = self.workers.lock().expect("pool lock");
             let Some(s) = w.get_mut(worker) else { return };
-            s.putting = true;
+            if pipelined {
+                match put {
+                    Put::Job => s.jobs.insert(id),
+                    Put::Model => s.models.insert(id),
+                };
+            } else {
+                s.putting = true;
+            }
             s.key.clone()
         };
+        if pipelined {
+            add_both(&self.counters, counters, |c| &c.pipelined_puts, 1);
+        }
         let len = frame.len() as u64;
         add_both(&self.counters, counters, |c| &c.bytes_sent, len);
         if put == Put::Model {

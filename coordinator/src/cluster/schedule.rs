@@ -121,10 +121,6 @@ impl Pool {
         let mut refused: HashSet<String> = HashSet::new();
         // The worker a batch last failed on: avoided for it while another is alive.
         let mut avoid: HashMap<usize, String> = HashMap::new();
-        // The worker a request that is not hedged (a cross job: one part) is being
-        // provisioned on: the others wait, so that the models do not go to every worker
-        // while the first is given them.
-        let mut pinned: Option<String> = None;
         while done < total {
             // Fill free slots: queued batches first, then hedges of stragglers.
             loop {
@@ -147,7 +143,7 @@ impl Pool {
                             }
                         }
                         if !src.hedged() {
-                            self.cross_job_skip(&mut skip, &mut pinned, job, models);
+                            self.cross_job_skip(&mut skip, job, models);
                         }
                         (part, skip)
                     }
@@ -173,12 +169,18 @@ impl Pool {
                 }
                 match self.lacks(&worker, job, models) {
                     Ok(None) => {}
+                    Ok(Some(first)) if !src.hedged() => {
+                        // A cross job: every put it lacks, and the job right behind them
+                        // (one round trip; proto's "Puts come first").
+                        let mut next = Some(first);
+                        while let Some(m) = next {
+                            self.start_put(&worker, job, m, counters, true);
+                            next = self.lacks(&worker, job, models).ok().flatten();
+                        }
+                    }
                     Ok(Some(model)) => {
                         self.release(&worker, false);
-                        self.start_put(&worker, job, model, counters);
-                        if !src.hedged() {
-                            pinned = Some(worker);
-                        }
+                        self.start_put(&worker, job, model, counters, false);
                         continue;
                     }
                     Err(Unusable::Refused) => {
@@ -322,6 +324,7 @@ impl Pool {
                                 Ok(Message::Missing(m)) => {
                                     // Evicted (or never given): provision again; not a fault.
                                     tracing::debug!(worker, job = m.job, models = ?m.models, "worker misses");
+                                    add_both(&self.counters, counters, |c| &c.missing, 1);
                                     self.forget(&worker, job.job_id, models);
                                     flying.remove(&attempt);
                                     self.release(&worker, false);

@@ -23,6 +23,13 @@ pub use model::{
 use crate::message::Message;
 
 /// The name of a message's kind, for error messages and logs.
+/// Whether `frame` is a `JobPut` or `ModelPut` frame, by its prefix alone (magic and kind
+/// byte; nothing else is checked: [`decode`] still validates it). For a receiver that
+/// orders puts before later requests (crate docs, "Puts come first"). O(1).
+pub fn is_put(frame: &[u8]) -> bool {
+    frame.len() >= 8 && frame[..4] == MAGIC && matches!(frame[6], 2 | 3)
+}
+
 pub fn kind_name(msg: &Message) -> &'static str {
     match msg {
         Message::Hello(_) => "hello",
@@ -42,5 +49,33 @@ pub fn kind_name(msg: &Message) -> &'static str {
         Message::EpisodeReply(_) => "episode reply",
         Message::CrossQuery(_) => "cross query",
         Message::CrossReply(_) => "cross reply",
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::{Cancel, Digest, JobSpec, ModelPut};
+
+    #[test]
+    fn is_put_reads_the_kind_of_puts_only() {
+        let job = encode(&Message::JobPut(JobSpec::new(
+            "hard-move",
+            Default::default(),
+            vec![],
+        )))
+        .unwrap();
+        let model = encode(&Message::ModelPut(ModelPut::new(vec![1, 2, 3]))).unwrap();
+        let cancel = encode(&Message::Cancel(Cancel {
+            job_id: Digest::NONE,
+            batch_id: None,
+        }))
+        .unwrap();
+        assert!(is_put(&job) && is_put(&model));
+        assert!(!is_put(&cancel));
+        assert!(!is_put(&job[..7]), "too short");
+        let mut foreign = job.clone();
+        foreign[0] = b'X';
+        assert!(!is_put(&foreign), "not a ttpi frame");
     }
 }

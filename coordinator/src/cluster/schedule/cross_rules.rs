@@ -1,10 +1,10 @@
 //! The scheduling rules of cross jobs (`--cross-on workers`): one-part requests that run
 //! for seconds to minutes without an answer, so they are placed and hedged by other rules
 //! than batches. A cross job goes to a worker that holds its job and models if one is free
-//! (a worker that built a model need not be sent it), is provisioned on one worker at a
-//! time (its models go to one worker, not to every one), never to a worker whose load
-//! reports stopped while another is alive, and is hedged once its worker has been silent
-//! for [`CROSS_SILENCE`].
+//! (a worker that built a model need not be sent it), is sent right behind the puts it
+//! needs (one round trip: proto's "Puts come first"; so its models go to the one worker
+//! that runs it), never to a worker whose load reports stopped while another is alive,
+//! and is hedged once its worker has been silent for [`CROSS_SILENCE`].
 
 use std::collections::{HashMap, HashSet};
 use std::time::Duration;
@@ -18,17 +18,10 @@ pub const CROSS_SILENCE: Duration = Duration::from_millis(800);
 
 impl Pool {
     /// Adds to `skip` the workers a cross job must not go to now: silent ones (while
-    /// another is alive), those that lack what a free holder has, and all but `pinned`
-    /// while it is being provisioned (unpinned when it went silent or away). O(workers).
-    pub(super) fn cross_job_skip(
-        &self,
-        skip: &mut HashSet<String>,
-        pinned: &mut Option<String>,
-        job: &JobWire,
-        models: &[&ModelWire],
-    ) {
-        // Not to a worker that stopped reporting (a put to it would hold the job until
-        // its lease ends), while another is alive.
+    /// another is alive), and those that lack what a free holder has. O(workers).
+    pub(super) fn cross_job_skip(&self, skip: &mut HashSet<String>, job: &JobWire, models: &[&ModelWire]) {
+        // Not to a worker that stopped reporting (its job would wait for the hedge),
+        // while another is alive.
         let alive = self.alive();
         let quiet: Vec<String> = alive.iter().filter(|a| self.quiet(a)).cloned().collect();
         if quiet.len() < alive.len() {
@@ -43,14 +36,6 @@ impl Pool {
         if !holders.is_empty() {
             let others: Vec<String> = alive.iter().filter(|a| !holders.contains(a)).cloned().collect();
             skip.extend(others);
-        }
-        if let Some(p) = pinned.clone() {
-            if alive.contains(&p) && !skip.contains(&p) {
-                skip.extend(alive.into_iter().filter(|a| *a != p));
-            } else {
-                tracing::info!(worker = p, "worker silent: giving the cross job to another");
-                *pinned = None;
-            }
         }
     }
 
