@@ -33,7 +33,7 @@ services:
       - sweep
       - hard-move
       - --grid
-      - actuators=2,4,8
+      - actuators=4,8,12
       - --workers
       - zenoh
       - --zenoh-config

@@ -1,6 +1,7 @@
 //! Every zenoh configuration under `deploy/` loads with zenoh's own parser, keeps
 //! multicast scouting off, and has the mode its name promises; the compose file and the
-//! systemd units name only configs that exist.
+//! systemd units name only configs that exist; every hard-move size the deploy files and
+//! READMEs show builds.
 
 #![cfg(feature = "serve")]
 
@@ -115,4 +116,37 @@ fn compose_and_units_name_existing_configs() {
         }
     }
     assert!(named >= 5, "only {named} config references found");
+}
+
+/// Each `actuators=...` value in the deploy files and both READMEs (a `--set` or a sweep's
+/// `--grid` list) is a hard-move that builds: the examples once swept `actuators=2`, which
+/// the system refuses as degenerate, so that job of the example sweep failed.
+#[test]
+fn documented_hard_move_sizes_build() {
+    let d = deploy();
+    let mut texts = vec![
+        std::fs::read_to_string(d.join("docker-compose.yml")).unwrap(),
+        std::fs::read_to_string(d.join("README.md")).unwrap(),
+        std::fs::read_to_string(d.join("../README.md")).unwrap(),
+    ];
+    for e in std::fs::read_dir(d.join("systemd")).unwrap() {
+        texts.push(std::fs::read_to_string(e.unwrap().path()).unwrap());
+    }
+    let mut checked = 0;
+    for t in &texts {
+        for (at, _) in t.match_indices("actuators=") {
+            let list: String = t[at + "actuators=".len()..]
+                .chars()
+                .take_while(|c| c.is_ascii_digit() || *c == ',')
+                .collect();
+            for v in list.split(',').filter(|v| !v.is_empty()) {
+                let params = [("actuators".to_string(), v.to_string())].into_iter().collect();
+                if let Err(e) = worker::systems::build_system("hard-move", &params) {
+                    panic!("actuators={v} (in '{}'): {e}", &t[at..(at + 40).min(t.len())]);
+                }
+                checked += 1;
+            }
+        }
+    }
+    assert!(checked >= 10, "only {checked} sizes found");
 }
