@@ -5,9 +5,11 @@
 //! crosses ran on the workers. So a [`Checkpointer`] writes after an iteration only when
 //! both hold:
 //! - `every` seconds have passed since the last write (`--checkpoint-every`, default
-//!   [`DEFAULT_EVERY_SECONDS`]; 0 writes after every iteration);
+//!   [`DEFAULT_EVERY_SECONDS`]);
 //! - at least [`COST_FACTOR`] times the last write's own duration has passed, so writing
 //!   takes at most about 1/COST_FACTOR of the run whatever the file's size.
+//!
+//! `every = 0` writes after every iteration, whatever a write costs.
 //!
 //! The final state is always written. A SIGINT or SIGTERM (Ctrl-C, `systemctl stop`)
 //! writes the last completed iteration of every active run before the process exits
@@ -103,7 +105,11 @@ impl Checkpointer {
         let mut p = self.progress.lock().map_err(|_| "checkpoint state poisoned")?;
         p.latest = Some((st.clone(), seconds));
         let since = p.last_write.map_or(self.started.elapsed(), |(t, _)| t.elapsed());
-        let cost = p.last_write.map_or(Duration::ZERO, |(_, d)| d * COST_FACTOR);
+        // 0 asks for every iteration, whatever a write costs.
+        let cost = match p.last_write {
+            Some((_, d)) if !self.every.is_zero() => d * COST_FACTOR,
+            _ => Duration::ZERO,
+        };
         if since >= self.every && since >= cost {
             self.write(&mut p)?;
         }
@@ -236,3 +242,52 @@ pub fn flush_on_signal() {
 /// Without unix signals: nothing (the default action ends the process).
 #[cfg(not(unix))]
 pub fn flush_on_signal() {}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn iterations_on_disk(path: &Path) -> Option<usize> {
+        PolicyFile::load(path).ok().map(|f| f.state.history.len())
+    }
+
+    #[test]
+    fn zero_writes_every_iteration_and_a_long_interval_only_the_end() {
+        let pairs: std::collections::BTreeMap<String, String> = [
+            ("actuators", "3"),
+            ("state_nodes", "12"),
+            ("max_iterations", "3"),
+            ("threads", "1"),
+        ]
+        .iter()
+        .map(|(k, v)| (k.to_string(), v.to_string()))
+        .collect();
+        let mut run = Run::prepare("hard-move", &pairs, None, None).unwrap();
+        let mut states = Vec::new();
+        run.train(&mut |_, st, secs| {
+            states.push((st.clone(), secs));
+            Ok(())
+        })
+        .unwrap();
+        assert_eq!(states.len(), 3);
+        let dir = std::env::temp_dir().join(format!("ttpi-checkpoint-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let (every, end) = (dir.join("every.json"), dir.join("end.json"));
+        let each = Checkpointer::new(&run, &every, 0.0).unwrap();
+        let rare = Checkpointer::new(&run, &end, 3600.0).unwrap();
+        for (k, (st, secs)) in states.iter().enumerate() {
+            each.iteration(st, *secs).unwrap();
+            rare.iteration(st, *secs).unwrap();
+            assert_eq!(iterations_on_disk(&every), Some(k + 1));
+            assert_eq!(iterations_on_disk(&end), None, "written before the interval");
+        }
+        let (last, secs) = states.last().unwrap();
+        rare.finish(last, *secs).unwrap();
+        assert_eq!(iterations_on_disk(&end), Some(3));
+        // The same final state twice: the files are equal.
+        each.finish(last, *secs).unwrap();
+        assert_eq!(std::fs::read(&every).unwrap(), std::fs::read(&end).unwrap());
+        assert!(Checkpointer::new(&run, &end, f64::NAN).is_err());
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+}
