@@ -326,6 +326,23 @@ impl Service {
 
 type Failure = (Digest, u64, ErrorCode, String);
 
+/// The `Missing` reply to request `what` `bid` of job `jid` (`job`: its spec is not held;
+/// `models`: the hashes not held), with its log summary. O(models).
+fn missing_reply(what: &str, jid: Digest, bid: u64, job: bool, models: Vec<Digest>) -> (Message, String) {
+    let summary = format!(
+        "{what} {bid} of job {}: missing job {job} models {models:?}",
+        jid.short()
+    );
+    (
+        Message::Missing(proto::Missing {
+            job_id: jid,
+            job,
+            models,
+        }),
+        summary,
+    )
+}
+
 fn poisoned<T>(job: Digest) -> impl Fn(std::sync::PoisonError<T>) -> Failure {
     move |_| (job, 0, ErrorCode::Internal, "worker cache poisoned".into())
 }

@@ -8,10 +8,12 @@ use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::sync::atomic::Ordering;
 use std::sync::Arc;
 
-use proto::{Array2, Batch, Digest, ErrorCode, KernelKind, Message, Missing, ModelRole, Values};
+use proto::{Array2, Batch, Digest, ErrorCode, KernelKind, Message, ModelRole, Values};
 use tt::TtFunction;
 
-use super::{poisoned, process_cpu_nanos, Busy, Failure, Service, BACKUP_ACTIONS_PARAM, POLISH_PARAM};
+use super::{
+    missing_reply, poisoned, process_cpu_nanos, Busy, Failure, Service, BACKUP_ACTIONS_PARAM, POLISH_PARAM,
+};
 use crate::kernels;
 
 impl Service {
@@ -56,18 +58,7 @@ impl Service {
             .find(|m| m.role == role)
             .map_or(Digest::NONE, |m| m.hash);
         let (Some(job), Some(f)) = (job.clone(), f) else {
-            let m = Missing {
-                job_id: jid,
-                job: job.is_none(),
-                models: missing,
-            };
-            let summary = format!(
-                "batch {bid} of job {}: missing job {} models {:?}",
-                jid.short(),
-                m.job,
-                m.models
-            );
-            return Ok((Message::Missing(m), summary));
+            return Ok(missing_reply("batch", jid, bid, job.is_none(), missing));
         };
         let (ds, da) = (job.sys.state_dim(), job.sys.action_dim());
         let n = b.points.rows();

@@ -7,11 +7,13 @@
 use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::sync::atomic::Ordering;
 
-use proto::{CrossQuery, CrossReply, Digest, ErrorCode, KernelKind, Message, Missing, ModelRole};
+use proto::{CrossQuery, CrossReply, Digest, ErrorCode, KernelKind, Message, ModelRole};
 use tt::cross::cross;
 use tt::{Interp, TtFunction};
 
-use super::{poisoned, process_cpu_nanos, Busy, Failure, Service, BACKUP_ACTIONS_PARAM, POLISH_PARAM};
+use super::{
+    missing_reply, poisoned, process_cpu_nanos, Busy, Failure, Service, BACKUP_ACTIONS_PARAM, POLISH_PARAM,
+};
 use crate::kernels;
 use crate::state_actions::StateActions;
 use crate::System;
@@ -79,18 +81,7 @@ impl Service {
             (v, a, missing)
         };
         let (Some(job), Some(value), true) = (job.clone(), value, missing.is_empty()) else {
-            let m = Missing {
-                job_id: jid,
-                job: job.is_none(),
-                models: missing,
-            };
-            let summary = format!(
-                "cross {bid} of job {}: missing job {} models {:?}",
-                jid.short(),
-                m.job,
-                m.models
-            );
-            return Ok((Message::Missing(m), summary));
+            return Ok(missing_reply("cross", jid, bid, job.is_none(), missing));
         };
         let (ds, da) = (job.sys.state_dim(), job.sys.action_dim());
         if value.dim() != ds || policy.as_ref().is_some_and(|a| a.dim() != ds + da) {
