@@ -275,6 +275,7 @@ fn train(a: &TrainArgs) -> Result<(), String> {
     } = a;
     // Before any thread starts: Ctrl-C writes the last completed iteration.
     crate::checkpoint::flush_on_signal();
+    checkpoint.every()?;
     let (system, out) = (system.as_str(), out.as_path());
     let mut pairs = parse_sets(set)?;
     let external = system == "external";

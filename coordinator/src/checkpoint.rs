@@ -41,6 +41,24 @@ pub struct CheckpointArgs {
     pub checkpoint_every: f64,
 }
 
+impl CheckpointArgs {
+    /// The interval, checked: a command refuses a bad one at startup, before any job.
+    pub fn every(&self) -> Result<Duration, String> {
+        interval(self.checkpoint_every)
+    }
+}
+
+/// `seconds` as an interval; a negative or non-finite one is an error naming the flag.
+fn interval(seconds: f64) -> Result<Duration, String> {
+    if seconds.is_finite() && seconds >= 0.0 {
+        Ok(Duration::from_secs_f64(seconds))
+    } else {
+        Err(format!(
+            "--checkpoint-every {seconds} is not a number of seconds >= 0"
+        ))
+    }
+}
+
 /// The part of a run a checkpoint needs besides the state (a copy, so that the signal
 /// thread can write without the run).
 struct Header {
@@ -73,14 +91,9 @@ impl Checkpointer {
     /// every iteration), registered for [`flush_on_signal`]. A negative or non-finite
     /// interval is an error.
     pub fn new(run: &Run, out: &Path, every_seconds: f64) -> Result<Arc<Self>, String> {
-        if !(every_seconds.is_finite() && every_seconds >= 0.0) {
-            return Err(format!(
-                "--checkpoint-every {every_seconds} is not a number of seconds >= 0"
-            ));
-        }
         let c = Arc::new(Checkpointer {
             out: out.to_path_buf(),
-            every: Duration::from_secs_f64(every_seconds),
+            every: interval(every_seconds)?,
             started: Instant::now(),
             header: Header {
                 system: run.system.clone(),

@@ -374,6 +374,21 @@ fn an_interrupted_run_writes_its_last_iteration_and_resumes_exactly() {
     // A negative interval is refused in one line.
     let o = ttpi(&["train", "hard-move", "--checkpoint-every=-1"], None);
     assert_one_line_error(&o, "--checkpoint-every -1 is not a number of seconds");
+    // A sweep refuses it before any job starts.
+    let out_dir = d.join("sweep");
+    let sweep = [
+        "sweep",
+        "hard-move",
+        "--grid",
+        "actuators=3",
+        "--checkpoint-every=-1",
+    ];
+    let o = ttpi(
+        &[&sweep[..], &["--out-dir", out_dir.to_str().unwrap()]].concat(),
+        None,
+    );
+    assert_one_line_error(&o, "--checkpoint-every -1 is not a number of seconds");
+    assert!(!out_dir.exists(), "the sweep started");
 }
 
 fn assert_one_line_error(o: &Output, needle: &str) {

@@ -324,6 +324,16 @@ impl Service {
     }
 }
 
+impl Service {
+    /// This process's CPU nanoseconds since the previous reply that reported them (a
+    /// reply's `busy_nanos`): concurrent requests share the threads, so a request's own
+    /// wall time would count the same second twice. O(1).
+    fn cpu_since_last_reply(&self) -> u64 {
+        let now = process_cpu_nanos();
+        now.saturating_sub(self.stats.cpu_reported.swap(now, Ordering::Relaxed))
+    }
+}
+
 type Failure = (Digest, u64, ErrorCode, String);
 
 /// The `Missing` reply to request `what` `bid` of job `jid` (`job`: its spec is not held;

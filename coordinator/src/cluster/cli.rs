@@ -154,6 +154,7 @@ impl SweepCmd {
     pub fn run(&self) -> Result<(), String> {
         // Before any thread starts: Ctrl-C writes each job's last completed iteration.
         crate::checkpoint::flush_on_signal();
+        self.checkpoint.every()?;
         let set = parse_sets(&self.set)?;
         let points = grid_points(&self.grid)?;
         let config = match &self.config {

@@ -11,9 +11,7 @@ use std::sync::Arc;
 use proto::{Array2, Batch, Digest, ErrorCode, KernelKind, Message, ModelRole, Values};
 use tt::TtFunction;
 
-use super::{
-    missing_reply, poisoned, process_cpu_nanos, Busy, Failure, Service, BACKUP_ACTIONS_PARAM, POLISH_PARAM,
-};
+use super::{missing_reply, poisoned, Busy, Failure, Service, BACKUP_ACTIONS_PARAM, POLISH_PARAM};
 use crate::kernels;
 
 impl Service {
@@ -213,12 +211,7 @@ impl Service {
             Message::Values(Values {
                 job_id: jid,
                 batch_id: bid,
-                // The process's CPU since the previous reply: concurrent batches share the
-                // threads, so a batch's own wall time would count the same second twice.
-                busy_nanos: {
-                    let now = process_cpu_nanos();
-                    now.saturating_sub(self.stats.cpu_reported.swap(now, Ordering::Relaxed))
-                },
+                busy_nanos: self.cpu_since_last_reply(),
                 values,
             }),
             format!("batch {bid} of job {}: {:?} on {n} points", jid.short(), b.kernel),

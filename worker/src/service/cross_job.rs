@@ -11,9 +11,7 @@ use proto::{CrossQuery, CrossReply, Digest, ErrorCode, KernelKind, Message, Mode
 use tt::cross::cross;
 use tt::{Interp, TtFunction};
 
-use super::{
-    missing_reply, poisoned, process_cpu_nanos, Busy, Failure, Service, BACKUP_ACTIONS_PARAM, POLISH_PARAM,
-};
+use super::{missing_reply, poisoned, Busy, Failure, Service, BACKUP_ACTIONS_PARAM, POLISH_PARAM};
 use crate::kernels;
 use crate::state_actions::StateActions;
 use crate::System;
@@ -178,10 +176,7 @@ impl Service {
         let reply = CrossReply {
             job_id: jid,
             batch_id: bid,
-            busy_nanos: {
-                let now = process_cpu_nanos();
-                now.saturating_sub(self.stats.cpu_reported.swap(now, Ordering::Relaxed))
-            },
+            busy_nanos: self.cpu_since_last_reply(),
             tt,
             pivots: res.pivots,
             evals: res.evals as u64,
