@@ -109,6 +109,12 @@ pub(crate) fn cross_opts(cfg: &TtpiConfig, value: bool, warm: Option<&Pivots>, s
         // Nor the mid-sweep stop unless asked (session 21): off keeps every policy file
         // as it was.
         mid_sweep_stop: cfg.cross_mid_sweep_stop,
+        // Nor the error search (the library's default since session 28): its probes
+        // would cost every cross of every iteration, and the policies were validated
+        // without it; a warm-started cross also starts from pivots that already hold
+        // what the last iteration found.
+        error_search: 0,
+        error_search_probes: 0,
         ..CrossOptions::default()
     }
 }

@@ -538,20 +538,22 @@ fn the_error_search_finds_bumps_the_stopping_rule_missed() {
         ..Default::default()
     };
     // Without the search: "Converged", and the tallest bump is missing (~0 in the TT).
-    let plain = cross(&[100; 6], f, &opts).unwrap();
-    assert_eq!(plain.termination, Termination::Converged);
-    assert!(plain.search_error.is_none());
-    assert!((at(&plain.tt, &bump1) - needles(&bump1)).abs() > 0.5 * needles(&bump1));
-    // With it: both found, exact to 1e-6 at their centres, within the benchmark's budget.
-    let searched = cross(
+    let plain = cross(
         &[100; 6],
         f,
         &CrossOptions {
-            error_search: 32,
-            ..opts
+            error_search: 0,
+            error_search_probes: 0,
+            ..opts.clone()
         },
     )
     .unwrap();
+    assert_eq!(plain.termination, Termination::Converged);
+    assert!(plain.search_error.is_none());
+    assert!((at(&plain.tt, &bump1) - needles(&bump1)).abs() > 0.5 * needles(&bump1));
+    // With the default options (the search on): both found, exact to 1e-6 at their
+    // centres, within the benchmark's budget.
+    let searched = cross(&[100; 6], f, &opts).unwrap();
     assert_eq!(searched.termination, Termination::Converged);
     for b in [&bump1, &bump2] {
         let (t, v) = (at(&searched.tt, b), needles(b));
@@ -598,21 +600,22 @@ fn error_search_probes_find_a_bump_far_from_every_pivot_on_every_seed() {
             seed,
             ..Default::default()
         };
-        let plain = cross(&[100; 6], f, &opts).unwrap();
+        let plain = cross(
+            &[100; 6],
+            f,
+            &CrossOptions {
+                error_search: 0,
+                error_search_probes: 0,
+                ..opts.clone()
+            },
+        )
+        .unwrap();
         plain_missed += bumps
             .iter()
             .filter(|b| (at(&plain.tt, b) - needles(b)).abs() > 1e-6 * needles(b))
             .count();
-        let searched = cross(
-            &[100; 6],
-            f,
-            &CrossOptions {
-                error_search: 2,
-                error_search_probes: 5_000,
-                ..opts
-            },
-        )
-        .unwrap();
+        // The default options: the search with 4,000 probes.
+        let searched = cross(&[100; 6], f, &opts).unwrap();
         assert_eq!(searched.termination, Termination::Converged, "seed {seed}");
         for b in &bumps {
             let (t, v) = (at(&searched.tt, b), needles(b));
@@ -626,9 +629,9 @@ fn error_search_probes_find_a_bump_far_from_every_pivot_on_every_seed() {
             "seed {seed}: {} evaluations",
             searched.evals
         );
-        // The probes are counted: the search drew 5,000 points of its own.
+        // The probes are counted: the search drew 4,000 points of its own.
         assert!(
-            searched.search_evals >= 5_000,
+            searched.search_evals >= 4_000,
             "seed {seed}: {}",
             searched.search_evals
         );

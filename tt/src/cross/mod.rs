@@ -75,13 +75,16 @@ pub struct CrossOptions {
     /// TTPI iterations) so that it does not rehash while it fills. A hint only; 0 starts
     /// small. Results do not depend on it.
     pub expected_evals: usize,
-    /// Error search before `Converged` ([`search`]): climb `|f - f_TT|` from this many
-    /// points, none climbed from before: the largest outlier of the hold-out and probe
-    /// points (error above `search::OUTLIER_FACTOR` times their median), the current TT's
-    /// TTGO maximum, the next outlier, the TTGO minimum, then pivot points (0: off, the
-    /// stopping rule trusts its pivot and hold-out errors). An end point whose error
-    /// exceeds `error_search_gate * tol * max|f|` becomes a global pivot and the sweeps go
-    /// on; the search repeats at the next convergence.
+    /// Error search before `Converged` ([`search`]): at most this many climbs of
+    /// `|f - f_TT|` per search, each from an outlier of a random pool (the hold-out set
+    /// and `error_search_probes` more points; an outlier's error exceeds
+    /// `search::OUTLIER_FACTOR` times the pool's median), largest first, one per feature
+    /// (an outlier in the tail of a feature already climbed to is skipped). An end point
+    /// whose error exceeds `error_search_gate * tol * max|f|` becomes a global pivot and
+    /// the sweeps go on; the search repeats at the next convergence. 0: off, the stopping
+    /// rule trusts its pivot and hold-out errors. Default 4 (session 28; needles6 has
+    /// three bumps; a search with no outliers climbs nowhere and costs nothing beyond
+    /// the probes).
     pub error_search: usize,
     /// The error search's threshold as a multiple of the tolerance. The tolerance bounds
     /// an RMS error, and pointwise errors of a good approximation exceed it (ackley10 at
@@ -92,9 +95,12 @@ pub struct CrossOptions {
     pub error_search_cycles: usize,
     /// Random grid points the error search draws (from a stream of its own, at its first
     /// run) and evaluates once, to find a missed feature's tail among them (counted in
-    /// `evals` and `search_evals`). A feature whose tail fills a fraction `v` of the box
-    /// is missed by all `P` probes with probability about `exp(-v P)` (needles6: `v` ~
-    /// 7e-4 per bump). 0: the hold-out set alone.
+    /// `evals` and `search_evals`). A feature whose detectable tail fills a fraction `v`
+    /// of the box is missed by all `P` pool points with probability about `exp(-v P)`
+    /// (needles6: `v` ~ 1e-3 per bump). The default 4,000 (a pool of 5,000 with the
+    /// default hold-out) found every bump of needles6 on 95 of 96 seeds, 5,000 on 96 of
+    /// 96, 3,000 on 95 (session 28); it is what every other function pays for that
+    /// insurance. 0: the hold-out set alone.
     pub error_search_probes: usize,
     /// The order of the bond updates within a half-sweep ([`BondOrder`]).
     pub bond_order: BondOrder,
@@ -117,8 +123,9 @@ pub struct CrossOptions {
     /// error 8.7e-7 -> 6.4e-7), seeds 0..32 390k / 555k -> 274k / 394k (worst error
     /// 1.11e-6 both); corrgauss5 (1e-3) 517k / 612k -> 542k / 630k (worst 9.2e-4 both),
     /// needles6 12.4k / 15.8k -> 10.6k / 16.6k; gmm10, gmm20, rosen10 and sines30 never
-    /// meet the condition (identical). TTPI turns it off (its policies were validated
-    /// without it).
+    /// meet the condition (identical). With the error search on, the stop also needs a
+    /// pool without outliers (the search's climbs wait for the half-sweep's end). TTPI
+    /// turns it off (its policies were validated without it).
     pub mid_sweep_stop: bool,
 }
 
@@ -158,10 +165,10 @@ impl Default for CrossOptions {
             min_pivot_margin: 1.0 / 1024.0,
             initial_pivots: None,
             expected_evals: 0,
-            error_search: 0,
+            error_search: 4,
             error_search_gate: 100.0,
             error_search_cycles: 3,
-            error_search_probes: 0,
+            error_search_probes: 4_000,
             bond_order: BondOrder::Sequential,
             growth_divisor: rook::EXTRAS_DIVISOR,
             mid_sweep_stop: true,

@@ -4,28 +4,38 @@
 //! The stopping rule's two witnesses, the pivot error and the hold-out error, only see
 //! points near the pivots and a random sample. A narrow feature (a bump of a few grid
 //! steps in 6 variables fills ~1e-7 of the box) escapes both, and the cross reports
-//! `Converged` with an error of order one next to the feature. The search climbs the
-//! error coordinate by coordinate from the pivot points (each move: the whole fiber
-//! through the current point along one variable, one batch): from a point in a
-//! feature's tail, the true function keeps growing toward the feature while the TT does
-//! not, so the climb ends on it. Points whose error exceeds the tolerance become global
-//! pivots, and the sweeps go on.
+//! `Converged` with an error of order one next to the feature.
 //!
-//! Where to start: a climb only ends on a feature if it starts in the feature's tail, and
-//! the pivots may all lie far from it (needles6's third bump: 1.4-1.6 in squared distance
-//! from every pivot, where its tail is below 1e-80). A random point lies in a bump's
-//! tail far more often than in the bump (tail above 1e-13 of max|f|: radius ~0.46, about
-//! 7e-4 of needles6's box, against ~1e-7 for the bump), and there its error stands out
-//! from the TT's error elsewhere by orders of magnitude. So the search ranks a pool of
-//! random points it already has (the hold-out set, and `error_search_probes` more) by
-//! their error and starts from two outliers ([`outliers`]), one before each TTGO extremum,
-//! before the pivots. Only two: every outlier in one bump's tail climbs to the same end
-//! point (climbing them all took needles6 with 32 starts to 50k-62k evaluations), and
-//! the search runs again at the next convergence, when the found bump's tail no longer
-//! stands out.
+//! Where to look: a random point lies in a feature's tail far more often than in the
+//! feature (needles6: tail above 1e-13 of max|f|, radius ~0.46, about 7e-4 of the box,
+//! against ~1e-7 for the bump), and there its error stands out from the TT's error
+//! elsewhere by orders of magnitude. So the search keeps a pool of random points (the
+//! hold-out set and [`CrossOptions::error_search_probes`] more, drawn and evaluated once)
+//! and ranks them by `|f - f_TT|`; the outliers ([`outliers`]) are its starts. From a
+//! start it climbs the error coordinate by coordinate (each move: the whole fiber through
+//! the current point along one variable, one batch): in a feature's tail the true
+//! function keeps growing toward the feature while the TT does not, so the climb ends on
+//! it. End points whose error exceeds `error_search_gate * tol * max|f|` become global
+//! pivots, and the sweeps go on; the search runs again at the next convergence.
 //!
-//! Cost: at most `starts * cycles * sum_k n_k` evaluations (fewer: fibers through pivots
-//! are mostly cached) and as many TT evaluations.
+//! One climb per feature ([`same_feature`]): every outlier in one bump's tail climbs to
+//! the same end point, so before climbing from an outlier the search checks, by one
+//! evaluation at the midpoint, whether it lies in the tail of a feature it has already
+//! climbed to. That lets one search find every feature the pool has seen while the TT is
+//! still the one that missed them all, whose error elsewhere is smallest: after a found
+//! bump is fitted, `max|f|` and the TT's own rounding error grow, and the tail of a bump
+//! still missing may no longer stand out (needles6, seed 12 of 32: a third search saw
+//! only rounding errors).
+//!
+//! What it guarantees: nothing for a feature none of the pool's points lies in the tail
+//! of; a feature whose detectable tail fills a fraction `v` of the box is missed by a pool
+//! of `P` points with probability about `exp(-v P)`. The search never starts from the
+//! pivots or the TT's extrema: climbs from there found no bump of needles6 the outliers
+//! did not, and cost every smooth function 2 climbs (sines30: 17k evaluations).
+//!
+//! Cost: the probes at the first run; per run at most `error_search` climbs of at most
+//! `cycles * sum_k n_k` evaluations each (fewer: fibers are cached) and one evaluation
+//! per feature test; as many TT evaluations, and one per pool point.
 
 use super::cache::Cache;
 use super::pivots::Pivots;
@@ -36,7 +46,7 @@ use crate::rng::Rng;
 use crate::tensor_train::TensorTrain;
 
 /// The error search's state over one cross: what it has drawn, climbed and spent. Each
-/// [`ErrorSearch::run`] is one search, at the end of a half-sweep that converged.
+/// [`ErrorSearch::run`] is one search, at a convergence.
 #[derive(Debug, Default)]
 pub(crate) struct ErrorSearch {
     /// Start candidates: the hold-out set and the random probes
@@ -46,15 +56,58 @@ pub(crate) struct ErrorSearch {
     climbed: Vec<Vec<u32>>,
     /// Evaluations spent by every run (probes included).
     pub evals: usize,
-    /// The last run's largest `|f - f_TT|`, relative to `max|f|`.
+    /// The last run's largest `|f - f_TT|` (over the pool and the climbs), relative to
+    /// `max|f|`.
     pub error: Option<f64>,
 }
 
 impl ErrorSearch {
-    /// One search of `|f - tt|` ([`CrossOptions::error_search`] starts, see the module
-    /// doc). End points above `error_search_gate * tol * max|f|` become global pivots of
-    /// `piv`; returns whether there were any (the cross then goes on). Cost: the probes at
-    /// the first run, then [`error_search`]'s.
+    /// Whether no pool point is an outlier of `tt` ([`outliers`]): the check that lets a
+    /// cross stop inside a half-sweep ([`CrossOptions::mid_sweep_stop`]) with the search
+    /// on. No climb there: a TT assembled mid-sweep is left to the half-sweep's end,
+    /// where the search runs. Draws the pool at the first call; then one TT evaluation
+    /// per pool point.
+    pub fn pool_is_quiet<F>(
+        &mut self,
+        tt: &TensorTrain,
+        cache: &mut Cache<F>,
+        holdout: (&[u32], &[f64]),
+        opts: &CrossOptions,
+    ) -> Result<bool>
+    where
+        F: FnMut(&[u32], &mut [f64]) -> Result<()>,
+    {
+        let before = cache.evals();
+        let ranked = self.rank_pool(tt, cache, holdout, opts)?;
+        self.evals += cache.evals() - before;
+        self.error = Some(ranked.pool_max / cache.max_abs());
+        Ok(ranked.points.is_empty())
+    }
+
+    /// The pool (drawn and evaluated at the first call) ranked by `|f - tt|`.
+    fn rank_pool<F>(
+        &mut self,
+        tt: &TensorTrain,
+        cache: &mut Cache<F>,
+        holdout: (&[u32], &[f64]),
+        opts: &CrossOptions,
+    ) -> Result<Ranked>
+    where
+        F: FnMut(&[u32], &mut [f64]) -> Result<()>,
+    {
+        if self.pool.is_none() {
+            let mut stream = Rng::new(opts.seed ^ PROBE_STREAM);
+            let sizes = tt.sizes().to_vec();
+            let (pidx, pval) = sample(cache, &mut stream, &sizes, opts.error_search_probes)?;
+            self.pool = Some(([holdout.0, &pidx].concat(), [holdout.1, &pval].concat()));
+        }
+        let (pidx, pval) = self.pool.as_ref().expect("drawn above");
+        outliers(tt, pidx, pval, cache.max_abs())
+    }
+
+    /// One search of `|f - tt|` (see the module doc). End points above
+    /// `error_search_gate * tol * max|f|` become global pivots of `piv`; returns whether
+    /// there were any (the cross then goes on).
     pub fn run<F>(
         &mut self,
         tt: &TensorTrain,
@@ -67,22 +120,56 @@ impl ErrorSearch {
         F: FnMut(&[u32], &mut [f64]) -> Result<()>,
     {
         let before = cache.evals();
-        if self.pool.is_none() {
-            let mut stream = Rng::new(opts.seed ^ PROBE_STREAM);
-            let (pidx, pval) = sample(cache, &mut stream, &piv.sizes, opts.error_search_probes)?;
-            self.pool = Some(([holdout.0, &pidx].concat(), [holdout.1, &pval].concat()));
-        }
-        let pool = self.pool.as_ref().expect("assembled above");
-        let starts = search_starts(tt, piv, &self.climbed, opts.error_search, pool, cache.max_abs())?;
-        self.climbed.extend(starts.iter().cloned());
+        let ranked = self.rank_pool(tt, cache, holdout, opts)?;
         let abstol = opts.error_search_gate * opts.tol * cache.max_abs();
-        let found = error_search(tt, cache, &starts, opts.error_search_cycles, abstol)?;
+        let d = tt.dim();
+        let mut found = Found {
+            max_error: ranked.pool_max,
+            ..Found::default()
+        };
+        // The points this run's climbs ended on, once each: an outlier in the tail of
+        // one of them is not climbed from ([`same_feature`]). Per run: the next run's TT
+        // fits them, and its error near them can hide a smaller tail (persisted, they
+        // cost needles6 a bump on 3 more of 96 seeds).
+        let mut ends: Vec<Vec<u32>> = Vec::new();
+        let mut climbs = 0;
+        for (start, err) in ranked.points.into_iter().take(FEATURE_TESTS) {
+            if climbs == opts.error_search {
+                break;
+            }
+            if self.climbed.contains(&start) {
+                continue;
+            }
+            let mut seen = false;
+            for end in &ends {
+                if same_feature(tt, cache, &start, err.max(2.0 * ranked.floor), end)? {
+                    seen = true;
+                    break;
+                }
+            }
+            if seen {
+                continue;
+            }
+            let (end, end_err, f_end) = climb(tt, cache, &start, opts.error_search_cycles)?;
+            self.climbed.push(start);
+            climbs += 1;
+            found.max_error = found.max_error.max(end_err);
+            if ends.contains(&end) {
+                continue;
+            }
+            if end_err > abstol {
+                found.idx.extend_from_slice(&end);
+                found.val.push(f_end);
+            }
+            ends.push(end);
+        }
+        debug_assert_eq!(found.idx.len(), found.val.len() * d);
         self.evals += cache.evals() - before;
         self.error = Some(found.max_error / cache.max_abs());
         if found.val.is_empty() {
             return Ok(false);
         }
-        // Every end point (one per start at most): two climbs may end on two features.
+        // Every end point (one per feature): a search may find several features.
         let limit = found.val.len();
         insert_global_pivots(
             piv,
@@ -99,28 +186,44 @@ impl ErrorSearch {
 
 /// What a search found.
 #[derive(Clone, Debug, Default)]
-pub(crate) struct Found {
+struct Found {
     /// Points (row-major, `d` each) whose error exceeds the threshold, with `f` there.
-    pub idx: Vec<u32>,
-    pub val: Vec<f64>,
+    idx: Vec<u32>,
+    val: Vec<f64>,
     /// Largest `|f - f_TT|` the search met.
-    pub max_error: f64,
+    max_error: f64,
 }
 
 /// A pool point is an outlier when its error exceeds this many times the pool's median
 /// error (and a floor of a few rounding errors of `max|f|`). A feature's tail is off by
 /// orders of magnitude; on a function the TT fits evenly (ackley10 at 1e-6) few points
-/// pass, so the search starts from the pivots as before.
+/// pass.
 pub(crate) const OUTLIER_FACTOR: f64 = 100.0;
 
-/// The points of `pool` (row-major grid points `idx`, `d` each, with `f` there in `val`)
+/// The most outliers one search tests ([`same_feature`]) or climbs from, largest error
+/// first: bounds a search's evaluations where the TT fits unevenly and many points pass.
+pub(crate) const FEATURE_TESTS: usize = 256;
+
+/// The pool's outliers, largest error first, and its largest error.
+pub(crate) struct Ranked {
+    pub points: Vec<(Vec<u32>, f64)>,
+    pub pool_max: f64,
+    /// The error an outlier exceeds.
+    pub floor: f64,
+}
+
+/// The points of the pool (row-major grid points `idx`, `d` each, with `f` there in `val`)
 /// whose `|f - tt|` exceeds [`OUTLIER_FACTOR`] times the pool's median error and
-/// `16 eps max_abs`, largest error first (ties: pool order). Cost: one TT evaluation per
-/// pool point, O(P log P) for the sort.
-pub(crate) fn outliers(tt: &TensorTrain, idx: &[u32], val: &[f64], max_abs: f64) -> Result<Vec<Vec<u32>>> {
+/// `16 eps max_abs`, with their errors, largest first (ties: pool order). Cost: one TT
+/// evaluation per pool point, O(P log P) for the sort.
+pub(crate) fn outliers(tt: &TensorTrain, idx: &[u32], val: &[f64], max_abs: f64) -> Result<Ranked> {
     let d = tt.dim();
     if val.is_empty() {
-        return Ok(Vec::new());
+        return Ok(Ranked {
+            points: Vec::new(),
+            pool_max: 0.0,
+            floor: 0.0,
+        });
     }
     let mut approx = vec![0.0; val.len()];
     tt.eval_batch(idx, &mut approx)?;
@@ -131,10 +234,52 @@ pub(crate) fn outliers(tt: &TensorTrain, idx: &[u32], val: &[f64], max_abs: f64)
     let floor = (OUTLIER_FACTOR * median).max(16.0 * f64::EPSILON * max_abs);
     let mut order: Vec<usize> = (0..err.len()).filter(|&i| err[i] > floor).collect();
     order.sort_by(|&a, &b| err[b].total_cmp(&err[a]).then(a.cmp(&b)));
-    Ok(order
-        .into_iter()
-        .map(|i| idx[i * d..(i + 1) * d].to_vec())
-        .collect())
+    Ok(Ranked {
+        points: order
+            .into_iter()
+            .map(|i| (idx[i * d..(i + 1) * d].to_vec(), err[i]))
+            .collect(),
+        pool_max: err.iter().fold(0.0f64, |m, &e| m.max(e)),
+        floor,
+    })
+}
+
+/// Whether `start` (an outlier, error `err`) lies in the tail of the feature a climb
+/// ended on at `end`: the error at the grid point halfway between them is at least half
+/// of `err`. Inside one feature's tail the error grows toward its peak (the midpoint is
+/// nearer to it than `start`); between two features it falls back to the TT's error
+/// elsewhere, which is orders of magnitude below an outlier's. One evaluation. O(d r^2).
+fn same_feature<F>(
+    tt: &TensorTrain,
+    cache: &mut Cache<F>,
+    start: &[u32],
+    err: f64,
+    end: &[u32],
+) -> Result<bool>
+where
+    F: FnMut(&[u32], &mut [f64]) -> Result<()>,
+{
+    let mid: Vec<u32> = start
+        .iter()
+        .zip(end)
+        .map(|(&a, &b)| ((a as u64 + b as u64) / 2) as u32)
+        .collect();
+    Ok(error_at(tt, cache, &mid)?.0 >= 0.5 * err)
+}
+
+/// `|f - tt|` and `f` at the grid point `p`. One evaluation (cached).
+fn error_at<F>(tt: &TensorTrain, cache: &mut Cache<F>, p: &[u32]) -> Result<(f64, f64)>
+where
+    F: FnMut(&[u32], &mut [f64]) -> Result<()>,
+{
+    let mut here = [0.0];
+    cache.fetch(
+        &[cache.keys.key(0, p)],
+        |_, buf| buf.copy_from_slice(p),
+        &mut here,
+    )?;
+    let t = tt.eval(&p.iter().map(|&i| i as usize).collect::<Vec<_>>())?;
+    Ok(((here[0] - t).abs(), here[0]))
 }
 
 /// Reusable buffers of [`scan`].
@@ -188,100 +333,155 @@ where
     Ok(())
 }
 
-/// Climbs `|f - tt|` from each of `starts` (grid points) for at most `cycles` passes over
-/// the variables; returns the end points whose error exceeds `abstol`. Deterministic:
-/// ties go to the lower index.
-pub(crate) fn error_search<F>(
+/// Climbs `|f - tt|` from `start` (a grid point) for at most `cycles` passes over the
+/// variables; returns the end point, its error and `f` there. Deterministic: ties go to
+/// the lower index. At most `cycles * sum_k n_k` evaluations.
+pub(crate) fn climb<F>(
     tt: &TensorTrain,
     cache: &mut Cache<F>,
-    starts: &[Vec<u32>],
+    start: &[u32],
     cycles: usize,
-    abstol: f64,
-) -> Result<Found>
+) -> Result<(Vec<u32>, f64, f64)>
 where
     F: FnMut(&[u32], &mut [f64]) -> Result<()>,
 {
     let sizes = tt.sizes();
-    let d = sizes.len();
-    let mut found = Found::default();
     let mut bufs = ScanBuffers::default();
-    for start in starts {
-        let mut p = start.clone();
-        let mut here = [0.0];
-        cache.fetch(
-            &[cache.keys.key(0, &p)],
-            |_, buf| buf.copy_from_slice(&p),
-            &mut here,
-        )?;
-        let mut f_here = here[0];
-        let mut cur = (f_here - tt.eval(&p.iter().map(|&i| i as usize).collect::<Vec<_>>())?).abs();
-        for _ in 0..cycles {
-            let mut moved = false;
-            for k in 0..d {
-                let n = sizes[k];
-                // Whole fibers: tried in session 25, every 2nd, 4th or 8th node and then
-                // the best one's neighbours (3-4x cheaper climbs) lost a bump of needles6 on
-                // 1 of 32 seeds (seed 17), where a climb that starts at errors near 1e-12
-                // needs every node.
-                let mut best = (p[k], cur, f_here);
-                scan(tt, cache, &p, k, n, &mut best, &mut bufs)?;
-                if best.0 != p[k] {
-                    p[k] = best.0;
-                    cur = best.1;
-                    f_here = best.2;
-                    moved = true;
-                }
-            }
-            if !moved {
-                break;
+    let mut p = start.to_vec();
+    let (mut cur, mut f_here) = error_at(tt, cache, &p)?;
+    for _ in 0..cycles {
+        let mut moved = false;
+        for (k, &n) in sizes.iter().enumerate() {
+            // Whole fibers: tried in session 25, every 2nd, 4th or 8th node and then the
+            // best one's neighbours (3-4x cheaper climbs) lost a bump of needles6 on 1 of
+            // 32 seeds (seed 17), where a climb that starts at errors near 1e-12 needs
+            // every node.
+            let mut best = (p[k], cur, f_here);
+            scan(tt, cache, &p, k, n, &mut best, &mut bufs)?;
+            if best.0 != p[k] {
+                p[k] = best.0;
+                cur = best.1;
+                f_here = best.2;
+                moved = true;
             }
         }
-        found.max_error = found.max_error.max(cur);
-        let dup = found.idx.chunks_exact(d).any(|q| q == p.as_slice());
-        if cur > abstol && !dup {
-            found.idx.extend_from_slice(&p);
-            found.val.push(f_here);
-        }
-    }
-    Ok(found)
-}
-
-/// The error search's starts: the current TT's TTGO maximum and minimum (where a TT that
-/// is wrong near its extremum, e.g. at ackley's cusp, is wrong most), then pivot points,
-/// `count` in all, none climbed from before. O(TTGO) plus O(count r d) per candidate.
-fn search_starts(
-    tt: &TensorTrain,
-    piv: &Pivots,
-    climbed: &[Vec<u32>],
-    count: usize,
-    pool: &(Vec<u32>, Vec<f64>),
-    max_abs: f64,
-) -> Result<Vec<Vec<u32>>> {
-    let opts = crate::ttgo::TtgoOptions::default();
-    let extrema = [
-        crate::ttgo::maximize(tt, &opts)?,
-        crate::ttgo::minimize(tt, &opts)?,
-    ];
-    let as_u32 = |x: Vec<usize>| x.into_iter().map(|i| i as u32).collect::<Vec<u32>>();
-    let mut starts: Vec<Vec<u32>> = Vec::with_capacity(count);
-    let mut outliers = outliers(tt, &pool.0, &pool.1, max_abs)?.into_iter();
-    let mut firsts = Vec::new();
-    for o in extrema {
-        firsts.extend(outliers.next());
-        firsts.push(as_u32(o.index));
-    }
-    let candidates = firsts.into_iter().chain(piv.points().into_iter().map(as_u32));
-    for x in candidates {
-        if starts.len() == count {
+        if !moved {
             break;
         }
-        if !climbed.contains(&x) && !starts.contains(&x) {
-            starts.push(x);
-        }
     }
-    Ok(starts)
+    Ok((p, cur, f_here))
 }
 
 /// Seeds the error search's probes (`seed ^ PROBE_STREAM`), apart from the hold-out
 /// set's stream, so that the probes do not shift the cross's other random choices.
 const PROBE_STREAM: u64 = 0x9e37_79b9_7f4a_7c15;
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::tensor_train::Core;
+
+    const N: usize = 40;
+    const A: [f64; 3] = [10.0, 10.0, 10.0];
+    const B: [f64; 3] = [30.0, 30.0, 30.0];
+
+    /// A constant background 0.05 and two bumps (std 2 grid steps) at `A` and `B` on 40^3
+    /// nodes.
+    fn two_bumps(p: &[u32]) -> f64 {
+        let bump = |c: &[f64; 3], w: f64| {
+            let r2: f64 = p.iter().zip(c).map(|(&i, m)| (i as f64 - m).powi(2)).sum();
+            w * (-r2 / 8.0).exp()
+        };
+        0.05 + bump(&A, 1.0) + bump(&B, 0.7)
+    }
+
+    fn cache() -> Cache<impl FnMut(&[u32], &mut [f64]) -> Result<()>> {
+        Cache::new(&[N; 3], 0, |idx: &[u32], out: &mut [f64]| {
+            for (o, p) in out.iter_mut().zip(idx.chunks_exact(3)) {
+                *o = two_bumps(p);
+            }
+            Ok(())
+        })
+    }
+
+    /// The TT of the background alone: what a cross that missed both bumps holds.
+    fn background() -> TensorTrain {
+        let c = 0.05f64.cbrt();
+        TensorTrain::new(
+            (0..3)
+                .map(|_| Core::from_data(1, N, 1, vec![c; N]).unwrap())
+                .collect(),
+        )
+        .unwrap()
+    }
+
+    #[test]
+    fn the_midpoint_test_tells_one_bumps_tail_from_another_bumps() {
+        let (tt, mut cache) = (background(), cache());
+        let peak_a = [10, 10, 10];
+        for (start, same) in [
+            ([10, 10, 14], true),
+            ([13, 8, 10], true),
+            ([30, 27, 30], false),
+            ([33, 30, 30], false),
+        ] {
+            let (err, _) = error_at(&tt, &mut cache, &start).unwrap();
+            assert!(err > 1e-3, "{start:?} lies in a tail");
+            assert_eq!(
+                same_feature(&tt, &mut cache, &start, err, &peak_a).unwrap(),
+                same,
+                "{start:?}"
+            );
+        }
+    }
+
+    #[test]
+    fn one_search_climbs_once_per_bump_and_finds_both() {
+        let (tt, mut cache) = (background(), cache());
+        // The pool: four points in the bumps' tails (two each, bump A's first by error)
+        // among background points where the TT is exact.
+        let tails: [[u32; 3]; 4] = [[10, 10, 13], [12, 9, 10], [30, 27, 30], [30, 31, 33]];
+        let mut idx: Vec<u32> = tails.concat();
+        let far = |p: &[u32; 3]| {
+            [A, B]
+                .iter()
+                .all(|c| p.iter().zip(c).map(|(&i, m)| (i as f64 - m).powi(2)).sum::<f64>() >= 400.0)
+        };
+        let lattice = (0..27u32).map(|i| [i % 3 * 19, i / 3 % 3 * 19, i / 9 * 19]);
+        lattice.filter(far).for_each(|p| idx.extend(p));
+        let val: Vec<f64> = idx.chunks_exact(3).map(two_bumps).collect();
+        let ranked = outliers(&tt, &idx, &val, 1.0).unwrap();
+        assert_eq!(ranked.points.len(), 4, "exactly the tail points are outliers");
+        let mut piv = Pivots::from_point(&[N; 3], &[0, 0, 0]);
+        let opts = CrossOptions {
+            tol: 1e-10,
+            error_search: 4,
+            error_search_probes: 0,
+            ..CrossOptions::default()
+        };
+        let mut search = ErrorSearch::default();
+        let found = search
+            .run(&tt, &mut piv, &mut cache, (&idx, &val), &opts)
+            .unwrap();
+        assert!(found);
+        // Two climbs, not four: each bump's second tail point was recognised.
+        assert_eq!(search.climbed.len(), 2, "{:?}", search.climbed);
+        let pts = piv.points();
+        for c in [[10usize, 10, 10], [30, 30, 30]] {
+            assert!(pts.contains(&c.to_vec()), "{c:?} not among {pts:?}");
+        }
+        // Relative to max|f| seen (1.05 at A's peak): the climbs ended where the TT is
+        // off by A's height.
+        assert!(search.error.is_some_and(|e| e > 0.9), "{:?}", search.error);
+        // A second run never climbs from a start twice: on this TT, which still misses
+        // both bumps, it climbs from the two other tail points (its feature test starts
+        // afresh: the next TT of a cross fits what the last run found).
+        search
+            .run(&tt, &mut piv, &mut cache, (&idx, &val), &opts)
+            .unwrap();
+        let mut starts = search.climbed.clone();
+        starts.sort();
+        starts.dedup();
+        assert_eq!(starts.len(), 4, "{:?}", search.climbed);
+    }
+}

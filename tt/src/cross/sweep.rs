@@ -90,21 +90,23 @@ where
             // The last half-sweep only missed the hold-out: each bond update of this one
             // may be the one that settles it (ackley10's seed 1 paid a whole fourth
             // half-sweep for it). `CrossOptions::mid_sweep_stop`; not after the last group,
-            // where that end's check (with `tol`, above this one's) builds the same TT;
-            // nor with the error search. Tried in session 25, a search at this stop:
-            // ackley10 (K = 2, 5,000 probes, 32 seeds) median 509k -> 429k evaluations but
-            // max 565k -> 610k, and needles6 missed a bump on 2 of 32 seeds (none without):
-            // its outliers stand out of a finished half-sweep's TT, whose error elsewhere
-            // is smaller, not out of a mid-sweep one.
+            // where that end's check (with `tol`, above this one's) builds the same TT.
+            // With the error search, only where no pool point is an outlier: a TT
+            // assembled mid-sweep has larger errors elsewhere, so a missed bump's tail
+            // stands out less, and climbing there (session 25: a search at this stop)
+            // missed a bump of needles6 on 2 of 32 seeds; left to the half-sweep's end,
+            // none of 96 (session 28).
             if opts.mid_sweep_stop
                 && g + 1 < n_groups
                 && missed_streak >= 1
-                && opts.error_search == 0
                 && pivot_error(&bond_err, cache.max_abs()) <= opts.tol
             {
                 let tt = build_tt(&piv, &mut cache, &t_blocks)?;
                 let he = holdout_error(&tt, &hidx, &hval, cache.max_abs())?;
-                if he.is_some_and(|e| e <= MID_SWEEP_STOP_FACTOR * opts.tol) {
+                if he.is_some_and(|e| e <= MID_SWEEP_STOP_FACTOR * opts.tol)
+                    && (opts.error_search == 0
+                        || searcher.pool_is_quiet(&tt, &mut cache, (&hidx, &hval), opts)?)
+                {
                     sweeps += 1;
                     built = Some((tt, he));
                     break 'outer Termination::Converged;
