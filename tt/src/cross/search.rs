@@ -31,7 +31,9 @@
 //! of; a feature whose detectable tail fills a fraction `v` of the box is missed by a pool
 //! of `P` points with probability about `exp(-v P)`. The search never starts from the
 //! pivots or the TT's extrema: climbs from there found no bump of needles6 the outliers
-//! did not, and cost every smooth function 2 climbs (sines30: 17k evaluations).
+//! did not, and cost every smooth function 2 climbs (sines30: 17k evaluations); they did
+//! fix ackley10 seed 7's TTGO minimum (a TT wrong near the cusp), at ~530k evaluations
+//! where the target allows 450k.
 //!
 //! Cost: the probes at the first run; per run at most `error_search` climbs of at most
 //! `cycles * sum_k n_k` evaluations each (fewer: fibers are cached) and one evaluation
