@@ -6,7 +6,7 @@
 //! runs with cross seeds `0..N` (default 8): one line per seed, then the worst case.
 //! `ERROR_SEARCH=K` (and `ERROR_SEARCH_CYCLES`, `ERROR_SEARCH_GATE`, `ERROR_SEARCH_PROBES`) set the cross's
 //! error search (`CrossOptions::error_search`: up to `K` climbs per search, default 4 with
-//! 4,000 probes; `ERROR_SEARCH=0 ERROR_SEARCH_PROBES=0` is the cross without it); `ROOK_PASSES`,
+//! 3,000 probes; `ERROR_SEARCH=0 ERROR_SEARCH_PROBES=0` is the cross without it); `ROOK_PASSES`,
 //! `GROWTH_DIVISOR` (4: the rank growth before session 19),
 //! `PIVOT_MARGIN`, `MID_SWEEP_STOP=0` (off) and `BOND_ORDER=even-odd` override those options, `ANCHORED_WIDTH`
 //! TTGO's (0: off), `QUADEXP_TOL` the

@@ -614,7 +614,7 @@ fn error_search_probes_find_a_bump_far_from_every_pivot_on_every_seed() {
             .iter()
             .filter(|b| (at(&plain.tt, b) - needles(b)).abs() > 1e-6 * needles(b))
             .count();
-        // The default options: the search with 4,000 probes.
+        // The default options: the search with 3,000 probes.
         let searched = cross(&[100; 6], f, &opts).unwrap();
         assert_eq!(searched.termination, Termination::Converged, "seed {seed}");
         for b in &bumps {
@@ -629,9 +629,9 @@ fn error_search_probes_find_a_bump_far_from_every_pivot_on_every_seed() {
             "seed {seed}: {} evaluations",
             searched.evals
         );
-        // The probes are counted: the search drew 4,000 points of its own.
+        // The probes are counted: the search drew 3,000 points of its own.
         assert!(
-            searched.search_evals >= 4_000,
+            searched.search_evals >= 3_000,
             "seed {seed}: {}",
             searched.search_evals
         );

@@ -93,14 +93,16 @@ pub struct CrossOptions {
     pub error_search_gate: f64,
     /// Passes over the variables of each climb of the error search.
     pub error_search_cycles: usize,
-    /// Random grid points the error search draws (from a stream of its own, at its first
-    /// run) and evaluates once, to find a missed feature's tail among them (counted in
-    /// `evals` and `search_evals`). A feature whose detectable tail fills a fraction `v`
-    /// of the box is missed by all `P` pool points with probability about `exp(-v P)`
-    /// (needles6: `v` ~ 1e-3 per bump). The default 4,000 (a pool of 5,000 with the
-    /// default hold-out) found every bump of needles6 on 95 of 96 seeds, 5,000 on 96 of
-    /// 96, 3,000 on 95 (session 28); it is what every other function pays for that
-    /// insurance. 0: the hold-out set alone.
+    /// Grid points the error search draws (at its first run: a randomly shifted Halton
+    /// sequence, [`search`]) and evaluates once, to find a missed feature's tail among
+    /// them (counted in `evals` and `search_evals`). A feature whose detectable tail
+    /// fills a fraction `v` of the box is missed by `P` uniform random points with
+    /// probability about `exp(-v P)`, and less often by the sequence, which leaves fewer
+    /// large holes (needles6, `v` ~ 1e-3 per bump, 320 seeds: a bump missed on 2 seeds
+    /// with 3,000 of these probes, on 13 with 3,000 random ones and on 6 with 4,000
+    /// random ones; session 28). The default 3,000 (a pool of 4,000 with the default
+    /// hold-out) is what every function pays for that insurance. 0: the hold-out set
+    /// alone.
     pub error_search_probes: usize,
     /// The order of the bond updates within a half-sweep ([`BondOrder`]).
     pub bond_order: BondOrder,
@@ -168,7 +170,7 @@ impl Default for CrossOptions {
             error_search: 4,
             error_search_gate: 100.0,
             error_search_cycles: 3,
-            error_search_probes: 4_000,
+            error_search_probes: 3_000,
             bond_order: BondOrder::Sequential,
             growth_divisor: rook::EXTRAS_DIVISOR,
             mid_sweep_stop: true,

@@ -9,9 +9,9 @@
 //! Where to look: a random point lies in a feature's tail far more often than in the
 //! feature (needles6: tail above 1e-13 of max|f|, radius ~0.46, about 7e-4 of the box,
 //! against ~1e-7 for the bump), and there its error stands out from the TT's error
-//! elsewhere by orders of magnitude. So the search keeps a pool of random points (the
-//! hold-out set and [`CrossOptions::error_search_probes`] more, drawn and evaluated once)
-//! and ranks them by `|f - f_TT|`; the outliers ([`outliers`]) are its starts. From a
+//! elsewhere by orders of magnitude. So the search keeps a pool of points spread over
+//! the box (the hold-out set and [`CrossOptions::error_search_probes`] more, drawn and
+//! evaluated once) and ranks them by `|f - f_TT|`; the outliers ([`outliers`]) are its starts. From a
 //! start it climbs the error coordinate by coordinate (each move: the whole fiber through
 //! the current point along one variable, one batch): in a feature's tail the true
 //! function keeps growing toward the feature while the TT does not, so the climb ends on
@@ -27,9 +27,17 @@
 //! still missing may no longer stand out (needles6, seed 12 of 32: a third search saw
 //! only rounding errors).
 //!
+//! The probes are a randomly shifted Halton sequence ([`halton`]), not uniform random
+//! points: a low-discrepancy set leaves fewer holes the size of a tail (in 6 variables,
+//! 3,000 points and balls of radius 0.49 of the half-width: several times fewer empty
+//! balls), so the same number of probes misses a feature less often (needles6 over 320
+//! seeds: a bump missed on 2 seeds with 3,000 such probes, on 13 with 3,000 random
+//! ones). The shift keeps it random: each probe is uniform on the grid.
+//!
 //! What it guarantees: nothing for a feature none of the pool's points lies in the tail
-//! of; a feature whose detectable tail fills a fraction `v` of the box is missed by a pool
-//! of `P` points with probability about `exp(-v P)`. The search never starts from the
+//! of; a feature whose detectable tail fills a fraction `v` of the box is missed by `P`
+//! uniform random points with probability about `exp(-v P)`, by the Halton probes less
+//! often. The search never starts from the
 //! pivots or the TT's extrema: climbs from there found no bump of needles6 the outliers
 //! did not, and cost every smooth function 2 climbs (sines30: 17k evaluations); they did
 //! fix ackley10 seed 7's TTGO minimum (a TT wrong near the cusp), at ~530k evaluations
@@ -41,7 +49,7 @@
 
 use super::cache::Cache;
 use super::pivots::Pivots;
-use super::sweep::{insert_global_pivots, sample};
+use super::sweep::insert_global_pivots;
 use super::CrossOptions;
 use crate::error::Result;
 use crate::rng::Rng;
@@ -100,7 +108,8 @@ impl ErrorSearch {
         if self.pool.is_none() {
             let mut stream = Rng::new(opts.seed ^ PROBE_STREAM);
             let sizes = tt.sizes().to_vec();
-            let (pidx, pval) = sample(cache, &mut stream, &sizes, opts.error_search_probes)?;
+            let pidx = halton(&sizes, opts.error_search_probes, &mut stream);
+            let pval = fetch_points(cache, &pidx, sizes.len())?;
             self.pool = Some(([holdout.0, &pidx].concat(), [holdout.1, &pval].concat()));
         }
         let (pidx, pval) = self.pool.as_ref().expect("drawn above");
@@ -374,6 +383,64 @@ where
     Ok((p, cur, f_here))
 }
 
+/// `count` grid points of the Halton sequence with a random shift (Cranley-Patterson
+/// rotation): point `j` (from 1) has `u_k = frac(phi_{p_k}(j) + s_k)`, `phi_b` the
+/// radical inverse in base `b`, `p_k` the `k`-th prime, `s_k` uniform from `rng`, and
+/// node `floor(u_k n_k)`. Each point is uniform on the grid; together they leave fewer
+/// large holes than random points. Why not the Kronecker sequence R_d (Roberts), which
+/// left as few holes on needles6 (a bump missed on 6 of 320 seeds with 3,000 probes,
+/// Halton 2, random 13): for 6 variables its 4th step, 0.652183, lies within 1e-5 of
+/// 15/23, so 3,000 of its points take about 23 values of that variable (on 100 nodes:
+/// 0 to 48 points per node). Row-major, `d` each. O(count d log count).
+pub(crate) fn halton(sizes: &[usize], count: usize, rng: &mut Rng) -> Vec<u32> {
+    let d = sizes.len();
+    let primes = first_primes(d);
+    let shift: Vec<f64> = (0..d).map(|_| rng.uniform()).collect();
+    let mut idx = Vec::with_capacity(count * d);
+    for j in 1..=count as u64 {
+        for k in 0..d {
+            let b = primes[k];
+            let (mut i, mut f, mut r) = (j, 1.0f64, 0.0f64);
+            while i > 0 {
+                f /= b as f64;
+                r += f * (i % b) as f64;
+                i /= b;
+            }
+            let u = (r + shift[k]).fract();
+            idx.push(((u * sizes[k] as f64) as usize).min(sizes[k] - 1) as u32);
+        }
+    }
+    idx
+}
+
+/// The first `d` primes. O(d^2).
+fn first_primes(d: usize) -> Vec<u64> {
+    let mut p = Vec::with_capacity(d);
+    let mut c = 2u64;
+    while p.len() < d {
+        if p.iter().all(|&q| !c.is_multiple_of(q)) {
+            p.push(c);
+        }
+        c += 1;
+    }
+    p
+}
+
+/// `f` at the grid points `idx` (row-major, `d` each), through the cache.
+fn fetch_points<F>(cache: &mut Cache<F>, idx: &[u32], d: usize) -> Result<Vec<f64>>
+where
+    F: FnMut(&[u32], &mut [f64]) -> Result<()>,
+{
+    let keys: Vec<u128> = idx.chunks_exact(d).map(|p| cache.keys.key(0, p)).collect();
+    let mut val = vec![0.0; keys.len()];
+    cache.fetch(
+        &keys,
+        |e, buf| buf.copy_from_slice(&idx[e * d..(e + 1) * d]),
+        &mut val,
+    )?;
+    Ok(val)
+}
+
 /// Seeds the error search's probes (`seed ^ PROBE_STREAM`), apart from the hold-out
 /// set's stream, so that the probes do not shift the cross's other random choices.
 const PROBE_STREAM: u64 = 0x9e37_79b9_7f4a_7c15;
@@ -415,6 +482,62 @@ mod tests {
                 .collect(),
         )
         .unwrap()
+    }
+
+    /// Balls around `centres` (radius^2 `r2` in grid steps^2) that hold none of `pts`.
+    fn empty_balls(pts: &[u32], centres: &[[f64; 6]], r2: f64) -> usize {
+        centres
+            .iter()
+            .filter(|c| {
+                !pts.chunks_exact(6).any(|p| {
+                    p.iter()
+                        .zip(c.iter())
+                        .map(|(&i, m)| (i as f64 - m).powi(2))
+                        .sum::<f64>()
+                        < r2
+                })
+            })
+            .count()
+    }
+
+    #[test]
+    fn halton_probes_are_on_the_grid_seeded_and_leave_fewer_holes_than_random_ones() {
+        let sizes = [100usize; 6];
+        let a = halton(&sizes, 3000, &mut Rng::new(1));
+        assert_eq!(a.len(), 3000 * 6);
+        assert!(a.iter().all(|&i| i < 100));
+        assert_eq!(
+            a,
+            halton(&sizes, 3000, &mut Rng::new(1)),
+            "same seed, same probes"
+        );
+        assert_ne!(
+            a,
+            halton(&sizes, 3000, &mut Rng::new(2)),
+            "the shift comes from the seed"
+        );
+        // Every node of each variable is used about equally (30 each, +-5; random points
+        // spread 30 +- 16 over 100 nodes): uniform marginals.
+        for k in 0..6 {
+            let mut count = [0usize; 100];
+            a.chunks_exact(6).for_each(|p| count[p[k] as usize] += 1);
+            assert!(
+                count.iter().all(|&c| (25..=35).contains(&c)),
+                "variable {k}: {count:?}"
+            );
+        }
+        // needles6's case: tails of radius ~0.49 of the half-width (24 grid steps)
+        // inside the box. 300 ball centres: the random points leave several times as
+        // many of them empty.
+        let mut rng = Rng::new(7);
+        let centres: Vec<[f64; 6]> = (0..300).map(|_| [(); 6].map(|_| rng.range(15.0, 85.0))).collect();
+        let random: Vec<u32> = (0..3000 * 6).map(|_| rng.below(100) as u32).collect();
+        let r2 = 24.0f64 * 24.0;
+        let (holes_k, holes_r) = (empty_balls(&a, &centres, r2), empty_balls(&random, &centres, r2));
+        assert!(
+            2 * holes_k < holes_r,
+            "Halton {holes_k} empty balls, random {holes_r}"
+        );
     }
 
     #[test]
