@@ -208,8 +208,11 @@ struct Found {
 /// A pool point is an outlier when its error exceeds this many times the pool's median
 /// error (and a floor of a few rounding errors of `max|f|`). A feature's tail is off by
 /// orders of magnitude; on a function the TT fits evenly (ackley10 at 1e-6) few points
-/// pass.
-pub(crate) const OUTLIER_FACTOR: f64 = 100.0;
+/// pass. Session 28, 3,000 Halton probes: with 100, gmm20's TT at 1e-10 had outliers of
+/// its own uneven error (100-200 times the median) on 4 of 8 seeds, and their climbs
+/// found nothing (median 97.0k evaluations); with 300 none (92.6k), and needles6 missed
+/// a bump on the same 2 of 320 seeds; 1,000 missed on 3, 3,000 on 6, 10,000 on 9.
+pub(crate) const OUTLIER_FACTOR: f64 = 300.0;
 
 /// The most outliers one search tests ([`same_feature`]) or climbs from, largest error
 /// first: bounds a search's evaluations where the TT fits unevenly and many points pass.
