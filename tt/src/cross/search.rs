@@ -49,7 +49,7 @@
 
 use super::cache::Cache;
 use super::pivots::Pivots;
-use super::sweep::insert_global_pivots;
+use super::sweep::{fetch_points, insert_global_pivots};
 use super::CrossOptions;
 use crate::error::Result;
 use crate::rng::Rng;
@@ -59,7 +59,7 @@ use crate::tensor_train::TensorTrain;
 /// [`ErrorSearch::run`] is one search, at a convergence.
 #[derive(Debug, Default)]
 pub(crate) struct ErrorSearch {
-    /// Start candidates: the hold-out set and the random probes
+    /// Start candidates: the hold-out set and the Halton probes
     /// ([`CrossOptions::error_search_probes`]), drawn and evaluated once, at the first run.
     pool: Option<(Vec<u32>, Vec<f64>)>,
     /// Every start climbed from so far (none is climbed twice).
@@ -151,6 +151,8 @@ impl ErrorSearch {
             if self.climbed.contains(&start) {
                 continue;
             }
+            // Against twice the floor: for an outlier just above it, half its error
+            // would let the TT's error elsewhere pass for a tail.
             let mut seen = false;
             for end in &ends {
                 if same_feature(tt, cache, &start, err.max(2.0 * ranked.floor), end)? {
@@ -286,14 +288,9 @@ fn error_at<F>(tt: &TensorTrain, cache: &mut Cache<F>, p: &[u32]) -> Result<(f64
 where
     F: FnMut(&[u32], &mut [f64]) -> Result<()>,
 {
-    let mut here = [0.0];
-    cache.fetch(
-        &[cache.keys.key(0, p)],
-        |_, buf| buf.copy_from_slice(p),
-        &mut here,
-    )?;
+    let f = fetch_points(cache, p, p.len())?[0];
     let t = tt.eval(&p.iter().map(|&i| i as usize).collect::<Vec<_>>())?;
-    Ok(((here[0] - t).abs(), here[0]))
+    Ok(((f - t).abs(), f))
 }
 
 /// Reusable buffers of [`scan`].
@@ -427,21 +424,6 @@ fn first_primes(d: usize) -> Vec<u64> {
         c += 1;
     }
     p
-}
-
-/// `f` at the grid points `idx` (row-major, `d` each), through the cache.
-fn fetch_points<F>(cache: &mut Cache<F>, idx: &[u32], d: usize) -> Result<Vec<f64>>
-where
-    F: FnMut(&[u32], &mut [f64]) -> Result<()>,
-{
-    let keys: Vec<u128> = idx.chunks_exact(d).map(|p| cache.keys.key(0, p)).collect();
-    let mut val = vec![0.0; keys.len()];
-    cache.fetch(
-        &keys,
-        |e, buf| buf.copy_from_slice(&idx[e * d..(e + 1) * d]),
-        &mut val,
-    )?;
-    Ok(val)
 }
 
 /// Seeds the error search's probes (`seed ^ PROBE_STREAM`), apart from the hold-out

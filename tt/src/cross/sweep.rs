@@ -94,8 +94,9 @@ where
             // With the error search, only where no pool point is an outlier: a TT
             // assembled mid-sweep has larger errors elsewhere, so a missed bump's tail
             // stands out less, and climbing there (session 25: a search at this stop)
-            // missed a bump of needles6 on 2 of 32 seeds; left to the half-sweep's end,
-            // none of 96 (session 28).
+            // missed a bump of needles6 on 2 of 32 seeds. Session 28, 96 seeds, 4,000
+            // random probes: climbing here missed on seeds 73 and 78; leaving the climbs
+            // to the half-sweep's end (this) only on 78, as with the stop off.
             if opts.mid_sweep_stop
                 && g + 1 < n_groups
                 && missed_streak >= 1
@@ -281,14 +282,23 @@ where
     for _ in 0..count {
         idx.extend(sizes.iter().map(|&n| rng.below(n) as u32));
     }
+    let val = fetch_points(cache, &idx, d)?;
+    Ok((idx, val))
+}
+
+/// `f` at the grid points `idx` (row-major, `d >= 1` each), through the cache.
+pub(crate) fn fetch_points<F>(cache: &mut Cache<F>, idx: &[u32], d: usize) -> Result<Vec<f64>>
+where
+    F: FnMut(&[u32], &mut [f64]) -> Result<()>,
+{
     let keys: Vec<u128> = idx.chunks_exact(d.max(1)).map(|p| cache.keys.key(0, p)).collect();
-    let mut val = vec![0.0; count];
+    let mut val = vec![0.0; keys.len()];
     cache.fetch(
         &keys,
         |e, buf| buf.copy_from_slice(&idx[e * d..(e + 1) * d]),
         &mut val,
     )?;
-    Ok((idx, val))
+    Ok(val)
 }
 
 /// Rank-1 start through the largest `|f|` among the all-zero index and the hold-out
