@@ -266,16 +266,7 @@ mod tests {
 
     #[test]
     fn zero_writes_every_iteration_and_a_long_interval_only_the_end() {
-        let pairs: std::collections::BTreeMap<String, String> = [
-            ("actuators", "3"),
-            ("state_nodes", "12"),
-            ("max_iterations", "3"),
-            ("threads", "1"),
-        ]
-        .iter()
-        .map(|(k, v)| (k.to_string(), v.to_string()))
-        .collect();
-        let mut run = Run::prepare("hard-move", &pairs, None, None).unwrap();
+        let mut run = crate::run::small_test_run(3);
         let mut states = Vec::new();
         run.train(&mut |_, st, secs| {
             states.push((st.clone(), secs));

@@ -172,20 +172,10 @@ fn canonical_record(r: &mut IterationRecord) {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::run::Run;
 
     #[test]
     fn the_streamed_file_is_the_canonical_file() {
-        let pairs: BTreeMap<String, String> = [
-            ("actuators", "3"),
-            ("state_nodes", "12"),
-            ("max_iterations", "1"),
-            ("threads", "1"),
-        ]
-        .iter()
-        .map(|(k, v)| (k.to_string(), v.to_string()))
-        .collect();
-        let mut run = Run::prepare("hard-move", &pairs, None, None).unwrap();
+        let mut run = crate::run::small_test_run(1);
         let (mut st, _) = run.train(&mut |_, _, _| Ok(())).unwrap();
         st.history[0].seconds_value = 1.5;
         st.history[0].policy_queries = 7;

@@ -303,3 +303,19 @@ pub fn evaluate_policy(
         None => Ok(rep),
     }
 }
+
+/// A hard-move(3) run on 12 state nodes, one thread: trains in well under a second, for
+/// the tests of what a run writes.
+#[cfg(test)]
+pub(crate) fn small_test_run(max_iterations: usize) -> Run {
+    let pairs: BTreeMap<String, String> = [
+        ("actuators", "3".to_string()),
+        ("state_nodes", "12".to_string()),
+        ("max_iterations", max_iterations.to_string()),
+        ("threads", "1".to_string()),
+    ]
+    .into_iter()
+    .map(|(k, v)| (k.to_string(), v))
+    .collect();
+    Run::prepare("hard-move", &pairs, None, None).unwrap()
+}
