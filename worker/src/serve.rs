@@ -243,18 +243,16 @@ pub async fn serve(
             .payload()
             .map(|p| p.to_bytes().into_owned())
             .unwrap_or_default();
-        if proto::codec::is_put(&payload) {
+        let put = proto::codec::is_put(&payload);
+        let svc2 = svc.clone();
+        let handling = tokio::task::spawn_blocking(move || svc2.handle(&payload));
+        if put {
             // Stored before the next query is taken: a coordinator may send the requests
             // that need it right behind it (proto's crate docs, "Puts come first").
-            let svc2 = svc.clone();
-            let handled = tokio::task::spawn_blocking(move || svc2.handle(&payload)).await;
+            let handled = handling.await;
             tokio::spawn(answer(query, handled, permit, delay, svc));
         } else {
-            tokio::spawn(async move {
-                let svc2 = svc.clone();
-                let handled = tokio::task::spawn_blocking(move || svc2.handle(&payload)).await;
-                answer(query, handled, permit, delay, svc).await
-            });
+            tokio::spawn(async move { answer(query, handling.await, permit, delay, svc).await });
         }
     };
     reporter.abort();
