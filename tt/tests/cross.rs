@@ -335,6 +335,15 @@ fn errors_zero_nan_function_error_and_bad_arguments() {
             error_search_gate: 0.0,
             ..Default::default()
         },
+        // More random points than an index can hold: an error, not a capacity panic.
+        CrossOptions {
+            error_search_probes: usize::MAX / 2,
+            ..Default::default()
+        },
+        CrossOptions {
+            holdout: usize::MAX / 2,
+            ..Default::default()
+        },
     ] {
         assert!(matches!(
             cross(&sizes, one, &bad),

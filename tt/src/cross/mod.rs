@@ -229,9 +229,10 @@ pub struct CrossResult {
 /// arithmetic for ranks `r`.
 ///
 /// Errors: `InvalidArgument` for empty sizes, `tol` not in (0, 1), zero `max_rank` or
-/// `max_sweeps` or `rook_passes`, `growth_divisor` outside 1..=4, or pivots that do not
-/// fit; `ZeroFunction` when every value seen is zero; `NonFinite` for NaN/inf values;
-/// `f`'s own errors unchanged.
+/// `max_sweeps` or `rook_passes`, `growth_divisor` outside 1..=4, a `holdout` or
+/// `error_search_probes` whose index array cannot exist, or pivots that do not fit;
+/// `ZeroFunction` when every value seen is zero; `NonFinite` for NaN/inf values; `f`'s
+/// own errors unchanged.
 pub fn cross<F>(sizes: &[usize], f: F, opts: &CrossOptions) -> Result<CrossResult>
 where
     F: FnMut(&[u32], &mut [f64]) -> Result<()>,
@@ -270,6 +271,18 @@ where
         opts.min_pivot_margin,
         opts.pivot_margin
     );
+    // The hold-out points and the probes are drawn as one index array each.
+    for (what, n) in [
+        ("holdout", opts.holdout),
+        ("error_search_probes", opts.error_search_probes),
+    ] {
+        ensure_arg!(
+            n.checked_mul(sizes.len())
+                .is_some_and(|m| m <= isize::MAX as usize / 4),
+            "{what} {n}: too many points of {} variables to index",
+            sizes.len()
+        );
+    }
     if let Some(p) = &opts.initial_pivots {
         p.validate(sizes)?;
     }
